@@ -1,0 +1,40 @@
+"""Shared fixtures: devices (CUDA skipped when absent), dtypes, and the DaISy data path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+ROBOT_ARM = PROJECT_ROOT.parent / "shared" / "data" / "daisy" / "robot_arm.txt"
+
+DEVICES = [
+    "cpu",
+    pytest.param(
+        "cuda",
+        marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA is not available"),
+    ),
+]
+DTYPES = [torch.float32, torch.float64]
+
+
+@pytest.fixture(params=DEVICES)
+def device(request: pytest.FixtureRequest) -> torch.device:
+    return torch.device(request.param)
+
+
+@pytest.fixture(params=DTYPES, ids=["float32", "float64"])
+def dtype(request: pytest.FixtureRequest) -> torch.dtype:
+    return request.param
+
+
+@pytest.fixture
+def robot_arm_path() -> Path:
+    if not ROBOT_ARM.is_file():
+        pytest.skip(
+            f"the DaISy robot-arm recording is not at {ROBOT_ARM} (it is not shipped with the "
+            "project; see torchfuzzy.datasets.DAISY_ROBOT_ARM_HINT)"
+        )
+    return ROBOT_ARM

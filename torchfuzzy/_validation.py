@@ -1,0 +1,124 @@
+"""Input checks shared by the public entry points.
+
+Every public function validates its arguments once, here, and then calls unchecked internals, so
+that the identification inner loop pays for no repeated checks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "as_btc",
+    "as_tensor",
+    "check_finite",
+    "check_floating",
+    "check_option",
+    "per_input",
+]
+
+
+def check_floating(x: Tensor, name: str) -> None:
+    """Raise ``TypeError`` unless ``x`` is a real floating-point tensor."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.is_complex() or not x.is_floating_point():
+        raise TypeError(
+            f"{name} must be a real floating-point tensor (float32 or float64), got {x.dtype}; "
+            f"convert it with {name}.double() or {name}.float()"
+        )
+
+
+def check_finite(x: Tensor, name: str) -> None:
+    """Raise ``ValueError`` naming the first non-finite entry of ``x``."""
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        index = tuple(int(i) for i in torch.nonzero(bad)[0])
+        value = x[index].item()
+        n_bad = int(bad.sum())
+        raise ValueError(
+            f"{name} contains {n_bad} non-finite value(s) (NaN or Inf); the first is {value} at "
+            f"index {index} of a tensor of shape {tuple(x.shape)}. Remove or interpolate them "
+            "first."
+        )
+
+
+def as_tensor(x: object, name: str) -> Tensor:
+    """Turn array-likes into tensors (numpy arrays keep their dtype; lists become float64)."""
+    if isinstance(x, Tensor):
+        return x
+    try:
+        t = torch.as_tensor(x)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name} must be a tensor or array-like of numbers: {err}") from None
+    if not (t.is_floating_point() or t.is_complex()) and isinstance(x, (list, tuple)):
+        t = t.to(torch.float64)
+    return t
+
+
+def as_btc(x: object, name: str, *, channels: int | None = None) -> Tensor:
+    """Promote a signal to ``(batch, time, channels)`` and check it.
+
+    Shape:
+        ``(time,)`` → ``(1, time, 1)``; ``(time, channels)`` → ``(1, time, channels)``;
+        ``(batch, time, channels)`` is kept.
+
+    Raises:
+        TypeError: not a real floating-point tensor.
+        ValueError: wrong number of dimensions or channels, or non-finite values.
+    """
+    t = as_tensor(x, name)
+    check_floating(t, name)
+    if t.ndim == 1:
+        t = t[None, :, None]
+    elif t.ndim == 2:
+        t = t[None]
+    elif t.ndim != 3:
+        raise ValueError(
+            f"{name} must have shape (time,), (time, channels) or (batch, time, channels), "
+            f"got {t.ndim} dimensions {tuple(t.shape)}"
+        )
+    if channels is not None and t.shape[-1] != channels:
+        raise ValueError(
+            f"{name} must have {channels} channel(s) in its last dimension, got shape "
+            f"{tuple(t.shape)}"
+        )
+    check_finite(t, name)
+    return t
+
+
+def check_option(value: str, options: Iterable[str], name: str) -> str:
+    """Return ``value`` if it is one of ``options``, else raise a ``ValueError`` listing them."""
+    options = tuple(options)
+    if not isinstance(value, str) or value not in options:
+        valid = ", ".join(repr(o) for o in options)
+        raise ValueError(f"unknown {name} {value!r}; valid values are {valid}")
+    return value
+
+
+def per_input(
+    value: int | Sequence[int], n_inputs: int, name: str, *, minimum: int
+) -> tuple[int, ...]:
+    """Broadcast an int (or check a sequence) to one non-negative integer per input channel."""
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be an int or a sequence of ints, got a bool")
+    if isinstance(value, int):
+        values: tuple[int, ...] = (value,) * n_inputs
+    else:
+        try:
+            values = tuple(value)
+        except TypeError:
+            raise TypeError(f"{name} must be an int or a sequence of ints, got {value!r}") from None
+        if len(values) != n_inputs:
+            raise ValueError(
+                f"{name} must have one entry per input ({n_inputs}), got {len(values)}: {value!r}"
+            )
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise TypeError(f"{name} entries must be ints, got {v!r}")
+        if v < minimum:
+            raise ValueError(f"{name} entries must be >= {minimum}, got {value!r}")
+    return values

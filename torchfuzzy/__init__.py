@@ -1,5 +1,37 @@
-"""torchfuzzy: fractional-order Takagi-Sugeno fuzzy multi-models in PyTorch."""
+"""torchfuzzy: fractional-order Takagi–Sugeno fuzzy multi-models in PyTorch.
+
+The public API is listed here; everything else lives in modules a user never has to open.
+"""
+
+from .constraints import Interval, Positive
+from .datasets import Table, academic_example, load_daisy, load_io, load_table, time_split
+from .fractional import GLDifference
+from .functional import gl_difference, gl_weights
+from .metrics import error_range, fit_percent, mse, report, rmse
+from .regressors import fractional_regressor, lag_regressor, max_lag, regressor_names
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = [
+    "GLDifference",
+    "Interval",
+    "Positive",
+    "Table",
+    "__version__",
+    "academic_example",
+    "error_range",
+    "fit_percent",
+    "fractional_regressor",
+    "gl_difference",
+    "gl_weights",
+    "lag_regressor",
+    "load_daisy",
+    "load_io",
+    "load_table",
+    "max_lag",
+    "mse",
+    "regressor_names",
+    "report",
+    "rmse",
+    "time_split",
+]

@@ -3,6 +3,15 @@
 The public API is listed here; everything else lives in modules a user never has to open.
 """
 
+from .clustering import (
+    SKFCM,
+    SatisfactoryFCM,
+    fcm,
+    fcm_membership,
+    fuzzy_widths,
+    kmeans,
+    satisfactory_candidates,
+)
 from .constraints import Interval, Positive
 from .datasets import Table, academic_example, load_daisy, load_io, load_table, time_split
 from .fractional import GLDifference
@@ -13,17 +22,23 @@ from .regressors import fractional_regressor, lag_regressor, max_lag, regressor_
 __version__ = "0.1.0"
 
 __all__ = [
+    "SKFCM",
     "GLDifference",
     "Interval",
     "Positive",
+    "SatisfactoryFCM",
     "Table",
     "__version__",
     "academic_example",
     "error_range",
+    "fcm",
+    "fcm_membership",
     "fit_percent",
     "fractional_regressor",
+    "fuzzy_widths",
     "gl_difference",
     "gl_weights",
+    "kmeans",
     "lag_regressor",
     "load_daisy",
     "load_io",
@@ -33,5 +48,6 @@ __all__ = [
     "regressor_names",
     "report",
     "rmse",
+    "satisfactory_candidates",
     "time_split",
 ]

@@ -1,0 +1,424 @@
+"""Figures of the paper: input/output (Figs 3, 6), fit and error (Figs 4, 7, 9), α (Figs 5, 8).
+
+Every function builds a :class:`matplotlib.figure.Figure` directly, with an Agg canvas attached,
+and returns it: nothing touches pyplot's global state, so the functions work headless, in threads
+and inside TensorBoard logging. Nothing is shown; save with :func:`save_figure` or display the
+returned figure in a notebook.
+
+Shape:
+    Signals are ``(time,)``, ``(time, channels)`` or ``(1, time, channels)`` (one experiment),
+    as tensors (any device, detached here) or numpy arrays. Memberships are ``(time, n_rules)``
+    or ``(1, time, n_rules)``. The x axis is the sample index k.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from torch import Tensor
+
+__all__ = ["plot_alpha", "plot_fit", "plot_io", "plot_memberships", "save_figure"]
+
+ArrayLike = Tensor | np.ndarray
+
+_HISTORY_KEYS = ("iteration", "alpha", "cost")
+
+
+def _new_figure(n_rows: int, *, width: float = 8.0, row_height: float = 2.4) -> Figure:
+    fig = Figure(figsize=(width, max(row_height * n_rows, 3.0)), layout="constrained")
+    FigureCanvasAgg(fig)  # attaches itself as fig.canvas: savefig and buffer_rgba work headless
+    return fig
+
+
+def _to_numpy(x: object, name: str) -> np.ndarray:
+    if isinstance(x, Tensor):
+        if x.is_complex():
+            raise TypeError(f"{name} must be real, got a complex tensor ({x.dtype})")
+        return x.detach().to("cpu", torch.float64).numpy()
+    if isinstance(x, np.ndarray):
+        if np.iscomplexobj(x):
+            raise TypeError(f"{name} must be real, got a complex array ({x.dtype})")
+        if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
+            raise TypeError(f"{name} must be a numeric array, got dtype {x.dtype}")
+        return x.astype(np.float64, copy=False)
+    raise TypeError(f"{name} must be a torch.Tensor or a numpy array, got {type(x).__name__}")
+
+
+def _as_series(x: object, name: str, *, what: str = "channels") -> np.ndarray:
+    """One experiment as a ``(time, channels)`` float64 array."""
+    a = _to_numpy(x, name)
+    if a.ndim == 1:
+        a = a[:, None]
+    elif a.ndim == 3:
+        if a.shape[0] != 1:
+            raise ValueError(
+                f"{name} must hold one experiment, got shape {a.shape} with batch {a.shape[0]}; "
+                f"plot one at a time, e.g. {name}[i]"
+            )
+        a = a[0]
+    elif a.ndim != 2:
+        raise ValueError(
+            f"{name} must have shape (time,), (time, {what}) or (1, time, {what}), got "
+            f"{a.ndim} dimensions {a.shape}"
+        )
+    if a.shape[0] == 0 or a.shape[1] == 0:
+        raise ValueError(f"{name} is empty (shape {a.shape}): nothing to plot")
+    return a
+
+
+def _check_split(split: int | None, n_time: int) -> int | None:
+    if split is None:
+        return None
+    if isinstance(split, bool) or not isinstance(split, (int, np.integer)):
+        raise TypeError(f"split must be an int sample index or None, got {split!r}")
+    if not 0 < split < n_time:
+        raise ValueError(f"split must lie strictly inside the series (0 < split < {n_time}), "
+                         f"got {split}")
+    return int(split)
+
+
+def _names(names: Sequence[str] | None, n: int, default: str, arg: str) -> list[str]:
+    if names is None:
+        return [default] if n == 1 else [f"{default} {i + 1}" for i in range(n)]
+    if isinstance(names, str):
+        names = [names]
+    names = [str(s) for s in names]
+    if len(names) != n:
+        raise ValueError(f"{arg} must have one name per channel ({n}), got {len(names)}: {names}")
+    return names
+
+
+def _draw_split(ax: Any, split: int | None) -> None:
+    if split is not None:
+        ax.axvline(split - 0.5, color="0.4", linestyle="--", linewidth=1.0)
+
+
+def plot_io(
+    u: ArrayLike,
+    y: ArrayLike,
+    *,
+    title: str = "System input and output",
+    input_names: Sequence[str] | None = None,
+    output_names: Sequence[str] | None = None,
+    split: int | None = None,
+) -> Figure:
+    """Inputs and output over time, one panel per channel (paper Figs 3 and 6).
+
+    Args:
+        u: input ``(time,)``, ``(time, n_inputs)`` or ``(1, time, n_inputs)``.
+        y: output of the same length, ``(time,)``, ``(time, n_outputs)`` or
+            ``(1, time, n_outputs)``.
+        title: figure title.
+        input_names: one name per input channel (default ``"u"`` or ``"u 1"``, ``"u 2"``, ...).
+        output_names: one name per output channel (default ``"y"``, ...).
+        split: optional first test sample; a dashed line is drawn between train and test.
+
+    Returns:
+        A figure with ``n_inputs + n_outputs`` axes sharing the x axis (inputs first).
+
+    Raises:
+        TypeError: an argument is not a real tensor/array.
+        ValueError: wrong dimensions, more than one experiment, lengths differ, the names do not
+            match the channels, or ``split`` is outside the series.
+    """
+    ua = _as_series(u, "u")
+    ya = _as_series(y, "y")
+    if ua.shape[0] != ya.shape[0]:
+        raise ValueError(
+            f"u and y must have the same number of samples, got {ua.shape[0]} and {ya.shape[0]}"
+        )
+    split = _check_split(split, ua.shape[0])
+    u_names = _names(input_names, ua.shape[1], "u", "input_names")
+    y_names = _names(output_names, ya.shape[1], "y", "output_names")
+
+    n_rows = ua.shape[1] + ya.shape[1]
+    fig = _new_figure(n_rows)
+    axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
+    k = np.arange(ua.shape[0])
+    series = [(ua[:, i], n, "C0") for i, n in enumerate(u_names)]
+    series += [(ya[:, i], n, "C1") for i, n in enumerate(y_names)]
+    for ax, (values, name, color) in zip(axes, series):
+        ax.plot(k, values, color=color, linewidth=0.9)
+        ax.set_ylabel(name)
+        ax.grid(True, alpha=0.3)
+        _draw_split(ax, split)
+    axes[-1].set_xlabel("k (sample)")
+    fig.suptitle(title)
+    return fig
+
+
+def _range_text(e: np.ndarray) -> str:
+    finite = e[np.isfinite(e)]
+    if finite.size == 0:
+        return "no finite error"
+    text = f"[{finite.min():.3g}, {finite.max():.3g}]"
+    if finite.size < e.size:
+        text += f" ({e.size - finite.size} non-finite)"
+    return text
+
+
+def plot_fit(
+    y: ArrayLike,
+    y_hat: ArrayLike,
+    *,
+    title: str = "Actual and estimated output",
+    label: str = "estimated",
+    split: int | None = None,
+) -> Figure:
+    """Measured and estimated output, and the error y − ŷ with its range (paper Figs 4, 7, 9).
+
+    One estimate per call: make one figure for the one-step prediction and another for the free
+    simulation. Non-finite estimates (a diverged simulation) leave gaps and are counted in the
+    annotation instead of breaking the axes.
+
+    Args:
+        y: measured output ``(time,)``, ``(time, 1)`` or ``(1, time, 1)``.
+        y_hat: the estimate, same number of samples and a single channel.
+        title: figure title.
+        label: legend entry of the estimate (e.g. ``"prediction"``, ``"simulation"``).
+        split: optional first test sample: a dashed line separates train and test, and the error
+            range is annotated for each part.
+
+    Returns:
+        A figure with two axes: ``axes[0]`` actual and estimated (two lines), ``axes[1]`` the
+        error (one line), sharing the x axis.
+
+    Raises:
+        TypeError: an argument is not a real tensor/array.
+        ValueError: wrong dimensions, several channels or experiments, lengths differ, or
+            ``split`` is outside the series.
+    """
+    ya = _as_series(y, "y")
+    yh = _as_series(y_hat, "y_hat")
+    for a, name in ((ya, "y"), (yh, "y_hat")):
+        if a.shape[1] != 1:
+            raise ValueError(f"{name} must have a single output channel, got shape {a.shape}; "
+                             f"plot one channel at a time, e.g. {name}[..., i]")
+    if ya.shape[0] != yh.shape[0]:
+        raise ValueError(
+            f"y and y_hat must have the same number of samples, got {ya.shape[0]} and "
+            f"{yh.shape[0]}; pad the estimate's warm-up with NaN to keep the time axis aligned"
+        )
+    split = _check_split(split, ya.shape[0])
+    ya, yh = ya[:, 0], yh[:, 0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        e = ya - yh
+    # Matplotlib autoscaling chokes on ±inf; NaN just leaves a gap.
+    yh_plot = np.where(np.isfinite(yh), yh, np.nan)
+    e_plot = np.where(np.isfinite(e), e, np.nan)
+
+    fig = _new_figure(2)
+    ax_fit, ax_err = fig.subplots(2, 1, sharex=True)
+    k = np.arange(ya.shape[0])
+    ax_fit.plot(k, ya, color="C0", linewidth=1.0, label="actual")
+    ax_fit.plot(k, yh_plot, color="C1", linewidth=1.0, linestyle="--", label=label)
+    ax_fit.set_ylabel("y")
+    ax_fit.legend(loc="upper right")
+    ax_fit.set_title("(a) actual and estimated output", fontsize="medium")
+
+    ax_err.plot(k, e_plot, color="C3", linewidth=0.9)
+    ax_err.axhline(0.0, color="0.5", linewidth=0.6)
+    ax_err.set_ylabel("y − ŷ")
+    ax_err.set_xlabel("k (sample)")
+    ax_err.set_title("(b) error", fontsize="medium")
+    if split is None:
+        note = f"error range {_range_text(e)}"
+    else:
+        note = f"error range: train {_range_text(e[:split])}, test {_range_text(e[split:])}"
+    ax_err.text(0.01, 0.97, note, transform=ax_err.transAxes, va="top", ha="left",
+                fontsize="small", bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"})
+    for ax in (ax_fit, ax_err):
+        ax.grid(True, alpha=0.3)
+        _draw_split(ax, split)
+    fig.suptitle(title)
+    return fig
+
+
+def _history_arrays(
+    history: Sequence[Mapping[str, Any]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str | None]]:
+    if isinstance(history, Mapping) or not isinstance(history, Sequence):
+        raise TypeError("history must be a list of dicts with 'iteration', 'alpha' and 'cost', "
+                        f"got {type(history).__name__}")
+    if len(history) == 0:
+        raise ValueError("history is empty: nothing to plot")
+    its, alphas, costs, stages = [], [], [], []
+    for i, rec in enumerate(history):
+        if not isinstance(rec, Mapping):
+            raise TypeError(f"history[{i}] must be a dict, got {type(rec).__name__}")
+        missing = [key for key in _HISTORY_KEYS if key not in rec]
+        if missing:
+            raise ValueError(f"history[{i}] lacks {missing}; each entry needs 'iteration', "
+                             f"'alpha' and 'cost' (and optionally 'stage'), got keys {list(rec)}")
+        try:
+            its.append(float(rec["iteration"]))
+            alphas.append(float(rec["alpha"]))
+            costs.append(float(rec["cost"]))
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"history[{i}] has a non-scalar entry: {err}") from None
+        stage = rec.get("stage")
+        stages.append(None if stage is None else str(stage))
+    # Iteration counters that restart in a later stage continue from where the last one ended.
+    x = np.asarray(its)
+    offset = 0.0
+    for i in range(1, x.size):
+        if its[i] + offset <= x[i - 1]:
+            offset = x[i - 1] + 1.0 - its[i]
+        x[i] = its[i] + offset
+    return x, np.asarray(alphas), np.asarray(costs), stages
+
+
+def plot_alpha(
+    history: Sequence[Mapping[str, Any]],
+    *,
+    title: str = "Estimated fractional order α",
+    true_alpha: float | None = None,
+) -> Figure:
+    """α over the iterations, with the cost J on a second, logarithmic axis (paper Figs 5, 8).
+
+    Args:
+        history: one dict per iteration with ``"iteration"``, ``"alpha"`` and ``"cost"``
+            (scalars or 0-d tensors), optionally ``"stage"`` (e.g. ``"prediction"``,
+            ``"simulation"``): a dotted line and the stage's name mark each change. Iteration
+            counters that restart in a new stage are continued from the previous stage.
+        title: figure title.
+        true_alpha: optional known α (the academic example's 0.6), drawn as a horizontal line.
+
+    Returns:
+        A figure with two axes: ``axes[0]`` α (one line, two with ``true_alpha``) and ``axes[1]``
+        its twin on the right with J (one line; log scale when every J is positive).
+
+    Raises:
+        TypeError: ``history`` is not a list of dicts.
+        ValueError: it is empty, or an entry lacks a key or holds a non-scalar.
+    """
+    x, alpha, cost, stages = _history_arrays(history)
+    fig = _new_figure(1, row_height=3.6)
+    ax = fig.subplots()
+    ax.plot(x, alpha, color="C0", marker="o", markersize=3, linewidth=1.2, label="α")
+    if true_alpha is not None:
+        ax.axhline(float(true_alpha), color="C0", linestyle=":", linewidth=1.0,
+                   label=f"true α = {float(true_alpha):g}")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("α", color="C0")
+    ax.grid(True, alpha=0.3)
+
+    ax_cost = ax.twinx()
+    ax_cost.plot(x, np.where(np.isfinite(cost), cost, np.nan), color="C1", linewidth=1.0,
+                 label="J")
+    finite = cost[np.isfinite(cost)]
+    if finite.size and bool((finite > 0).all()):
+        ax_cost.set_yscale("log")
+    ax_cost.set_ylabel("J", color="C1")
+
+    previous = None
+    for i, stage in enumerate(stages):
+        if stage is not None and stage != previous:
+            if previous is not None:
+                ax.axvline(x[i] - 0.5, color="0.4", linestyle=":", linewidth=1.0)
+            ax.text(x[i], 1.0, f" {stage}", transform=ax.get_xaxis_transform(), va="top",
+                    ha="left", fontsize="small", color="0.3")
+        previous = stage
+    handles = ax.get_legend_handles_labels()
+    handles_cost = ax_cost.get_legend_handles_labels()
+    ax.legend(handles[0] + handles_cost[0], handles[1] + handles_cost[1], loc="center right")
+    ax.set_title(f"final α = {alpha[-1]:.4g}, J = {cost[-1]:.3g}", fontsize="medium")
+    fig.suptitle(title)
+    return fig
+
+
+def plot_memberships(
+    memberships: ArrayLike,
+    *,
+    title: str = "Rule memberships",
+    rule_names: Sequence[str] | None = None,
+    split: int | None = None,
+) -> Figure:
+    """Membership (or normalised weight) of each rule over time, one line per rule.
+
+    Args:
+        memberships: ``(time, n_rules)`` or ``(1, time, n_rules)``.
+        title: figure title.
+        rule_names: one name per rule (default ``"rule 1"``, ``"rule 2"``, ...).
+        split: optional first test sample, drawn as a dashed line.
+
+    Returns:
+        A figure with one axes holding ``n_rules`` lines.
+
+    Raises:
+        TypeError: not a real tensor/array.
+        ValueError: 1-D input (the rule axis would be ambiguous), wrong dimensions, more than
+            one experiment, names that do not match the rules, or ``split`` outside the series.
+    """
+    m = _to_numpy(memberships, "memberships")
+    if m.ndim == 1:
+        raise ValueError(f"memberships must have shape (time, n_rules) or (1, time, n_rules), "
+                         f"got 1 dimension {m.shape}; for a single rule pass m[:, None]")
+    m = _as_series(m, "memberships", what="n_rules")
+    split = _check_split(split, m.shape[0])
+    n_rules = m.shape[1]
+    names = (_names(rule_names, n_rules, "rule", "rule_names") if rule_names is not None
+             else [f"rule {i + 1}" for i in range(n_rules)])
+
+    fig = _new_figure(1, row_height=3.6)
+    ax = fig.subplots()
+    k = np.arange(m.shape[0])
+    for i, name in enumerate(names):
+        ax.plot(k, m[:, i], linewidth=0.9, label=name)
+    finite = m[np.isfinite(m)]
+    if finite.size and finite.min() >= 0.0 and finite.max() <= 1.0:
+        ax.set_ylim(-0.02, 1.05)
+    ax.set_xlabel("k (sample)")
+    ax.set_ylabel("membership")
+    ax.grid(True, alpha=0.3)
+    _draw_split(ax, split)
+    ax.legend(loc="upper right", fontsize="small", ncol=max(1, math.ceil(n_rules / 8)))
+    fig.suptitle(title)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) -> Path:
+    """Write ``fig`` as a PNG, atomically: a temporary file beside ``path``, then a rename.
+
+    A reader never sees a half-written file, and a failure leaves any earlier file in place.
+    Parent directories are created. The figure stays open (nothing global is touched).
+
+    Args:
+        fig: the figure (any canvas: its own is left in place).
+        path: destination, ending in ``.png``.
+        dpi: resolution in dots per inch.
+
+    Returns:
+        The path written.
+
+    Raises:
+        TypeError: ``fig`` is not a matplotlib Figure.
+        ValueError: ``path`` does not end in ``.png`` or ``dpi`` is not positive.
+    """
+    if not isinstance(fig, Figure):
+        raise TypeError(f"fig must be a matplotlib.figure.Figure, got {type(fig).__name__}")
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"save_figure writes PNG; give a path ending in .png, got {str(path)!r}")
+    if not dpi > 0:
+        raise ValueError(f"dpi must be positive, got {dpi!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Not mkstemp: its 0600 mode would survive the rename; "xb" keeps the umask's mode.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(tmp, "xb") as fh:
+            fig.savefig(fh, format="png", dpi=dpi)  # print_figure renders PNG with Agg itself
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

@@ -12,22 +12,37 @@ from .clustering import (
     kmeans,
     satisfactory_candidates,
 )
+from .consequent import IllConditionedWarning, TSConsequent, solve_consequents
 from .constraints import Interval, Positive
 from .datasets import Table, academic_example, load_daisy, load_io, load_table, time_split
 from .fractional import GLDifference
 from .functional import gl_difference, gl_weights
 from .metrics import error_range, fit_percent, mse, report, rmse
+from .model import FractionalTSModel, NotFittedError, RuleBase, SimulationDivergedError
+from .monitoring import Logger, NullLogger, TensorBoardLogger, make_logger, read_scalars, read_tags
+from .plots import plot_alpha, plot_fit, plot_io, plot_memberships, save_figure
 from .regressors import fractional_regressor, lag_regressor, max_lag, regressor_names
+from .scheduler import GaussianScheduler
 
 __version__ = "0.1.0"
 
 __all__ = [
     "SKFCM",
+    "FractionalTSModel",
     "GLDifference",
+    "GaussianScheduler",
+    "IllConditionedWarning",
     "Interval",
+    "Logger",
+    "NotFittedError",
+    "NullLogger",
     "Positive",
+    "RuleBase",
     "SatisfactoryFCM",
+    "SimulationDivergedError",
+    "TSConsequent",
     "Table",
+    "TensorBoardLogger",
     "__version__",
     "academic_example",
     "error_range",
@@ -43,11 +58,20 @@ __all__ = [
     "load_daisy",
     "load_io",
     "load_table",
+    "make_logger",
     "max_lag",
     "mse",
+    "plot_alpha",
+    "plot_fit",
+    "plot_io",
+    "plot_memberships",
+    "read_scalars",
+    "read_tags",
     "regressor_names",
     "report",
     "rmse",
     "satisfactory_candidates",
+    "save_figure",
+    "solve_consequents",
     "time_split",
 ]

@@ -1,0 +1,238 @@
+"""Takagi–Sugeno consequents: one local linear model per rule, and their least-squares solve.
+
+Each rule l computes y_l(k) = θ_l · φ̃(k), where φ̃ = φ (or [φ, 1] with ``bias=True``), and the
+global output is ŷ(k) = Σ_l μ̄_l(k) y_l(k) (paper eqs 12–13, 19). Given the memberships the model
+is linear in θ, so θ is the weighted global least-squares solution of eq 20 with the design
+
+    X[k, (l, j)] = μ̄_l(k) · φ̃_j(k),        θ = argmin ‖X vec(θ) - y‖²  (+ ridge).
+
+The raw θ here multiplies φ as it comes; the paper's sign convention for the y-lags
+(y_l = -Σ a_li Δ^α y(k-i) + …) is applied by :meth:`FractionalTSModel.rules`.
+
+Shape:
+    phi ``(batch, time, p)``, memberships ``(batch, time, n_rules)``, target ``(batch, time, 1)``;
+    θ ``(n_rules, p + bias)``; output ``(batch, time, 1)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import Tensor, nn
+
+from ._validation import check_finite, check_floating
+
+__all__ = ["IllConditionedWarning", "TSConsequent", "solve_consequents"]
+
+DEFAULT_RIDGE = 1e-10
+
+
+class IllConditionedWarning(UserWarning):
+    """The normal equations were not numerically positive definite; lstsq was used instead."""
+
+
+def solve_consequents(
+    phi: Tensor,
+    memberships: Tensor,
+    target: Tensor,
+    *,
+    ridge: float = DEFAULT_RIDGE,
+    bias: bool = False,
+) -> Tensor:
+    """Closed-form weighted global least squares for the consequents (paper eq 20).
+
+    The normal equations A = XᵀX, b = Xᵀy are Jacobi-equilibrated, D = diag(A)^(1/2), and
+    solved as (D⁻¹AD⁻¹ + ridge·I) z = D⁻¹b, θ = D⁻¹z. The ridge is therefore relative and
+    scale-invariant: it equals the penalty ridge · Σ_j A_jj θ_j², unchanged when any regressor
+    column, or the target, is rescaled. Columns that carry no data (a rule with no membership
+    mass) get θ = 0. Cholesky (``torch.linalg.cholesky_ex``) is used when the equilibrated
+    matrix is numerically positive definite with a reciprocal condition estimate above ~100·eps;
+    otherwise a :class:`IllConditionedWarning` is issued and the (equivalent, ridge-augmented)
+    problem is solved by ``torch.linalg.lstsq`` on the design itself, which does not square its
+    condition number.
+
+    Differentiable by autograd with respect to ``phi``, ``memberships`` and ``target`` (variable
+    projection takes Jacobians through this solve). Runs on the inputs' device and dtype.
+
+    Args:
+        phi: regressors φ(k).
+        memberships: normalised memberships μ̄(k) (rows summing to 1).
+        target: the measured output y(k).
+        ridge: relative ridge (>= 0); 0 gives the plain least-squares solution when the design
+            has full column rank.
+        bias: append a constant regressor (one offset c_l per rule).
+
+    Returns:
+        θ of shape ``(n_rules, p + bias)``.
+
+    Shape:
+        phi ``(batch, time, p)`` (or ``(N, p)``), memberships ``(batch, time, n_rules)``,
+        target ``(batch, time, 1)`` or ``(batch, time)``; batch and time are flattened into one
+        set of N equations.
+
+    Raises:
+        TypeError: a non-floating input.
+        ValueError: mismatched shapes, non-finite data, a negative ridge, or fewer equations
+            than unknowns.
+    """
+    for name, t in (("phi", phi), ("memberships", memberships), ("target", target)):
+        check_floating(t, name)
+        check_finite(t, name)
+    if not (isinstance(ridge, (int, float)) and ridge >= 0):
+        raise ValueError(f"ridge must be a number >= 0, got {ridge!r}")
+    if target.ndim == phi.ndim and target.shape[-1] == 1:
+        target = target[..., 0]
+    if phi.shape[:-1] != memberships.shape[:-1] or phi.shape[:-1] != target.shape:
+        raise ValueError(
+            "phi (..., p), memberships (..., n_rules) and target (..., 1) must share their "
+            f"leading (batch, time) dimensions, got {tuple(phi.shape)}, "
+            f"{tuple(memberships.shape)} and {tuple(target.shape)}"
+        )
+    n_rules = memberships.shape[-1]
+    n_unknowns = n_rules * (phi.shape[-1] + int(bias))
+    n_eq = target.numel()
+    if n_eq < n_unknowns:
+        raise ValueError(
+            f"the least-squares problem has {n_eq} equations for {n_unknowns} unknowns "
+            f"({n_rules} rules × {phi.shape[-1] + int(bias)} regressors); use more data, fewer "
+            "rules or shorter lags"
+        )
+    return _solve_consequents(phi, memberships, target, ridge=float(ridge), bias=bias)
+
+
+def _design(phi: Tensor, memberships: Tensor, bias: bool) -> Tensor:
+    phi = phi.reshape(-1, phi.shape[-1])
+    mu = memberships.reshape(-1, memberships.shape[-1]).to(phi.dtype)
+    if bias:
+        phi = torch.cat([phi, phi.new_ones(phi.shape[0], 1)], dim=-1)
+    # X[k, l*q + j] = μ̄_l(k) φ̃_j(k): the row-wise Kronecker product of eq 19.
+    return (mu[:, :, None] * phi[:, None, :]).reshape(phi.shape[0], -1)
+
+
+def _solve_consequents(
+    phi: Tensor, memberships: Tensor, target: Tensor, *, ridge: float, bias: bool
+) -> Tensor:
+    """Unchecked :func:`solve_consequents` (target already ``(..., )`` without channel)."""
+    n_rules = memberships.shape[-1]
+    X = _design(phi, memberships, bias)
+    y = target.reshape(-1).to(X.dtype)
+    m = X.shape[-1]
+    A = X.T @ X
+    b = X.T @ y
+    diag = torch.diagonal(A)
+    dmax = diag.detach().max()
+    if not bool(dmax > 0):  # no data at all: every column is dead
+        return X.new_zeros(n_rules, m // n_rules)
+    eps = torch.finfo(X.dtype).eps
+    # Dead columns (diag ≈ 0, a rule without membership mass) are scaled by the largest diagonal,
+    # so the ridge pins their θ_j to 0 instead of dividing by ~0.
+    d = torch.sqrt(torch.where(diag > dmax * eps, diag, dmax))
+    eye = torch.eye(m, dtype=X.dtype, device=X.device)
+    M = A / (d[:, None] * d[None, :]) + ridge * eye
+    L, info = torch.linalg.cholesky_ex(M)
+    ok = bool(info == 0)
+    if ok:
+        ld = torch.diagonal(L).detach()
+        rcond = (ld.min() / ld.max()) ** 2
+        ok = bool(rcond > 100 * eps)
+    if ok:
+        z = torch.cholesky_solve((b / d)[:, None], L)[:, 0]
+    else:
+        warnings.warn(
+            "the consequent normal equations are ill-conditioned or not positive definite "
+            f"(n_rules={n_rules}, {m} unknowns); falling back to torch.linalg.lstsq. Consider a "
+            "larger ridge, fewer rules, or wider memberships.",
+            IllConditionedWarning,
+            stacklevel=3,
+        )
+        Xs = X / d
+        rhs = y
+        if ridge > 0:
+            Xs = torch.cat([Xs, (ridge**0.5) * eye], dim=0)
+            rhs = torch.cat([y, y.new_zeros(m)])
+        driver = "gelsd" if X.device.type == "cpu" else None
+        z = torch.linalg.lstsq(Xs, rhs[:, None], driver=driver).solution[:, 0]
+    theta = z / d
+    return theta.reshape(n_rules, -1)
+
+
+class TSConsequent(nn.Module):
+    """Local linear models y_l = θ_l · φ̃ blended by the memberships (eqs 12–13).
+
+    Args:
+        n_rules: number of rules n.
+        n_regressors: regressor dimension p.
+        bias: one constant term per rule (the paper has none).
+
+    Attributes:
+        theta: ``nn.Parameter`` of shape ``(n_rules, p + bias)``, initially 0; columns follow
+            φ, then the constant.
+
+    Shape:
+        phi ``(batch, time, p)``, memberships ``(batch, time, n_rules)`` → ``(batch, time, 1)``.
+    """
+
+    def __init__(self, n_rules: int, n_regressors: int, *, bias: bool = False) -> None:
+        super().__init__()
+        for name, v in (("n_rules", n_rules), ("n_regressors", n_regressors)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        self.n_rules = n_rules
+        self.n_regressors = n_regressors
+        self.bias = bool(bias)
+        self.theta = nn.Parameter(
+            torch.zeros(n_rules, n_regressors + int(bias), dtype=torch.float64)
+        )
+
+    def local_outputs(self, phi: Tensor) -> Tensor:
+        """Every rule's output y_l(k), ``(batch, time, n_rules)``."""
+        theta = self.theta.to(phi.dtype)
+        out = phi @ theta[:, : self.n_regressors].T
+        return out + theta[:, self.n_regressors] if self.bias else out
+
+    def forward(self, phi: Tensor, memberships: Tensor) -> Tensor:
+        """Blended output ŷ(k) = Σ_l μ̄_l(k) y_l(k) (eq 13).
+
+        Args:
+            phi: regressors ``(batch, time, p)``.
+            memberships: normalised memberships ``(batch, time, n_rules)``.
+
+        Returns:
+            Tensor ``(batch, time, 1)``.
+
+        Raises:
+            ValueError: wrong regressor or rule count.
+        """
+        if phi.shape[-1] != self.n_regressors or memberships.shape[-1] != self.n_rules:
+            raise ValueError(
+                f"expected phi (..., {self.n_regressors}) and memberships (..., {self.n_rules}), "
+                f"got {tuple(phi.shape)} and {tuple(memberships.shape)}"
+            )
+        return (memberships * self.local_outputs(phi)).sum(-1, keepdim=True)
+
+    @torch.no_grad()
+    def load_solution(self, theta: Tensor) -> TSConsequent:
+        """Copy a solved θ (e.g. from :func:`solve_consequents`) into the parameter.
+
+        Raises:
+            ValueError: wrong shape or non-finite values.
+        """
+        check_floating(theta, "theta")
+        check_finite(theta, "theta")
+        if tuple(theta.shape) != tuple(self.theta.shape):
+            raise ValueError(
+                f"theta must have shape {tuple(self.theta.shape)}, got {tuple(theta.shape)}"
+            )
+        self.theta.copy_(theta.detach().to(self.theta.dtype))
+        return self
+
+    def fit(
+        self, phi: Tensor, memberships: Tensor, target: Tensor, *, ridge: float = DEFAULT_RIDGE
+    ) -> TSConsequent:
+        """Solve eq 20 for θ and load it; returns ``self``."""
+        theta = solve_consequents(phi, memberships, target, ridge=ridge, bias=self.bias)
+        return self.load_solution(theta)
+
+    def extra_repr(self) -> str:
+        return f"n_rules={self.n_rules}, n_regressors={self.n_regressors}, bias={self.bias}"

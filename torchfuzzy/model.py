@@ -1,0 +1,740 @@
+"""``FractionalTSModel``: the fractional-order Takagi–Sugeno fuzzy multi-model (paper eqs 6–13).
+
+    φ(k, α) = [Δ^α y(k-1), …, Δ^α y(k-na), Δ^α u_1(k-nk_1), …, Δ^α u_1(k-nk_1-nb_1+1), …]
+    z(k)    = (φ_A(k) - mean) / std                       (antecedent columns A, training stats)
+    ŷ(k)    = Σ_l μ̄_l(z(k)) · y_l(k),   y_l(k) = -Σ_i a_li Δ^α y(k-i) + Σ_j b_lj Δ^α u(k-j) [+ c_l]
+
+One commensurate order α (bounded, learnable) is shared by every channel. The model runs two ways:
+
+- :meth:`~FractionalTSModel.forward` — one-step-ahead prediction (series-parallel): φ from the
+  measured y.
+- :meth:`~FractionalTSModel.simulate` — free run (parallel): φ from the model's own past outputs,
+  Δ^α ŷ over the whole past (warm-up included) computed as ŷ is produced.
+
+Shape:
+    u ``(batch, time, n_inputs)``, y ``(batch, time, 1)``; ``(time,)`` and ``(time, channels)``
+    are promoted. ``forward`` returns ``(batch, time - max_lag, 1)``, aligned with
+    ``y[:, max_lag:]``; ``simulate`` returns ``(batch, horizon, 1)``, aligned with ``u``.
+
+Parameters are created in float64; computations run in the dtype of the data (parameters and
+buffers are cast on the fly), and ``.to()`` moves everything, buffers included.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import pickle
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from ._validation import as_btc, as_tensor, check_finite, check_floating, per_input
+from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_consequents
+from .fractional import GLDifference
+from .functional import _next_fast_len
+from .regressors import lag_regressor, max_lag, regressor_names
+from .scheduler import GaussianScheduler
+
+__all__ = [
+    "FractionalTSModel",
+    "NotFittedError",
+    "RuleBase",
+    "SimulationDivergedError",
+]
+
+CHECKPOINT_FORMAT = "torchfuzzy.FractionalTSModel"
+# What torch.load raises on files that are not torch checkpoints (a missing file stays OSError).
+_NOT_A_CHECKPOINT = (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError,
+                     AttributeError, KeyError, IndexError, UnicodeDecodeError)
+CHECKPOINT_VERSION = 1
+
+
+class NotFittedError(ValueError, AttributeError):
+    """The model was used before its rule base was set (see :meth:`FractionalTSModel.set_rules`)."""
+
+
+class SimulationDivergedError(RuntimeError):
+    """A free-run simulation left the plausible output range or became non-finite.
+
+    Attributes:
+        step: index into the simulated horizon (0 = the first sample after the warm-up).
+        experiment: batch index of the first offending experiment at that step.
+        value: the offending output ŷ.
+        bound: the bound on |ŷ - centre of the training range| (``inf`` if only non-finite
+            values were checked).
+    """
+
+    def __init__(self, step: int, experiment: int, value: float, bound: float) -> None:
+        self.step = step
+        self.experiment = experiment
+        self.value = value
+        self.bound = bound
+        what = "became non-finite" if not math.isfinite(value) else "left the bound"
+        super().__init__(
+            f"simulation diverged at step {step} of experiment {experiment}: ŷ = {value!r} "
+            f"{what} (|ŷ - centre of the training output range| <= {bound:g}). The model is "
+            "unstable on this input; check α, the consequents, or raise divergence_factor."
+        )
+
+
+@dataclass(frozen=True)
+class RuleBase:
+    """The rule base as plain data, in the paper's sign convention (Tables 2/3).
+
+    Attributes:
+        centers: ``(n_rules, d)`` in standardised antecedent units.
+        widths: ``(n_rules,)`` or ``(n_rules, d)``.
+        a: ``(n_rules, na)``; y_l = -Σ_i a_li Δ^α y(k-i) + …
+        b: ``(n_rules, Σ nb)``; … + Σ_j b_lj Δ^α u(k-j), inputs one after the other.
+        bias: ``(n_rules,)`` or ``None``.
+        alpha: the commensurate fractional order.
+        a_names, b_names: column labels (``a_l1``, …; ``b_l1``, … or ``b1_l1``, … with several
+            inputs).
+    """
+
+    centers: Tensor
+    widths: Tensor
+    a: Tensor
+    b: Tensor
+    bias: Tensor | None
+    alpha: float
+    a_names: tuple[str, ...]
+    b_names: tuple[str, ...]
+
+    @property
+    def n_rules(self) -> int:
+        return int(self.a.shape[0])
+
+    def _columns(self) -> tuple[list[str], Tensor]:
+        names = [*self.a_names, *self.b_names]
+        blocks = [self.a, self.b]
+        if self.bias is not None:
+            names.append("c_l")
+            blocks.append(self.bias[:, None])
+        return names, torch.cat(blocks, dim=1).detach().cpu().double()
+
+    def to_markdown(self, digits: int = 5) -> str:
+        """A markdown table, rows R1…Rn, columns a_l1…, b_l1… (paper Tables 2/3), α in a caption."""
+        names, values = self._columns()
+        lines = [f"Fractional order α = {self.alpha:.{digits}g}", ""]
+        lines.append("| Rule | " + " | ".join(names) + " |")
+        lines.append("|---|" + "---:|" * len(names))
+        for i, row in enumerate(values.tolist(), start=1):
+            lines.append(f"| R{i} | " + " | ".join(f"{v:.{digits}f}" for v in row) + " |")
+        return "\n".join(lines) + "\n"
+
+    def to_csv(self) -> str:
+        """CSV text with a header ``rule,a_l1,…``; full precision (17 significant digits)."""
+        names, values = self._columns()
+        lines = [",".join(["rule", *names])]
+        for i, row in enumerate(values.tolist(), start=1):
+            lines.append(",".join([f"R{i}", *(f"{v:.17g}" for v in row)]))
+        return "\n".join(lines) + "\n"
+
+
+def _check_int(value: object, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return value
+
+
+class FractionalTSModel(nn.Module):
+    """Fractional-order TS fuzzy multi-model of a MISO system (paper eqs 6–13).
+
+    Args:
+        n_inputs: number of input channels m.
+        na: number of output lags.
+        nb: number of lags per input (int, or one per input).
+        nk: delay per input (default 1; 0 allows direct feed-through).
+        n_rules: number of rules, or ``None`` until :meth:`set_rules` decides (SKFCM).
+        alpha: initial commensurate order, strictly inside ``alpha_bounds``.
+        alpha_bounds: the open interval of α (scaled sigmoid).
+        bias: one constant per rule (the paper has none).
+        antecedent: indices of the φ columns that form the antecedent z (default: all).
+        per_dimension_width: one width per rule and antecedent dimension.
+        learn_centers: whether centres receive gradients (widths and α always do).
+        h: sampling time.
+        memory: short-memory window of the GL sums (``None``: the whole past, the default).
+
+    Attributes:
+        gl: the :class:`GLDifference` holding α.
+        scheduler: :class:`GaussianScheduler` or ``None`` before :meth:`set_rules`.
+        consequent: :class:`TSConsequent` or ``None`` before :meth:`set_rules`.
+        z_mean, z_std: buffers, training statistics of the antecedent columns.
+        y_range: buffer ``[min, max]`` of the training output (NaN until
+            :meth:`fit_standardization`), used to detect divergence.
+
+    Shape:
+        see the module docstring.
+    """
+
+    def __init__(
+        self,
+        n_inputs: int = 1,
+        na: int = 3,
+        nb: int | Sequence[int] = 3,
+        nk: int | Sequence[int] = 1,
+        n_rules: int | None = None,
+        *,
+        alpha: float = 0.5,
+        alpha_bounds: tuple[float, float] = (0.0, 1.5),
+        bias: bool = False,
+        antecedent: Sequence[int] | None = None,
+        per_dimension_width: bool = False,
+        learn_centers: bool = False,
+        h: float = 1.0,
+        memory: int | None = None,
+    ) -> None:
+        super().__init__()
+        self.n_inputs = _check_int(n_inputs, "n_inputs", 1)
+        self.na = _check_int(na, "na", 0)
+        self.nb = per_input(nb, n_inputs, "nb", minimum=0)
+        self.nk = per_input(nk, n_inputs, "nk", minimum=0)
+        self.max_lag = max_lag(self.na, self.nb, self.nk)  # also rejects an empty regressor
+        self.n_regressors = self.na + sum(self.nb)
+        if antecedent is None:
+            antecedent_t = tuple(range(self.n_regressors))
+        else:
+            antecedent_t = tuple(int(i) for i in antecedent)
+            if (not antecedent_t or len(set(antecedent_t)) != len(antecedent_t)
+                    or not all(0 <= i < self.n_regressors for i in antecedent_t)):
+                raise ValueError(
+                    f"antecedent must be distinct indices of φ's {self.n_regressors} columns "
+                    f"(0 … {self.n_regressors - 1}: {self.regressor_names}), got {antecedent!r}"
+                )
+        self.antecedent = antecedent_t
+        self.bias = bool(bias)
+        self.per_dimension_width = bool(per_dimension_width)
+        self.learn_centers = bool(learn_centers)
+        self.gl = GLDifference(alpha, channels=None, alpha_bounds=alpha_bounds, learn_alpha=True,
+                               h=h, memory=memory)
+        d = len(self.antecedent)
+        self.register_buffer("z_mean", torch.zeros(d, dtype=torch.float64))
+        self.register_buffer("z_std", torch.ones(d, dtype=torch.float64))
+        self.register_buffer("y_range", torch.full((2,), math.nan, dtype=torch.float64))
+        self.scheduler: GaussianScheduler | None = None
+        self.consequent: TSConsequent | None = None
+        if n_rules is not None:
+            self._build(_check_int(n_rules, "n_rules", 1))
+
+    # -- settings -------------------------------------------------------------------------------
+    @property
+    def n_rules(self) -> int | None:
+        return None if self.scheduler is None else self.scheduler.n_rules
+
+    @property
+    def n_antecedents(self) -> int:
+        return len(self.antecedent)
+
+    @property
+    def regressor_names(self) -> list[str]:
+        return regressor_names(self.na, self.nb, self.nk, n_inputs=self.n_inputs)
+
+    @property
+    def alpha(self) -> Tensor:
+        """The commensurate order α (0-d tensor, differentiable); settable."""
+        return self.gl.alpha
+
+    @alpha.setter
+    def alpha(self, value: float | Tensor) -> None:
+        self.gl.alpha = value
+
+    def settings(self) -> dict:
+        """The constructor arguments that rebuild this model (α and rule count as they are now)."""
+        return {
+            "n_inputs": self.n_inputs,
+            "na": self.na,
+            "nb": self.nb,
+            "nk": self.nk,
+            "n_rules": self.n_rules,
+            "alpha": float(self.alpha.detach()),
+            "alpha_bounds": self.gl.alpha_bounds,
+            "bias": self.bias,
+            "antecedent": self.antecedent,
+            "per_dimension_width": self.per_dimension_width,
+            "learn_centers": self.learn_centers,
+            "h": self.gl.h,
+            "memory": self.gl.memory,
+        }
+
+    def _like(self) -> dict:
+        p = self.gl.raw_alpha
+        return {"dtype": p.dtype, "device": p.device}
+
+    def _build(self, n_rules: int) -> None:
+        self.scheduler = GaussianScheduler(
+            n_rules, self.n_antecedents, per_dimension_width=self.per_dimension_width,
+            learn_centers=self.learn_centers,
+        ).to(**self._like())
+        self.consequent = TSConsequent(n_rules, self.n_regressors, bias=self.bias).to(
+            **self._like())
+
+    def set_rules(
+        self, centers: Tensor, widths: Tensor | float = 1.0, theta: Tensor | None = None
+    ) -> FractionalTSModel:
+        """Install the rule base: builds scheduler and consequent for ``len(centers)`` rules.
+
+        Args:
+            centers: ``(n_rules, n_antecedents)``, in standardised antecedent units (the space
+                of :meth:`antecedent`, where SKFCM clusters).
+            widths: a scalar, ``(n_rules,)``, or with ``per_dimension_width``
+                ``(n_rules, n_antecedents)``; a ``(n_rules,)`` width is repeated over dimensions.
+            theta: optional raw consequents ``(n_rules, n_regressors + bias)``; zeros otherwise
+                (use :meth:`fit_consequents`).
+
+        Returns:
+            ``self``.
+
+        Raises:
+            ValueError: wrong shapes, non-positive widths or non-finite values.
+        """
+        c = as_tensor(centers, "centers")
+        check_floating(c, "centers")
+        check_finite(c, "centers")
+        if c.ndim != 2 or c.shape[1] != self.n_antecedents or c.shape[0] < 1:
+            raise ValueError(
+                f"centers must have shape (n_rules, {self.n_antecedents}) (one row per rule, one "
+                f"column per antecedent), got {tuple(c.shape)}"
+            )
+        n_rules = int(c.shape[0])
+        w = as_tensor(widths, "widths") if not isinstance(widths, (int, float)) else (
+            torch.tensor(float(widths), dtype=torch.float64))
+        check_floating(w, "widths")
+        if self.per_dimension_width and w.ndim == 1 and w.shape[0] == n_rules:
+            w = w[:, None].expand(n_rules, self.n_antecedents)
+        expected = (n_rules, self.n_antecedents) if self.per_dimension_width else (n_rules,)
+        if w.ndim == 0:
+            w = w.expand(expected)
+        if tuple(w.shape) != expected:
+            raise ValueError(f"widths must be a scalar or have shape {expected}, got "
+                             f"{tuple(w.shape)}")
+        self._build(n_rules)
+        assert self.scheduler is not None and self.consequent is not None
+        self.scheduler.centers = c
+        self.scheduler.widths = w
+        if theta is not None:
+            self.consequent.load_solution(as_tensor(theta, "theta"))
+        return self
+
+    def _require_rules(self) -> tuple[GaussianScheduler, TSConsequent]:
+        if self.scheduler is None or self.consequent is None:
+            raise NotFittedError(
+                "the model has no rules yet: call set_rules(centers, widths) (e.g. from SKFCM) "
+                "before forward, simulate or rules"
+            )
+        return self.scheduler, self.consequent
+
+    # -- data at the door -----------------------------------------------------------------------
+    def _check_io(self, u: object, y: object, u_name: str = "u", y_name: str = "y",
+                  min_length: int | None = None) -> tuple[Tensor, Tensor]:
+        u_t = as_btc(u, u_name)
+        y_t = as_btc(y, y_name)
+        if u_t.shape[-1] != self.n_inputs:
+            raise ValueError(
+                f"{u_name} must have {self.n_inputs} input channel(s) (n_inputs), got shape "
+                f"{tuple(u_t.shape)} as (batch, time, channels)"
+            )
+        if y_t.shape[-1] != 1:
+            raise ValueError(f"{y_name} must have 1 output channel (a MISO model), got shape "
+                             f"{tuple(y_t.shape)}; fit one model per output")
+        if u_t.shape[:2] != y_t.shape[:2]:
+            raise ValueError(
+                f"{u_name} and {y_name} must have the same batch size and length, got "
+                f"{tuple(u_t.shape)} and {tuple(y_t.shape)} as (batch, time, channels)"
+            )
+        dtype = torch.promote_types(u_t.dtype, y_t.dtype)
+        need = self.max_lag + 1 if min_length is None else min_length
+        if y_t.shape[1] < need:
+            raise ValueError(
+                f"{u_name}/{y_name} have {y_t.shape[1]} samples but at least {need} are needed "
+                f"(max_lag = {self.max_lag} for na={self.na}, nb={self.nb}, nk={self.nk})"
+            )
+        return u_t.to(dtype), y_t.to(dtype)
+
+    # -- the series-parallel path ---------------------------------------------------------------
+    def _regressors(self, u: Tensor, y: Tensor) -> Tensor:
+        d = self.gl.difference(torch.cat([y, u], dim=-1))
+        return lag_regressor(d[..., :1], d[..., 1:], self.na, self.nb, self.nk)
+
+    def _standardise(self, phi: Tensor) -> Tensor:
+        z = phi[..., list(self.antecedent)]
+        return (z - self.z_mean.to(phi.dtype)) / self.z_std.to(phi.dtype)
+
+    def regressors(self, u: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+        """φ(k, α) and the aligned target y(k), k = max_lag … T-1 (differentiable in α).
+
+        Returns:
+            ``(phi, target)``: ``(batch, T - max_lag, n_regressors)``, ``(batch, T - max_lag, 1)``.
+        """
+        u, y = self._check_io(u, y)
+        return self._regressors(u, y), y[:, self.max_lag:]
+
+    def antecedent_samples(self, u: Tensor, y: Tensor) -> Tensor:
+        """The standardised antecedent z(k), ``(batch, T - max_lag, n_antecedents)``: the
+        samples SKFCM clusters (flatten batch and time)."""
+        u, y = self._check_io(u, y)
+        return self._standardise(self._regressors(u, y))
+
+    def design(self, u: Tensor, y: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(phi, memberships, target)`` for :func:`solve_consequents`; differentiable in α,
+        widths and centres (for variable projection).
+
+        Raises:
+            NotFittedError: no rules yet.
+        """
+        scheduler, _ = self._require_rules()
+        u, y = self._check_io(u, y)
+        phi = self._regressors(u, y)
+        return phi, scheduler(self._standardise(phi)), y[:, self.max_lag:]
+
+    @torch.no_grad()
+    def fit_standardization(self, u: Tensor, y: Tensor) -> FractionalTSModel:
+        """Store the training mean/std of the antecedent columns and the output range.
+
+        The statistics are constants (buffers) computed at the current α: gradients do not flow
+        through them. Batch and time are pooled; a constant column keeps std 1.
+
+        Returns:
+            ``self``.
+        """
+        u, y = self._check_io(u, y)
+        z = self._regressors(u, y)[..., list(self.antecedent)].reshape(-1, self.n_antecedents)
+        mean = z.mean(0)
+        std = z.std(0, correction=0) if z.shape[0] > 1 else torch.ones_like(mean)
+        std = torch.where(std > 0, std, torch.ones_like(std))
+        self.z_mean.copy_(mean.to(self.z_mean.dtype))
+        self.z_std.copy_(std.to(self.z_std.dtype))
+        self.y_range.copy_(torch.stack([y.min(), y.max()]).to(self.y_range.dtype))
+        return self
+
+    def fit_consequents(
+        self, u: Tensor, y: Tensor, *, ridge: float = DEFAULT_RIDGE
+    ) -> FractionalTSModel:
+        """Solve the weighted global least squares (eq 20) on (u, y) and load θ.
+
+        Returns:
+            ``self``.
+
+        Raises:
+            NotFittedError: no rules yet.
+        """
+        _, consequent = self._require_rules()
+        with torch.no_grad():
+            phi, mu, target = self.design(u, y)
+            theta = solve_consequents(phi, mu, target, ridge=ridge, bias=self.bias)
+        consequent.load_solution(theta)
+        return self
+
+    def solve_theta(self, u: Tensor, y: Tensor, *, ridge: float = DEFAULT_RIDGE) -> Tensor:
+        """The LS consequents for (u, y) without loading them, differentiable in α and widths."""
+        phi, mu, target = self.design(u, y)
+        return _solve_consequents(phi, mu, target[..., 0], ridge=float(ridge), bias=self.bias)
+
+    def forward(self, u: Tensor, y: Tensor) -> Tensor:
+        """One-step-ahead prediction ŷ(k) from measured data (series-parallel, eq 13).
+
+        Args:
+            u: inputs ``(batch, time, n_inputs)``.
+            y: measured output ``(batch, time, 1)``.
+
+        Returns:
+            ŷ of shape ``(batch, time - max_lag, 1)``: entry t predicts ``y[:, max_lag + t]``
+            (the first ``max_lag`` samples only feed the regressor).
+
+        Raises:
+            TypeError: non-floating data.
+            ValueError: mismatched or too short data, wrong channel count, NaN/Inf.
+            NotFittedError: no rules yet.
+        """
+        scheduler, consequent = self._require_rules()
+        u, y = self._check_io(u, y)
+        phi = self._regressors(u, y)
+        return consequent(phi, scheduler(self._standardise(phi)))
+
+    # -- the parallel path ----------------------------------------------------------------------
+    def simulate(
+        self,
+        u: Tensor,
+        y_init: Tensor | None = None,
+        u_init: Tensor | None = None,
+        *,
+        divergence_factor: float | None = 100.0,
+        block_size: int | None = None,
+    ) -> Tensor:
+        """Free-run simulation (parallel model): φ is built from the model's own outputs.
+
+        Each new ŷ(k) enters Δ^α ŷ through the whole past, warm-up history included (long memory),
+        so ŷ(k) = f(Δ^α ŷ(k-1..k-na), Δ^α u(k-nk..)) with Δ^α ŷ(k-1) = h^(-α) Σ_i w_i ŷ(k-1-i),
+        where ŷ in the warm-up is the measured y. The input part of φ is computed up front.
+
+        Warm-up: ``y_init`` and ``u_init`` are measured history just before ``u``, at least
+        ``max_lag`` samples; the GL sums start at the first warm-up sample (zero history before
+        it). Without a warm-up (both ``None``) the system starts at rest: y and u are 0 before
+        the first sample of ``u`` (the GL operator's zero initial history), and ŷ is produced for
+        every sample of ``u``.
+
+        Computation: time is cut into blocks of ``block_size`` steps; the far past's contribution
+        to a whole block is one zero-padded FFT convolution, the in-block history a short running
+        sum, so the per-step work is O(block) instead of O(k).
+
+        Args:
+            u: future inputs ``(batch, horizon, n_inputs)``.
+            y_init, u_init: warm-up history ``(batch, T0, 1)`` and ``(batch, T0, n_inputs)``.
+            divergence_factor: report divergence when |ŷ - c| > factor · max(r, tiny), c and r
+                the centre and half-width of the training output range (``y_range``, set by
+                :meth:`fit_standardization`); only non-finite outputs are checked while that
+                range is unknown or when this is ``None``.
+            block_size: steps per block (default: about √(T0 + horizon), at least 32).
+
+        Returns:
+            ŷ of shape ``(batch, horizon, 1)``, aligned with ``u``. Differentiable with respect
+            to the model's parameters (α, widths, centres, θ) and to ``u``.
+
+        Raises:
+            SimulationDivergedError: ŷ became non-finite or left the bound (step and
+                experiment reported; checked once per block).
+            ValueError: mismatched shapes, a warm-up shorter than ``max_lag``, only one of
+                ``y_init``/``u_init``, NaN/Inf in the data.
+            NotFittedError: no rules yet.
+        """
+        scheduler, consequent = self._require_rules()
+        u = as_btc(u, "u")
+        if u.shape[-1] != self.n_inputs:
+            raise ValueError(f"u must have {self.n_inputs} input channel(s) (n_inputs), got shape "
+                             f"{tuple(u.shape)} as (batch, time, channels)")
+        if (y_init is None) != (u_init is None):
+            raise ValueError("give both y_init and u_init (the measured warm-up history), or "
+                             "neither (start at rest)")
+        if y_init is None:
+            k0 = self.max_lag
+            y_w = u.new_zeros(u.shape[0], k0, 1)
+            u_w = u.new_zeros(u.shape[0], k0, self.n_inputs)
+        else:
+            u_w, y_w = self._check_io(u_init, y_init, "u_init", "y_init",
+                                      min_length=self.max_lag)
+            if u_w.shape[0] != u.shape[0]:
+                raise ValueError(f"the warm-up has batch size {u_w.shape[0]} but u has "
+                                 f"{u.shape[0]}; give one history per experiment")
+        dtype = torch.promote_types(u.dtype, y_w.dtype)
+        if block_size is not None:
+            _check_int(block_size, "block_size", 1)
+        if divergence_factor is not None and not divergence_factor > 0:
+            raise ValueError(f"divergence_factor must be positive or None, got "
+                             f"{divergence_factor!r}")
+        return self._simulate(u.to(dtype), y_w.to(dtype), u_w.to(dtype), scheduler, consequent,
+                              divergence_factor, block_size)
+
+    def _simulate(
+        self,
+        u: Tensor,
+        y_w: Tensor,
+        u_w: Tensor,
+        scheduler: GaussianScheduler,
+        consequent: TSConsequent,
+        divergence_factor: float | None,
+        block_size: int | None,
+    ) -> Tensor:
+        B, T, _ = u.shape
+        T0 = y_w.shape[1]
+        N = T0 + T
+        dtype, device = u.dtype, u.device
+        na, n = self.na, scheduler.n_rules
+        if T == 0:
+            return u.new_zeros(B, 0, 1)
+
+        # GL weights of the y-channel, h^(-α) included; the short-memory window zeroes the tail.
+        w = self.gl.weights(N).to(dtype)
+        if self.gl.memory is not None:
+            w = w * (torch.arange(N, device=device) < self.gl.memory).to(dtype)
+
+        # Input part of φ for k = T0 … N-1 (u is known for the whole horizon).
+        du = self.gl.difference(torch.cat([u_w, u], dim=1))
+        phi_u = lag_regressor(du.new_zeros(B, N, 1), du, na, self.nb, self.nk)[
+            :, T0 - self.max_lag:, na:]
+
+        # log μ_l = -Σ_d W_ld (φ_d - c'_ld)² over the antecedent columns, in raw φ units:
+        # W = 1/(std² s²), c' = mean + std·c. Split into the u-columns (precomputed, difference
+        # form) and the y-columns (per step, expanded as a quadratic in φ_y so one matmul does
+        # memberships and local outputs together).
+        mean, std = self.z_mean.to(dtype), self.z_std.to(dtype)
+        centers, widths = scheduler.centers.to(dtype), scheduler.widths.to(dtype)
+        d_ant = self.n_antecedents
+        s = widths if widths.ndim == 2 else widths[:, None].expand(n, d_ant)
+        ant = list(self.antecedent)
+        pos_y = [p for p, i in enumerate(ant) if i < na]
+        pos_u = [p for p, i in enumerate(ant) if i >= na]
+        theta = consequent.theta.to(dtype)
+        logit_u = u.new_zeros(B, T, n)
+        if pos_u:
+            cols = [ant[p] - na for p in pos_u]
+            z_u = (phi_u[..., cols] - mean[pos_u]) / std[pos_u]
+            diff = (z_u[..., None, :] - centers[:, pos_u]) / s[:, pos_u]
+            logit_u = -(diff * diff).sum(-1)
+        y_u = phi_u @ theta[:, na:self.n_regressors].T
+        if self.bias:
+            y_u = y_u + theta[:, -1]
+        # y-part: logit_y = -Σ_{d∈A_y} W_ld φ_d² + 2 Σ W_ld c'_ld φ_d - Σ W_ld c'_ld².
+        sel = torch.zeros(len(pos_y), na, dtype=dtype, device=device)
+        if pos_y:
+            sel[torch.arange(len(pos_y)), torch.tensor([ant[p] for p in pos_y])] = 1.0
+            W = 1.0 / (std[pos_y] * s[:, pos_y]) ** 2  # (n, |A_y|)
+            cp = mean[pos_y] + std[pos_y] * centers[:, pos_y]
+            quad = -(W @ sel)  # (n, na)
+            lin = (2.0 * W * cp) @ sel
+            const = -(W * cp * cp).sum(-1)
+        else:
+            quad = lin = u.new_zeros(n, na)
+            const = u.new_zeros(n)
+        M = torch.cat([
+            torch.cat([quad.T, u.new_zeros(na, n)], dim=1),
+            torch.cat([lin.T, theta[:, :na].T], dim=1),
+        ], dim=0)  # (2 na, 2 n)
+        P = torch.cat([logit_u + const, y_u], dim=-1)  # (B, T, 2 n)
+
+        # Bound for divergence, relative to the training output range.
+        y_lo, y_hi = self.y_range[0].item(), self.y_range[1].item()
+        if divergence_factor is None or not (math.isfinite(y_lo) and math.isfinite(y_hi)):
+            centre, bound = 0.0, math.inf
+        else:
+            centre = 0.5 * (y_lo + y_hi)
+            bound = divergence_factor * max(0.5 * (y_hi - y_lo), abs(centre) * 1e-6, 1e-12)
+
+        L = block_size or max(32, math.isqrt(N))
+        nfft = _next_fast_len(N + L)
+        w_hat = torch.fft.rfft(w, n=nfft)
+
+        # Warm-up: measured y and its differences; lags holds Δŷ(k-1), …, Δŷ(k-na).
+        hist = y_w[..., 0]
+        # Newest first: lin[i] = Δŷ(k-1-i), sq[i] = its square, each (B,); kept as lists so each
+        # step adds one entry instead of re-slicing a tensor (the per-step op count is the cost).
+        lin: list[Tensor] = []
+        if na:
+            dy_w = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[:, :T0]
+            lin = list(dy_w[:, T0 - na:].flip(1).unbind(1))
+        sq = [v * v for v in lin]
+        w0 = w[0]
+        idx = torch.arange(L, device=device)
+        lag_idx = idx[:, None] - idx[None, :]  # [i, t] = i - t
+        # In-block Toeplitz columns: ŷ produced at local step t adds w_{i-t} ŷ to the history of
+        # every later step i of the block.
+        W_cols = torch.where(lag_idx > 0, w[lag_idx.clamp(0, N - 1)], w.new_zeros(()))
+        W_cols = W_cols.T[..., None].unbind(0)  # W_cols[t]: (L, 1)
+
+        outputs = []
+        for start in range(T0, N, L):
+            stop = min(start + L, N)
+            P_rows = P[:, start - T0:stop - T0].unbind(1)
+            if na:
+                # Far past: F(k) = Σ_{j<start} w_{k-j} ŷ(j) for the whole block by one FFT
+                # product; the circular wrap of length nfft only reaches outputs < start.
+                G = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[
+                    :, start:start + L].T  # (L, B)
+                block = []
+                for t, p_row in enumerate(P_rows):
+                    out = torch.addmm(p_row, torch.stack(sq + lin, dim=1), M)
+                    y_k = torch.linalg.vecdot(torch.softmax(out[:, :n], dim=1), out[:, n:])
+                    block.append(y_k)
+                    dy_k = torch.addcmul(G[t], y_k, w0)  # Δŷ(k) = w_0 ŷ(k) + its history
+                    lin = [dy_k, *lin[:-1]]
+                    sq = [dy_k * dy_k, *sq[:-1]]
+                    G = torch.addcmul(G, W_cols[t], y_k)
+                y_blk = torch.stack(block, dim=1)
+            else:  # no output lags: no feedback, one vectorised step for the block
+                logit, y_loc = torch.stack(P_rows, dim=1).split(n, dim=-1)
+                y_blk = (torch.softmax(logit, dim=-1) * y_loc).sum(-1)
+            self._check_divergence(y_blk, start - T0, centre, bound)
+            outputs.append(y_blk)
+            hist = torch.cat([hist, y_blk], dim=1)
+        return torch.cat(outputs, dim=1)[..., None]
+
+    @staticmethod
+    def _check_divergence(y_blk: Tensor, offset: int, centre: float, bound: float) -> None:
+        with torch.no_grad():
+            bad = ~torch.isfinite(y_blk)
+            if math.isfinite(bound):
+                bad |= (y_blk - centre).abs() > bound
+            if not bool(bad.any()):
+                return
+            t_bad = bad.any(0).nonzero()[0, 0]
+            b_bad = bad[:, t_bad].nonzero()[0, 0]
+            raise SimulationDivergedError(
+                int(t_bad) + offset, int(b_bad), float(y_blk[b_bad, t_bad]), bound)
+
+    # -- the rule base as data ------------------------------------------------------------------
+    def rules(self) -> RuleBase:
+        """The rule base in the paper's convention: a_l = -θ_l on the y-lags, b_l = θ_l on the
+        u-lags (eq 12, Tables 2/3).
+
+        Raises:
+            NotFittedError: no rules yet.
+        """
+        scheduler, consequent = self._require_rules()
+        theta = consequent.theta.detach()
+        a = -theta[:, : self.na]
+        b = theta[:, self.na : self.n_regressors]
+        if self.n_inputs == 1:
+            b_names = tuple(f"b_l{j}" for j in range(1, self.nb[0] + 1))
+        else:
+            b_names = tuple(f"b{m}_l{j}" for m, nb in enumerate(self.nb, start=1)
+                            for j in range(1, nb + 1))
+        return RuleBase(
+            centers=scheduler.centers.detach().clone(),
+            widths=scheduler.widths.detach().clone(),
+            a=a.clone(),
+            b=b.clone(),
+            bias=theta[:, -1].clone() if self.bias else None,
+            alpha=float(self.alpha.detach()),
+            a_names=tuple(f"a_l{i}" for i in range(1, self.na + 1)),
+            b_names=b_names,
+        )
+
+    # -- persistence ----------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike | io.BufferedIOBase) -> None:
+        """Write settings and state (parameters and buffers) to ``path`` with ``torch.save``."""
+        torch.save(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "version": CHECKPOINT_VERSION,
+                "settings": self.settings(),
+                "state_dict": self.state_dict(),
+            },
+            path,
+        )
+
+    @classmethod
+    def load(
+        cls, path: str | os.PathLike | io.BufferedIOBase,
+        map_location: str | torch.device | None = None,
+    ) -> FractionalTSModel:
+        """Rebuild a model written by :meth:`save`; predictions are bit-identical.
+
+        Raises:
+            ValueError: the file is not a FractionalTSModel checkpoint, or has another format
+                version.
+        """
+        try:
+            obj = torch.load(path, map_location=map_location, weights_only=True)
+        except _NOT_A_CHECKPOINT as err:
+            raise ValueError(f"{path!r} is not a FractionalTSModel checkpoint (torch.load "
+                             f"failed: {type(err).__name__}: {err})") from err
+        if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path!r} is not a FractionalTSModel checkpoint (no "
+                             f"format tag {CHECKPOINT_FORMAT!r}); write one with model.save()")
+        if obj.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(
+                f"{path!r} has checkpoint format version {obj.get('version')!r}; this torchfuzzy "
+                f"reads version {CHECKPOINT_VERSION}. Re-save it with a matching torchfuzzy."
+            )
+        settings = dict(obj["settings"])
+        state = obj["state_dict"]
+        # α comes from the state; the midpoint avoids a saturated sigmoid landing on a bound.
+        settings["alpha"] = 0.5 * sum(settings["alpha_bounds"])
+        model = cls(**settings)
+        ref = state["gl.raw_alpha"]
+        model.to(dtype=ref.dtype, device=ref.device)
+        model.load_state_dict(state)
+        return model

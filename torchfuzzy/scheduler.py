@@ -1,0 +1,151 @@
+"""Gaussian scheduling (membership) functions of the Takagi–Sugeno rule base (paper eq 10).
+
+    μ_l(z) = exp(-‖z - c_l‖² / s_l²),      μ̄_l = μ_l / Σ_j μ_j
+
+with one centre c_l per rule and one width s_l > 0 per rule (the paper) or, as an option, one per
+rule and dimension: μ_l(z) = exp(-Σ_d (z_d - c_ld)² / s_ld²).
+
+The normalisation is done on log μ_l with a softmax, so a sample far from every centre, whose
+μ_l all underflow to 0 in floating point, still gets finite memberships that sum to 1 (the nearest
+rule, measured in widths, takes it). Widths are stored as log-widths (``raw_widths``, mapped by
+:class:`~torchfuzzy.constraints.Positive`), the coordinates on which the identification takes its
+Levenberg–Marquardt steps.
+
+Shape:
+    z: ``(batch, time, n_features)`` → memberships ``(batch, time, n_rules)``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ._validation import as_tensor, check_finite, check_floating
+from .constraints import Positive
+
+__all__ = ["GaussianScheduler"]
+
+
+class GaussianScheduler(nn.Module):
+    """Normalised Gaussian memberships of ``n_rules`` rules over ``n_features`` antecedents.
+
+    Args:
+        n_rules: number of rules n (>= 1).
+        n_features: antecedent dimension d (>= 1).
+        per_dimension_width: one width per rule and dimension instead of one per rule.
+        learn_centers: whether the centres receive gradients (the paper fixes them by clustering).
+        learn_widths: whether the widths receive gradients.
+
+    Attributes:
+        centers: ``(n_rules, n_features)``, settable.
+        widths: ``(n_rules,)`` or ``(n_rules, n_features)``, positive, settable.
+        raw_widths: the ``nn.Parameter`` behind ``widths`` (log-widths).
+
+    Shape:
+        Input ``(batch, time, n_features)``, output ``(batch, time, n_rules)``.
+
+    Initial state: centres at 0 and unit widths, until set (typically from SKFCM).
+    """
+
+    def __init__(
+        self,
+        n_rules: int,
+        n_features: int,
+        *,
+        per_dimension_width: bool = False,
+        learn_centers: bool = False,
+        learn_widths: bool = True,
+    ) -> None:
+        super().__init__()
+        for name, v in (("n_rules", n_rules), ("n_features", n_features)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        self.n_rules = n_rules
+        self.n_features = n_features
+        self.per_dimension_width = bool(per_dimension_width)
+        self.width_constraint = Positive()
+        width_shape = (n_rules, n_features) if per_dimension_width else (n_rules,)
+        # Parameters in both cases (requires_grad toggles learning), so state_dict keys do not
+        # depend on what is being learnt.
+        self.centers_param = nn.Parameter(torch.zeros(n_rules, n_features, dtype=torch.float64),
+                                          requires_grad=learn_centers)
+        self.raw_widths = nn.Parameter(torch.zeros(width_shape, dtype=torch.float64),
+                                       requires_grad=learn_widths)
+
+    # -- constrained parameters -------------------------------------------------------------
+    @property
+    def centers(self) -> Tensor:
+        return self.centers_param
+
+    @centers.setter
+    def centers(self, value: Tensor) -> None:
+        value = self._checked(value, "centers", (self.n_rules, self.n_features))
+        with torch.no_grad():
+            self.centers_param.copy_(value)
+
+    @property
+    def widths(self) -> Tensor:
+        return self.width_constraint.transform(self.raw_widths)
+
+    @widths.setter
+    def widths(self, value: Tensor) -> None:
+        value = self._checked(value, "widths", tuple(self.raw_widths.shape), allow_scalar=True)
+        raw = self.width_constraint.inverse_transform(value)
+        with torch.no_grad():
+            self.raw_widths.copy_(raw.expand_as(self.raw_widths))
+
+    def _checked(
+        self, value: object, name: str, shape: tuple[int, ...], *, allow_scalar: bool = False
+    ) -> Tensor:
+        t = as_tensor(value, name)
+        check_floating(t, name)
+        check_finite(t, name)
+        if tuple(t.shape) != shape and not (allow_scalar and t.ndim == 0):
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+        return t.to(dtype=self.raw_widths.dtype, device=self.raw_widths.device)
+
+    # -- evaluation ---------------------------------------------------------------------------
+    def log_memberships(self, z: Tensor) -> Tensor:
+        """Unnormalised log-memberships log μ_l(z) = -‖z - c_l‖² / s_l² (eq 10), for diagnostics.
+
+        Args:
+            z: antecedent vectors.
+
+        Returns:
+            Tensor ``(batch, time, n_rules)``; very negative entries mean "far from rule l".
+
+        Raises:
+            ValueError: ``z``'s last dimension is not ``n_features``.
+        """
+        if z.shape[-1] != self.n_features:
+            raise ValueError(
+                f"z must have {self.n_features} features in its last dimension, got shape "
+                f"{tuple(z.shape)}"
+            )
+        return _log_memberships(z, self.centers.to(z.dtype), self.widths.to(z.dtype))
+
+    def forward(self, z: Tensor) -> Tensor:
+        """Normalised memberships μ̄_l(z), summing to 1 over rules (eqs 10–11).
+
+        Args:
+            z: antecedent vectors ``(batch, time, n_features)``.
+
+        Returns:
+            Tensor ``(batch, time, n_rules)``, finite, rows summing to 1.
+        """
+        return torch.softmax(self.log_memberships(z), dim=-1)
+
+    def extra_repr(self) -> str:
+        return (
+            f"n_rules={self.n_rules}, n_features={self.n_features}, "
+            f"per_dimension_width={self.per_dimension_width}"
+        )
+
+
+def _log_memberships(z: Tensor, centers: Tensor, widths: Tensor) -> Tensor:
+    # Difference form (not ‖z‖² - 2 z·c + ‖c‖²): no cancellation near a centre.
+    diff = z[..., None, :] - centers  # (..., n_rules, d)
+    if widths.ndim == 1:
+        return -(diff * diff).sum(-1) / (widths * widths)
+    scaled = diff / widths
+    return -(scaled * scaled).sum(-1)

@@ -80,7 +80,7 @@ def levenberg_marquardt(
     lam_up: float = 10.0,
     lam_max: float = 1e10,
     state: LMState | None = None,
-    callback: Callable[[LMState], None] | None = None,
+    callback: Callable[[LMState], bool | None] | None = None,
 ) -> LMResult:
     """Minimise J(p) = mean(fn(p)²) by Levenberg–Marquardt (Marquardt's diagonal scaling).
 
@@ -93,8 +93,9 @@ def levenberg_marquardt(
         lam: initial damping λ; ``lam_down``/``lam_up`` scale it after a good/bad step.
         lam_max: give up (converged as far as it can) when λ exceeds this.
         state: an :class:`LMState` to resume from (then ``params`` and ``lam`` are ignored).
-        callback: called with the state after every iteration (logging, checkpoints); raising
-            inside it interrupts the run, and the last state it saw resumes it exactly.
+        callback: called with the state after every iteration (logging, checkpoints, early
+            stopping); returning ``True`` stops the run (reason ``"callback"``), raising
+            interrupts it, and the last state it saw resumes it exactly.
 
     Returns:
         :class:`LMResult`.
@@ -151,8 +152,9 @@ def levenberg_marquardt(
         state.params, state.cost, state.lam = p, cost, max(lam_now * lam_down, 1e-12)
         state.history.append({"iteration": state.iteration, "cost": cost, "lam": lam_now,
                               "accepted": True})
-        if callback is not None:
-            callback(state)
+        if callback is not None and callback(state):
+            reason = "callback"
+            break
         if improvement < rel_tol:
             reason = "rel_tol"
             break

@@ -1,0 +1,328 @@
+"""Fit, evaluate and report one identification experiment (what the scripts and the CLI run).
+
+:func:`evaluate` gives the SPEC §5 metrics (MSE, RMSE, fit %, error range) on the training and
+test parts, for one-step prediction and for free-run simulation. :func:`run_experiment` splits the
+data in time, fits the fuzzy model and two baselines on the training part (an integer-order ARX
+and a one-rule fractional ARX of the same orders), and writes ``metrics.json``, the rule tables,
+the model and the figures into one directory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from ._validation import as_btc
+from .identification import FitHistory, identify
+from .metrics import report
+from .model import FractionalTSModel, SimulationDivergedError
+
+__all__ = ["count_parameters", "evaluate", "format_summary", "run_experiment", "write_text_atomic"]
+
+
+def count_parameters(model: FractionalTSModel) -> int:
+    """Numbers that define the model: θ, centres, widths and α."""
+    return sum(p.numel() for p in model.parameters())
+
+
+def _simulate_report(
+    model: FractionalTSModel, u: Tensor, y: Tensor, u_w: Tensor, y_w: Tensor
+) -> tuple[dict, Tensor | None]:
+    try:
+        y_sim = model.simulate(u, y_w, u_w)
+    except SimulationDivergedError as err:
+        return {
+            "diverged": True,
+            "diverged_at_step": err.step,
+            "mse": None,
+            "rmse": None,
+            "fit": None,
+            "error_range": None,
+        }, None
+    return {**report(y, y_sim), "diverged": False}, y_sim
+
+
+@torch.no_grad()
+def evaluate(model: FractionalTSModel, u: Tensor, y: Tensor, n_train: int) -> tuple[dict, dict]:
+    """Metrics on ``[0, n_train)`` (train) and ``[n_train, T)`` (test), one-step and free run.
+
+    One-step predictions use the measured past (the test part's first predictions use the end of
+    the training data). The training free run starts from the first ``max_lag`` measured
+    samples; the test free run has the whole measured training part as warm-up, so the GL sums
+    carry the long memory across the split.
+
+    Returns:
+        ``(metrics, signals)``: ``metrics[part][mode]`` with ``mse``, ``rmse``, ``fit``,
+        ``error_range`` (a diverged free run has ``None`` there and ``diverged_at_step``), and
+        the signals (``prediction``, ``simulation``, each over the whole time axis with NaN
+        where not defined) for plotting.
+    """
+    u, y = model._check_io(u, y)
+    k0 = model.max_lag
+    T = y.shape[1]
+    y_pred = torch.full_like(y, math.nan)
+    y_pred[:, k0:] = model(u, y)
+    metrics: dict[str, dict] = {"train": {}, "test": {}}
+    metrics["train"]["prediction"] = report(y[:, k0:n_train], y_pred[:, k0:n_train])
+    metrics["test"]["prediction"] = report(y[:, n_train:], y_pred[:, n_train:])
+    y_sim = torch.full_like(y, math.nan)
+    metrics["train"]["simulation"], s_tr = _simulate_report(
+        model, u[:, k0:n_train], y[:, k0:n_train], u[:, :k0], y[:, :k0]
+    )
+    metrics["test"]["simulation"], s_te = _simulate_report(
+        model, u[:, n_train:], y[:, n_train:], u[:, :n_train], y[:, :n_train]
+    )
+    if s_tr is not None:
+        y_sim[:, k0:n_train] = s_tr
+    if s_te is not None:
+        y_sim[:, n_train:T] = s_te
+    return metrics, {"prediction": y_pred, "simulation": y_sim}
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write a text file through a temporary file and a rename (no half-written file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _baselines(
+    u_tr: Tensor, y_tr: Tensor, u: Tensor, y: Tensor, n_train: int, settings: dict
+) -> dict:
+    orders = {k: settings[k] for k in ("na", "nb", "nk") if k in settings}
+    out = {}
+    # Integer-order ARX of the same orders: one rule at α = 0, where Δ^0 is the identity.
+    arx, _ = identify(
+        u_tr,
+        y_tr,
+        **orders,
+        rules=1,
+        alpha0=0.0,
+        alpha_bounds=(-1.0, 1.0),
+        learn_alpha=False,
+        focus="prediction",
+        max_iter=0,
+        progress=False,
+    )
+    # One-rule fractional ARX: the same pipeline as the fuzzy model, α estimated.
+    keep = {
+        k: v
+        for k, v in settings.items()
+        if k not in ("rules", "logger", "progress", "checkpoint", "resume", "callback")
+    }
+    farx, farx_hist = identify(u_tr, y_tr, **keep, rules=1, progress=False)
+    for name, model in (("arx", arx), ("fractional_arx", farx)):
+        metrics, _ = evaluate(model, u, y, n_train)
+        out[name] = {
+            "alpha": float(model.alpha.detach()),
+            "n_rules": 1,
+            "n_parameters": int(
+                model.consequent.theta.numel() + (1 if name == "fractional_arx" else 0)
+            ),
+            **metrics,
+        }
+    out["fractional_arx"]["stop_reasons"] = farx_hist.stop_reasons
+    return out
+
+
+def _machine() -> str:
+    return (
+        f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"Python {platform.python_version()}"
+    )
+
+
+def run_experiment(
+    u: Tensor,
+    y: Tensor,
+    out_dir: str | os.PathLike,
+    *,
+    name: str,
+    train_fraction: float = 0.5,
+    settings: dict[str, Any] | None = None,
+    baselines: bool = True,
+    tensorboard: bool = False,
+    input_names: Sequence[str] | None = None,
+    extra: dict[str, Any] | None = None,
+    plots: bool = True,
+) -> dict:
+    """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
+
+    Args:
+        u, y: the whole recording; ``(time,)``, ``(time, ch)`` or ``(batch, time, ch)``.
+        out_dir: output directory (created).
+        name: a label written into ``metrics.json``.
+        train_fraction: the first part trains, the rest tests (SPEC §5: never random).
+        settings: keywords for :func:`torchfuzzy.identify` (orders, rules, solver, …).
+        baselines: also fit the integer-order ARX and the one-rule fractional ARX.
+        tensorboard: log the fit to ``out_dir/tensorboard`` (scalars each iteration, then
+            histograms, figures, the rule table and hparams).
+        input_names: labels of the input channels for the figures.
+        extra: more entries for ``metrics.json`` (e.g. the true α of generated data).
+        plots: write the PNG figures.
+
+    Returns:
+        The metrics dictionary written to ``out_dir/metrics.json``.
+
+    Files:
+        ``metrics.json``, ``history.json``, ``model.pt``, ``rules.md``, ``rules.csv``, and with
+        ``plots``: ``io.png``, ``prediction.png``, ``simulation.png``, ``alpha.png``.
+    """
+    settings = dict(settings or {})
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    u_t = as_btc(u, "u")
+    y_t = as_btc(y, "y", channels=1)
+    if u_t.shape[:2] != y_t.shape[:2]:
+        raise ValueError(
+            f"u and y must have the same batch size and length, got "
+            f"{tuple(u_t.shape)} and {tuple(y_t.shape)}"
+        )
+    if not 0.0 < train_fraction < 1.0:
+        raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction!r}")
+    T = u_t.shape[1]
+    n_train = round(T * train_fraction)
+    u_tr, y_tr = u_t[:, :n_train], y_t[:, :n_train]
+
+    logger = None
+    if tensorboard:
+        from .monitoring import TensorBoardLogger
+
+        logger = TensorBoardLogger(out / "tensorboard")
+    started = time.perf_counter()
+    model, history = identify(u_tr, y_tr, logger=logger, **settings)
+    fit_seconds = time.perf_counter() - started
+    u_t = u_t.to(model.gl.raw_alpha)
+    y_t = y_t.to(model.gl.raw_alpha)
+    metrics, signals = evaluate(model, u_t, y_t, n_train)
+
+    result: dict[str, Any] = {
+        "name": name,
+        "alpha": float(model.alpha.detach()),
+        "n_rules": int(model.n_rules),
+        "n_parameters": count_parameters(model),
+        "fit_seconds": fit_seconds,
+        **metrics,
+        "n_train": n_train,
+        "n_test": T - n_train,
+        "stop_reasons": history.stop_reasons,
+        "rule_search": [
+            {k: v for k, v in r.items() if k in ("n_clusters", "score", "objective", "collapsed")}
+            for r in history.rule_search
+        ],
+        "collapse": history.collapse,
+        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()},
+        "machine": _machine(),
+        **(extra or {}),
+    }
+    if baselines:
+        result["baselines"] = _baselines(u_tr, y_tr, u_t, y_t, n_train, settings)
+
+    rules = model.rules()
+    write_text_atomic(out / "rules.md", rules.to_markdown())
+    write_text_atomic(out / "rules.csv", rules.to_csv())
+    tmp_model = out / f".model.pt.tmp-{os.getpid()}"
+    model.save(tmp_model)
+    os.replace(tmp_model, out / "model.pt")
+    write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
+    write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")
+
+    if plots or logger is not None:
+        figures = _figures(model, history, u_t, y_t, signals, n_train, input_names, extra)
+        if plots:
+            from .plots import save_figure
+
+            for fname, fig in figures.items():
+                save_figure(fig, out / f"{fname}.png")
+        if logger is not None:
+            _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings)
+    return result
+
+
+def _figures(model, history: FitHistory, u, y, signals, n_train, input_names, extra) -> dict:
+    from .plots import plot_alpha, plot_fit, plot_io
+
+    return {
+        "io": plot_io(u[0], y[0], input_names=input_names, split=n_train),
+        "prediction": plot_fit(
+            y[0, :, 0],
+            signals["prediction"][0, :, 0],
+            split=n_train,
+            title="Actual and one-step predicted output",
+            label="one-step prediction",
+        ),
+        "simulation": plot_fit(
+            y[0, :, 0],
+            signals["simulation"][0, :, 0],
+            split=n_train,
+            title="Actual and simulated output (free run)",
+            label="simulation",
+        ),
+        "alpha": plot_alpha(history.records, true_alpha=(extra or {}).get("true_alpha")),
+    }
+
+
+def _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings) -> None:
+    step = len(history.records)
+    with torch.no_grad():
+        _, mu, _ = model.design(u_tr, y_tr)
+    logger.histogram("memberships", mu, step)
+    logger.histogram("consequents/theta", model.consequent.theta.detach(), step)
+    logger.histogram("widths", model.scheduler.widths.detach(), step)
+    for fname, fig in figures.items():
+        logger.figure(f"figures/{fname}", fig, step)
+    logger.text("rules", model.rules().to_markdown(), step)
+    hparams = {
+        k: (str(v) if isinstance(v, (list, tuple, dict)) or v is None else v)
+        for k, v in settings.items()
+    }
+    final = {"hparam/alpha": result["alpha"], "hparam/n_rules": float(result["n_rules"])}
+    for part in ("train", "test"):
+        for mode in ("prediction", "simulation"):
+            fit = result[part][mode]["fit"]
+            final[f"hparam/fit_{part}_{mode}"] = math.nan if fit is None else fit
+    logger.hparams(hparams, final)
+    logger.close()
+
+
+def format_summary(result: dict) -> str:
+    """A short plain-text table of a ``metrics.json`` result and its baselines."""
+
+    def cell(block: dict, part: str, mode: str, key: str) -> str:
+        value = block[part][mode].get(key)
+        if value is None:
+            return "diverged"
+        return f"{value:.2f}" if key == "fit" else f"{value:.4g}"
+
+    rows = [("fuzzy model", result)]
+    rows += [(name.replace("_", " "), b) for name, b in result.get("baselines", {}).items()]
+    header = (
+        f"{'model':<16} {'alpha':>7} {'rules':>5} {'params':>6} | "
+        f"{'fit% pred tr':>12} {'te':>7} | {'fit% sim tr':>11} {'te':>8} | {'MSE pred te':>11}"
+    )
+    lines = [header, "-" * len(header)]
+    for label, block in rows:
+        lines.append(
+            f"{label:<16} {block['alpha']:>7.4f} {block['n_rules']:>5} "
+            f"{block['n_parameters']:>6} | "
+            f"{cell(block, 'train', 'prediction', 'fit'):>12} "
+            f"{cell(block, 'test', 'prediction', 'fit'):>7} | "
+            f"{cell(block, 'train', 'simulation', 'fit'):>11} "
+            f"{cell(block, 'test', 'simulation', 'fit'):>8} | "
+            f"{cell(block, 'test', 'prediction', 'mse'):>11}"
+        )
+    return "\n".join(lines)

@@ -15,8 +15,10 @@ from .clustering import (
 from .consequent import IllConditionedWarning, TSConsequent, solve_consequents
 from .constraints import Interval, Positive
 from .datasets import Table, academic_example, load_daisy, load_io, load_table, time_split
+from .experiment import evaluate, format_summary, run_academic, run_experiment
 from .fractional import GLDifference
 from .functional import gl_difference, gl_weights
+from .identification import FOCUSES, SOLVERS, FitHistory, FractionalTSRegressor, identify
 from .metrics import error_range, fit_percent, mse, report, rmse
 from .model import FractionalTSModel, NotFittedError, RuleBase, SimulationDivergedError
 from .monitoring import Logger, NullLogger, TensorBoardLogger, make_logger, read_scalars, read_tags
@@ -27,8 +29,12 @@ from .scheduler import GaussianScheduler
 __version__ = "0.1.0"
 
 __all__ = [
+    "FOCUSES",
     "SKFCM",
+    "SOLVERS",
+    "FitHistory",
     "FractionalTSModel",
+    "FractionalTSRegressor",
     "GLDifference",
     "GaussianScheduler",
     "IllConditionedWarning",
@@ -46,13 +52,16 @@ __all__ = [
     "__version__",
     "academic_example",
     "error_range",
+    "evaluate",
     "fcm",
     "fcm_membership",
     "fit_percent",
+    "format_summary",
     "fractional_regressor",
     "fuzzy_widths",
     "gl_difference",
     "gl_weights",
+    "identify",
     "kmeans",
     "lag_regressor",
     "load_daisy",
@@ -70,6 +79,8 @@ __all__ = [
     "regressor_names",
     "report",
     "rmse",
+    "run_academic",
+    "run_experiment",
     "satisfactory_candidates",
     "save_figure",
     "solve_consequents",

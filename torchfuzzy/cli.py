@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -11,37 +10,15 @@ __all__ = ["main"]
 
 
 def _demo(args: argparse.Namespace) -> int:
-    import torch
+    from .experiment import format_summary, run_academic
 
-    from .datasets import academic_example, time_split
-    from .functional import gl_difference
-    from .metrics import report
-    from .regressors import fractional_regressor
-
-    u, y, y0 = academic_example(1000, seed=args.seed)
-    (u_tr, y_tr), (u_te, y_te) = time_split(u, y)
-    alpha = 0.6
-    du = gl_difference(u, alpha)
-    print(f"academic example (paper section 4.1): {len(u)} samples, seed {args.seed}")
-    print(
-        f"  output noise variance {float((y - y0).var()):.4f}, Δ^{alpha} u range "
-        f"[{float(du.min()):.3f}, {float(du.max()):.3f}]"
-    )
-    # A one-rule fractional ARX on the paper's regressor at the true order, by least squares.
-    phi_tr, t_tr = fractional_regressor(u_tr, y_tr, alpha, 3, 3)
-    phi_te, t_te = fractional_regressor(u_te, y_te, alpha, 3, 3)
-    theta = torch.linalg.lstsq(phi_tr[0], t_tr[0]).solution
-    metrics = {
-        "alpha": alpha,
-        "train": {"prediction": report(t_tr[0], phi_tr[0] @ theta)},
-        "test": {"prediction": report(t_te[0], phi_te[0] @ theta)},
-    }
-    mse_tr, mse_te = (metrics[p]["prediction"]["mse"] for p in ("train", "test"))
-    print(f"  one-rule fractional ARX [3 3], α = {alpha}: one-step MSE train {mse_tr:.4f}, "
-          f"test {mse_te:.4f}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    print(f"  wrote {args.out / 'metrics.json'}")
+    print("torchfuzzy demo: the paper's academic example (section 4.1), 1000 generated samples, "
+          "the first 500 train, the last 500 test")
+    result = run_academic(args.out, seed=args.seed, tensorboard=args.tensorboard,
+                          quick=args.quick)
+    print(format_summary(result))
+    print(f"α̂ = {result['alpha']:.4f} (true 0.6), {result['n_rules']} rules, fit in "
+          f"{result['fit_seconds']:.2f} s; results in {args.out}/")
     return 0
 
 
@@ -64,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=Path("runs/demo"), help="output directory (default: runs/demo)"
     )
     demo.add_argument("--seed", type=int, default=1, help="seed of the data generator")
+    demo.add_argument("--tensorboard", action="store_true", help="log the fit to OUT/tensorboard")
+    demo.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test)")
     demo.set_defaults(func=_demo)
     return parser
 

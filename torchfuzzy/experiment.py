@@ -26,7 +26,14 @@ from .identification import FitHistory, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
 
-__all__ = ["count_parameters", "evaluate", "format_summary", "run_experiment", "write_text_atomic"]
+__all__ = [
+    "count_parameters",
+    "evaluate",
+    "format_summary",
+    "run_academic",
+    "run_experiment",
+    "write_text_atomic",
+]
 
 
 def count_parameters(model: FractionalTSModel) -> int:
@@ -326,3 +333,44 @@ def format_summary(result: dict) -> str:
             f"{cell(block, 'test', 'prediction', 'mse'):>11}"
         )
     return "\n".join(lines)
+
+
+# The paper's academic example (section 4.1, SPEC §5.1): φ = [Δy(k-1..3), Δu(k-1..3)].
+ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, "nk": 1, "rules": "auto", "alpha0": 0.5}
+QUICK_SETTINGS: dict[str, Any] = {"max_iter": 2, "sim_max_iter": 1, "max_rules": 4}
+
+
+def run_academic(
+    out_dir: str | os.PathLike,
+    *,
+    seed: int = 1,
+    n: int = 1000,
+    noise_var: float = 0.01,
+    square_input: bool = False,
+    quick: bool = False,
+    tensorboard: bool = False,
+    progress: bool | None = None,
+    plots: bool = True,
+) -> dict:
+    """The academic example end to end: generate, split 50/50, fit, evaluate, write.
+
+    Args:
+        out_dir: where ``metrics.json`` and the rest go.
+        seed, n, noise_var: the data generator's settings.
+        square_input: also feed u² as a second input channel, so that φ contains the
+            Δ^α[u²] lags of the true system (an extension beyond the paper's φ).
+        quick: tiny iteration counts (smoke tests).
+        tensorboard, progress, plots: as in :func:`run_experiment`.
+    """
+    from .datasets import academic_example
+
+    u, y, _ = academic_example(n, seed=seed, noise_var=noise_var)
+    inputs = torch.stack([u, u * u], dim=-1) if square_input else u
+    settings = {**ACADEMIC_SETTINGS, "progress": progress, **(QUICK_SETTINGS if quick else {})}
+    name = "academic_example" + ("_u_and_u2" if square_input else "")
+    return run_experiment(
+        inputs, y, out_dir, name=name, settings=settings, tensorboard=tensorboard, plots=plots,
+        input_names=["u", "u²"] if square_input else ["u"],
+        extra={"true_alpha": 0.6, "data": {"n": n, "seed": seed, "noise_var": noise_var,
+                                           "square_input": square_input}},
+    )

@@ -47,6 +47,7 @@ __all__ = ["FOCUSES", "SOLVERS", "FitHistory", "FractionalTSRegressor", "identif
 SOLVERS = ("lm", "adam", "lbfgs")
 FOCUSES = ("prediction", "simulation")
 _CHECKPOINT_FORMAT = "torchfuzzy.identify-checkpoint"
+_RAW_ALPHA_BOX = 6.0
 _CHECKPOINT_VERSION = 1
 
 
@@ -145,6 +146,20 @@ class _Packer:
             out[name] = p[i : i + size].reshape(shape)
             i += size
         return out
+
+    def bounds(self, like: Tensor) -> tuple[Tensor, Tensor]:
+        """Boxes for LM: the raw order stays where the sigmoid is not saturated."""
+        lo = torch.full_like(like, -math.inf)
+        hi = torch.full_like(like, math.inf)
+        i = 0
+        for name, size in zip(self.names, self.sizes):
+            if name.endswith("raw_alpha"):
+                # sigmoid(±6) leaves 0.25 % of the interval at each end: one-step J pushes α to a
+                # bound on some data (noise bias), and past this the gradient that the simulation
+                # stage needs to bring it back would vanish.
+                lo[i : i + size], hi[i : i + size] = -_RAW_ALPHA_BOX, _RAW_ALPHA_BOX
+            i += size
+        return lo, hi
 
     @torch.no_grad()
     def load(self, p: Tensor) -> None:
@@ -454,6 +469,7 @@ def _optimise(
         reason = levenberg_marquardt(
             fn,
             p0,
+            bounds=packer.bounds(p0),
             max_iter=max_iter,
             rel_tol=s.rel_tol,
             cost_tol=s.cost_tol,

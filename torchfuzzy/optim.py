@@ -34,13 +34,23 @@ class LMState:
     history: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        return {"params": self.params.detach().cpu(), "lam": self.lam, "iteration": self.iteration,
-                "cost": self.cost, "history": list(self.history)}
+        return {
+            "params": self.params.detach().cpu(),
+            "lam": self.lam,
+            "iteration": self.iteration,
+            "cost": self.cost,
+            "history": list(self.history),
+        }
 
     @classmethod
     def from_dict(cls, d: dict, *, like: Tensor) -> LMState:
-        return cls(d["params"].to(dtype=like.dtype, device=like.device), float(d["lam"]),
-                   int(d["iteration"]), float(d["cost"]), list(d["history"]))
+        return cls(
+            d["params"].to(dtype=like.dtype, device=like.device),
+            float(d["lam"]),
+            int(d["iteration"]),
+            float(d["cost"]),
+            list(d["history"]),
+        )
 
 
 @dataclass
@@ -79,6 +89,7 @@ def levenberg_marquardt(
     lam_down: float = 0.3,
     lam_up: float = 10.0,
     lam_max: float = 1e10,
+    bounds: tuple[Tensor, Tensor] | None = None,
     state: LMState | None = None,
     callback: Callable[[LMState], bool | None] | None = None,
 ) -> LMResult:
@@ -92,6 +103,8 @@ def levenberg_marquardt(
         rel_tol: stop once an accepted step lowers J by less than ``rel_tol·J``.
         lam: initial damping λ; ``lam_down``/``lam_up`` scale it after a good/bad step.
         lam_max: give up (converged as far as it can) when λ exceeds this.
+        bounds: optional ``(lower, upper)`` boxes for the parameters; trial points are projected
+            onto them (keeps a bounded parameter off a saturated region of its bijection).
         state: an :class:`LMState` to resume from (then ``params`` and ``lam`` are ignored).
         callback: called with the state after every iteration (logging, checkpoints, early
             stopping); returning ``True`` stops the run (reason ``"callback"``), raising
@@ -109,8 +122,10 @@ def levenberg_marquardt(
     r = fn(p).detach()
     cost = _cost(r)
     if not math.isfinite(cost):
-        raise ValueError("the cost at the starting point is not finite; check the data and the "
-                         "initial parameters")
+        raise ValueError(
+            "the cost at the starting point is not finite; check the data and the "
+            "initial parameters"
+        )
     state.cost = cost
     reason = "max_iter"
     while state.iteration < max_iter:
@@ -119,8 +134,11 @@ def levenberg_marquardt(
             break
         J = residual_jacobian(fn, p).detach()
         if not bool(torch.isfinite(J).all()):
-            warnings.warn("non-finite Jacobian: Levenberg–Marquardt stops at the last good point",
-                          RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                "non-finite Jacobian: Levenberg–Marquardt stops at the last good point",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             reason = "nonfinite_jacobian"
             break
         g = J.T @ r
@@ -132,6 +150,8 @@ def levenberg_marquardt(
             A = H + lam_now * torch.diag(scale)
             step = torch.linalg.solve(A, -g)
             p_new = p + step
+            if bounds is not None:
+                p_new = torch.maximum(torch.minimum(p_new, bounds[1]), bounds[0])
             r_new = fn(p_new).detach()
             cost_new = _cost(r_new)
             if cost_new < cost:
@@ -141,8 +161,9 @@ def levenberg_marquardt(
         state.iteration += 1
         if not accepted:
             state.lam = lam_now
-            state.history.append({"iteration": state.iteration, "cost": cost, "lam": lam_now,
-                                  "accepted": False})
+            state.history.append(
+                {"iteration": state.iteration, "cost": cost, "lam": lam_now, "accepted": False}
+            )
             reason = "lam_max"
             if callback is not None:
                 callback(state)
@@ -150,8 +171,9 @@ def levenberg_marquardt(
         improvement = (cost - cost_new) / cost
         p, r, cost = p_new, r_new, cost_new
         state.params, state.cost, state.lam = p, cost, max(lam_now * lam_down, 1e-12)
-        state.history.append({"iteration": state.iteration, "cost": cost, "lam": lam_now,
-                              "accepted": True})
+        state.history.append(
+            {"iteration": state.iteration, "cost": cost, "lam": lam_now, "accepted": True}
+        )
         if callback is not None and callback(state):
             reason = "callback"
             break

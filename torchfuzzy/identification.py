@@ -203,6 +203,7 @@ class _Settings:
     alpha_w: float = 0.5
     max_iter: int = 50
     sim_max_iter: int = 30
+    sim_window: int | None = None
     patience: int = 3
     rel_tol: float = 1e-6
     cost_tol: float = 0.0
@@ -218,6 +219,12 @@ class _Settings:
             low = 0 if "iter" in name else 1
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+        if self.sim_window is not None and (
+            isinstance(self.sim_window, bool)
+            or not isinstance(self.sim_window, int)
+            or self.sim_window < 2
+        ):
+            raise ValueError(f"sim_window must be None or an int >= 2, got {self.sim_window!r}")
         if not (self.ridge >= 0 and math.isfinite(self.ridge)):
             raise ValueError(f"ridge must be finite and >= 0, got {self.ridge!r}")
         n_theta = n_regressors + int(self.bias)
@@ -406,33 +413,55 @@ class _EarlyStop:
         return {"best": self.best, "misses": self.misses, "best_params": self.best_params.cpu()}
 
 
-def _split_cost(r: Tensor, n_fit: int) -> tuple[float, float]:
-    r = r.detach()
-    return float(r[:, :n_fit].square().mean()), float(r[:, n_fit:].square().mean())
+@dataclass
+class _Objective:
+    """What a stage minimises: ``residual(*fit_args)[:, fit_rows]``; its model selection uses
+    the mean square of ``residual(*hold_args)[:, hold_rows]``."""
+
+    residual: nn.Module
+    fit_args: tuple
+    fit_rows: slice
+    hold_args: tuple
+    hold_rows: slice
+
+    def fit(self, params: dict[str, Tensor] | None = None) -> Tensor:
+        r = self._call(params, self.fit_args)
+        return r[:, self.fit_rows]
+
+    def costs(self, params: dict[str, Tensor] | None = None) -> tuple[float, float]:
+        with torch.no_grad():
+            fit = self._call(params, self.fit_args)
+            hold = fit if self.hold_args is self.fit_args else self._call(params, self.hold_args)
+        return (
+            float(fit[:, self.fit_rows].square().mean()),
+            float(hold[:, self.hold_rows].square().mean()),
+        )
+
+    def _call(self, params: dict[str, Tensor] | None, args: tuple) -> Tensor:
+        if params is None:
+            return self.residual(*args)
+        return functional_call(self.residual, params, args)
 
 
 def _optimise(
     run: _Run,
     stage: str,
     solver: str,
-    residual: nn.Module,
-    args: tuple,
+    objective: _Objective,
     names: list[str],
-    n_fit: int,
     max_iter: int,
     stage_state: dict | None,
     refresh: Callable[[], None] | None = None,
 ) -> str:
-    """Minimise the mean square of ``residual(*args)[:, :n_fit]`` over the named parameters.
+    """Minimise the mean square of the objective's fit residuals over the named parameters.
 
-    The rows from ``n_fit`` on are held out: the parameters with the lowest held-out cost are
-    kept, and the stage ends after ``patience`` iterations without a new best.
+    The parameters with the lowest held-out cost are kept, and the stage ends after
+    ``patience`` iterations without a new best.
     """
     s = run.s
-    packer = _Packer(residual, names)
+    packer = _Packer(objective.residual, names)
     p0 = packer.flat()
-    with torch.no_grad():
-        cost0, hold0 = _split_cost(residual(*args), n_fit)
+    cost0, hold0 = objective.costs()
     stopper = _EarlyStop(
         s.patience, p0, hold0, None if stage_state is None else stage_state["early_stop"]
     )
@@ -440,14 +469,13 @@ def _optimise(
         run.record(stage, 0, cost0, hold0, {}, lambda: None)
 
     def observe(p: Tensor) -> tuple[float, float, bool]:
-        with torch.no_grad():
-            cost, hold = _split_cost(functional_call(residual, packer.unflat(p), args), n_fit)
+        cost, hold = objective.costs(packer.unflat(p))
         return cost, hold, stopper.update(p, hold)
 
     if solver == "lm":
 
         def fn(p: Tensor) -> Tensor:
-            return functional_call(residual, packer.unflat(p), args)[:, :n_fit].reshape(-1)
+            return objective.fit(packer.unflat(p)).reshape(-1)
 
         def callback(st: LMState) -> bool:
             cost, hold, stop = observe(st.params)
@@ -481,10 +509,8 @@ def _optimise(
             run,
             stage,
             solver,
-            residual,
-            args,
+            objective,
             packer,
-            n_fit,
             max_iter,
             stage_state,
             observe,
@@ -498,22 +524,11 @@ def _optimise(
 
 
 def _torch_loop(
-    run,
-    stage,
-    solver,
-    residual,
-    args,
-    packer,
-    n_fit,
-    max_iter,
-    stage_state,
-    observe,
-    stopper,
-    refresh,
+    run, stage, solver, objective, packer, max_iter, stage_state, observe, stopper, refresh
 ) -> str:
     """Adam or L-BFGS on the packed parameters; a non-finite step is reverted."""
     s = run.s
-    params = [dict(residual.named_parameters())[n] for n in packer.names]
+    params = [dict(objective.residual.named_parameters())[n] for n in packer.names]
     if solver == "adam":
         opt: torch.optim.Optimizer = torch.optim.Adam(params, lr=s.lr)
     else:
@@ -535,7 +550,7 @@ def _torch_loop(
 
     def closure() -> Tensor:
         opt.zero_grad()
-        loss = residual(*args)[:, :n_fit].square().mean()
+        loss = objective.fit().square().mean()
         if torch.isfinite(loss):
             loss.backward()
         return loss
@@ -586,22 +601,21 @@ def _prediction_stage(run: _Run, u: Tensor, y: Tensor, n_fit: int, stage_state: 
     def refit_head() -> None:  # the LS step of the alternating (torch optimiser) scheme
         with torch.no_grad():
             phi, mu, target = m.design(u, y)
-            m.consequent.load_solution(
-                _solve_consequents(
-                    phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=s.ridge, bias=m.bias
-                )
+            theta = _solve_consequents(
+                phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=s.ridge, bias=m.bias
             )
+            m.consequent.load_solution(theta)
 
     if not varpro:
         refit_head()
+    args = (u, y)
+    objective = _Objective(residual, args, slice(0, n_fit), args, slice(n_fit, None))
     reason = _optimise(
         run,
         "prediction",
         s.solver,
-        residual,
-        (u, y),
+        objective,
         names,
-        n_fit,
         s.max_iter,
         stage_state,
         refresh=None if varpro else refit_head,
@@ -610,13 +624,34 @@ def _prediction_stage(run: _Run, u: Tensor, y: Tensor, n_fit: int, stage_state: 
     return reason
 
 
+def _windows(u: Tensor, y: Tensor, k0: int, n_fit: int, width: int) -> tuple[Tensor, ...]:
+    """Overlapping free-run windows inside the fitted rows, each with its whole measured past as
+    warm-up (zero-padded in front to one length, which is the GL zero history), so the batch of
+    short runs keeps the long memory exactly."""
+    last = k0 + n_fit - width
+    starts = list(range(k0, last + 1, max(1, width // 2))) or [k0]
+    if starts[-1] != last and last > k0:
+        starts.append(last)
+    width = min(width, n_fit)
+    T0 = starts[-1]
+    pieces: list[list[Tensor]] = [[], [], [], []]
+    for b in range(u.shape[0]):
+        for t in starts:
+            pad = T0 - t
+            pieces[0].append(u[b, t : t + width])
+            pieces[1].append(y[b, t : t + width])
+            pieces[2].append(torch.nn.functional.pad(u[b, :t], (0, 0, pad, 0)))
+            pieces[3].append(torch.nn.functional.pad(y[b, :t], (0, 0, pad, 0)))
+    return tuple(torch.stack(p) for p in pieces)
+
+
 def _simulation_stage(run: _Run, u: Tensor, y: Tensor, n_fit: int, stage_state: dict | None) -> str:
     m, s = run.model, run.s
     k0 = m.max_lag
-    args = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0])
+    full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0])
     residual = _FreeRunResidual(m)
     with torch.no_grad():
-        if not bool(torch.isfinite(residual(*args)).all()):
+        if not bool(torch.isfinite(residual(*full)).all()):
             warnings.warn(
                 "the prediction-stage model diverges in free run on the training data; "
                 "the simulation refinement is skipped",
@@ -624,10 +659,13 @@ def _simulation_stage(run: _Run, u: Tensor, y: Tensor, n_fit: int, stage_state: 
                 stacklevel=3,
             )
             return "diverged_at_start"
+    if s.sim_window is None or s.sim_window >= n_fit:
+        objective = _Objective(residual, full, slice(0, n_fit), full, slice(n_fit, None))
+    else:
+        windows = _windows(u, y, k0, n_fit, s.sim_window)
+        objective = _Objective(residual, windows, slice(None), full, slice(n_fit, None))
     names = [f"model.{n}" for n in (*_nonlinear_names(s), "consequent.theta")]
-    return _optimise(
-        run, "simulation", s.sim_solver, residual, args, names, n_fit, s.sim_max_iter, stage_state
-    )
+    return _optimise(run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state)
 
 
 def _nonlinear_names(s: _Settings) -> list[str]:
@@ -663,6 +701,7 @@ def identify(
     alpha_w: float = 0.5,
     max_iter: int = 50,
     sim_max_iter: int = 30,
+    sim_window: int | None = None,
     patience: int = 3,
     rel_tol: float = 1e-6,
     cost_tol: float = 0.0,
@@ -710,6 +749,11 @@ def identify(
         delta, alpha_w: the satisfactory-FCM candidate search (standardised units).
         max_iter: iteration cap of the prediction stage.
         sim_max_iter: iteration cap of the simulation stage.
+        sim_window: fit the simulation stage on overlapping free runs of this many steps
+            (stride half of it), each warmed up by its whole measured past, instead of one run
+            over the whole training data: the same long memory, a shorter recursion to
+            differentiate. ``None`` (default): one run. Model selection always uses the held-out
+            tail of the full free run.
         patience: a stage ends after this many iterations without a new best held-out cost.
         rel_tol, cost_tol: stop when J improves by less than ``rel_tol·J`` or falls below
             ``cost_tol``.
@@ -778,6 +822,7 @@ def identify(
             alpha_w=float(alpha_w),
             max_iter=max_iter,
             sim_max_iter=sim_max_iter,
+            sim_window=sim_window,
             patience=patience,
             rel_tol=float(rel_tol),
             cost_tol=float(cost_tol),

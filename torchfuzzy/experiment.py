@@ -9,6 +9,7 @@ the model and the figures into one directory.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -27,6 +28,7 @@ from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
 
 __all__ = [
+    "alpha_profile",
     "count_parameters",
     "evaluate",
     "format_summary",
@@ -93,6 +95,53 @@ def evaluate(model: FractionalTSModel, u: Tensor, y: Tensor, n_train: int) -> tu
     if s_te is not None:
         y_sim[:, n_train:T] = s_te
     return metrics, {"prediction": y_pred, "simulation": y_sim}
+
+
+@torch.no_grad()
+def alpha_profile(
+    model: FractionalTSModel,
+    u: Tensor,
+    y: Tensor,
+    alphas: Sequence[float],
+    *,
+    holdout: float = 0.25,
+    ridge: float = 1e-8,
+) -> list[dict]:
+    """One-step cost against α with the model's rules fixed and θ re-solved at each α.
+
+    Shows whether the data determine α at all: the consequents are refitted by least squares on
+    the first ``1 - holdout`` of the rows and J is reported there (``fit``) and on the rest
+    (``holdout``). The model itself is left unchanged.
+
+    Returns:
+        One dict ``{"alpha", "fit", "holdout"}`` per grid value.
+    """
+    from .consequent import _solve_consequents
+
+    probe = copy.deepcopy(model)
+    u, y = probe._check_io(u, y)
+    rows = y.shape[1] - probe.max_lag
+    n_fit = round(rows * (1.0 - holdout))
+    lo, hi = probe.gl.alpha_bounds
+    out = []
+    for a in alphas:
+        if not lo < a < hi:
+            continue
+        probe.alpha = a
+        phi, mu, target = probe.design(u, y)
+        theta = _solve_consequents(
+            phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=ridge, bias=probe.bias
+        )
+        probe.consequent.load_solution(theta)
+        e = (target - probe.consequent(phi, mu))[..., 0]
+        out.append(
+            {
+                "alpha": float(a),
+                "fit": float(e[:, :n_fit].square().mean()),
+                "holdout": float(e[:, n_fit:].square().mean()),
+            }
+        )
+    return out
 
 
 def write_text_atomic(path: Path, text: str) -> None:
@@ -166,6 +215,7 @@ def run_experiment(
     input_names: Sequence[str] | None = None,
     extra: dict[str, Any] | None = None,
     plots: bool = True,
+    profile: Sequence[float] | None = None,
 ) -> dict:
     """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
 
@@ -181,6 +231,8 @@ def run_experiment(
         input_names: labels of the input channels for the figures.
         extra: more entries for ``metrics.json`` (e.g. the true α of generated data).
         plots: write the PNG figures.
+        profile: α values at which to record :func:`alpha_profile` of the fitted rules on the
+            training data (``metrics.json["alpha_profile"]``).
 
     Returns:
         The metrics dictionary written to ``out_dir/metrics.json``.
@@ -238,6 +290,15 @@ def run_experiment(
     }
     if baselines:
         result["baselines"] = _baselines(u_tr, y_tr, u_t, y_t, n_train, settings)
+    if profile is not None:
+        result["alpha_profile"] = alpha_profile(
+            model,
+            u_t[:, :n_train],
+            y_t[:, :n_train],
+            profile,
+            holdout=settings.get("holdout", 0.25),
+            ridge=settings.get("ridge", 1e-8),
+        )
 
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
@@ -369,8 +430,17 @@ def run_academic(
     settings = {**ACADEMIC_SETTINGS, "progress": progress, **(QUICK_SETTINGS if quick else {})}
     name = "academic_example" + ("_u_and_u2" if square_input else "")
     return run_experiment(
-        inputs, y, out_dir, name=name, settings=settings, tensorboard=tensorboard, plots=plots,
+        inputs,
+        y,
+        out_dir,
+        name=name,
+        settings=settings,
+        tensorboard=tensorboard,
+        plots=plots,
         input_names=["u", "u²"] if square_input else ["u"],
-        extra={"true_alpha": 0.6, "data": {"n": n, "seed": seed, "noise_var": noise_var,
-                                           "square_input": square_input}},
+        profile=[round(0.05 * i, 2) for i in range(1, 29)],
+        extra={
+            "true_alpha": 0.6,
+            "data": {"n": n, "seed": seed, "noise_var": noise_var, "square_input": square_input},
+        },
     )

@@ -13,6 +13,7 @@ from torch import Tensor
 
 __all__ = [
     "as_btc",
+    "as_io",
     "as_tensor",
     "check_finite",
     "check_floating",
@@ -88,6 +89,23 @@ def as_btc(x: object, name: str, *, channels: int | None = None) -> Tensor:
         )
     check_finite(t, name)
     return t
+
+
+def as_io(u: object, y: object, *, u_name: str = "u", y_name: str = "y") -> tuple[Tensor, Tensor]:
+    """Promote input and output signals with :func:`as_btc` and check they belong together.
+
+    Raises:
+        ValueError: different batch sizes or lengths, or an output with more than one channel.
+    """
+    u_t = as_btc(u, u_name)
+    y_t = as_btc(y, y_name, channels=1)
+    if u_t.shape[:2] != y_t.shape[:2]:
+        raise ValueError(
+            f"{u_name} and {y_name} must have the same batch size and length, got "
+            f"{u_name} {tuple(u_t.shape)} and {y_name} {tuple(y_t.shape)} as "
+            "(batch, time, channels)"
+        )
+    return u_t, y_t
 
 
 def check_option(value: str, options: Iterable[str], name: str) -> str:

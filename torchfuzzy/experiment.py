@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ._validation import as_btc
+from ._validation import as_io
 from .identification import FitHistory, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -244,13 +244,7 @@ def run_experiment(
     settings = dict(settings or {})
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    u_t = as_btc(u, "u")
-    y_t = as_btc(y, "y", channels=1)
-    if u_t.shape[:2] != y_t.shape[:2]:
-        raise ValueError(
-            f"u and y must have the same batch size and length, got "
-            f"{tuple(u_t.shape)} and {tuple(y_t.shape)}"
-        )
+    u_t, y_t = as_io(u, y)
     if not 0.0 < train_fraction < 1.0:
         raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction!r}")
     T = u_t.shape[1]

@@ -28,7 +28,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call
 
-from ._validation import as_btc, check_option
+from ._validation import as_io, check_option
 from .clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
 from .consequent import _solve_consequents
 from .model import FractionalTSModel, SimulationDivergedError
@@ -210,6 +210,17 @@ class _Settings:
     lr: float = 1e-2
     ls_every: int = 5
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        # Sequences arrive as lists from a checkpoint or a user: store tuples, floats as floats.
+        for name in ("nb", "nk", "alpha_bounds", "antecedent"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, int):
+                setattr(self, name, tuple(value))
+        for name in ("alpha0", "ridge", "holdout", "delta", "alpha_w", "rel_tol", "cost_tol", "lr"):
+            setattr(self, name, float(getattr(self, name)))
+        for name in ("learn_alpha", "bias", "per_dimension_width", "learn_centers"):
+            setattr(self, name, bool(getattr(self, name)))
 
     def validate(self, n_rows: int, n_regressors: int) -> None:
         if not 0.0 < self.holdout < 1.0:
@@ -777,59 +788,21 @@ def identify(
             focus (the valid names are listed), alpha0 outside its bounds, more rules than the
             data allow, a bad holdout.
     """
-    u_t = as_btc(u, "u")
-    y_t = as_btc(y, "y", channels=1)
-    if u_t.shape[:2] != y_t.shape[:2]:
-        raise ValueError(
-            f"u and y must have the same batch size and length, got "
-            f"{tuple(u_t.shape)} and {tuple(y_t.shape)} as (batch, time, channels)"
-        )
+    u_t, y_t = as_io(u, y)
     device = u_t.device if device is None else torch.device(device)
     u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
     val = None
     if validation is not None:
-        val = (
-            as_btc(validation[0], "validation u").to(device=device, dtype=dtype),
-            as_btc(validation[1], "validation y", channels=1).to(device=device, dtype=dtype),
-        )
+        u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
+        val = (u_v.to(device=device, dtype=dtype), y_v.to(device=device, dtype=dtype))
 
     ckpt = None
     if resume is not None:
         ckpt = _load_checkpoint(resume)
-        s = _Settings(
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["settings"].items()}
-        )
+        s = _Settings(**ckpt["settings"])
     else:
-        s = _Settings(
-            na=na,
-            nb=nb if isinstance(nb, int) else tuple(nb),
-            nk=nk if isinstance(nk, int) else tuple(nk),
-            rules=rules,
-            alpha0=float(alpha0),
-            alpha_bounds=tuple(alpha_bounds),
-            learn_alpha=bool(learn_alpha),
-            solver=solver,
-            sim_solver=sim_solver,
-            focus=focus,
-            bias=bool(bias),
-            antecedent=None if antecedent is None else tuple(antecedent),
-            per_dimension_width=bool(per_dimension_width),
-            learn_centers=bool(learn_centers),
-            ridge=float(ridge),
-            holdout=float(holdout),
-            max_rules=max_rules,
-            delta=float(delta),
-            alpha_w=float(alpha_w),
-            max_iter=max_iter,
-            sim_max_iter=sim_max_iter,
-            sim_window=sim_window,
-            patience=patience,
-            rel_tol=float(rel_tol),
-            cost_tol=float(cost_tol),
-            lr=float(lr),
-            ls_every=ls_every,
-            seed=seed,
-        )
+        given = locals()
+        s = _Settings(**{f.name: given[f.name] for f in fields(_Settings)})
     check_option(s.solver, SOLVERS, "solver")
     check_option(s.sim_solver, SOLVERS, "sim_solver")
     check_option(s.focus, FOCUSES, "focus")

@@ -48,8 +48,17 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "torchfuzzy.FractionalTSModel"
 # What torch.load raises on files that are not torch checkpoints (a missing file stays OSError).
-_NOT_A_CHECKPOINT = (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError,
-                     AttributeError, KeyError, IndexError, UnicodeDecodeError)
+_NOT_A_CHECKPOINT = (
+    pickle.UnpicklingError,
+    RuntimeError,
+    EOFError,
+    ValueError,
+    TypeError,
+    AttributeError,
+    KeyError,
+    IndexError,
+    UnicodeDecodeError,
+)
 CHECKPOINT_VERSION = 1
 
 
@@ -200,8 +209,11 @@ class FractionalTSModel(nn.Module):
             antecedent_t = tuple(range(self.n_regressors))
         else:
             antecedent_t = tuple(int(i) for i in antecedent)
-            if (not antecedent_t or len(set(antecedent_t)) != len(antecedent_t)
-                    or not all(0 <= i < self.n_regressors for i in antecedent_t)):
+            if (
+                not antecedent_t
+                or len(set(antecedent_t)) != len(antecedent_t)
+                or not all(0 <= i < self.n_regressors for i in antecedent_t)
+            ):
                 raise ValueError(
                     f"antecedent must be distinct indices of φ's {self.n_regressors} columns "
                     f"(0 … {self.n_regressors - 1}: {self.regressor_names}), got {antecedent!r}"
@@ -210,8 +222,9 @@ class FractionalTSModel(nn.Module):
         self.bias = bool(bias)
         self.per_dimension_width = bool(per_dimension_width)
         self.learn_centers = bool(learn_centers)
-        self.gl = GLDifference(alpha, channels=None, alpha_bounds=alpha_bounds, learn_alpha=True,
-                               h=h, memory=memory)
+        self.gl = GLDifference(
+            alpha, channels=None, alpha_bounds=alpha_bounds, learn_alpha=True, h=h, memory=memory
+        )
         d = len(self.antecedent)
         self.register_buffer("z_mean", torch.zeros(d, dtype=torch.float64))
         self.register_buffer("z_std", torch.ones(d, dtype=torch.float64))
@@ -267,11 +280,14 @@ class FractionalTSModel(nn.Module):
 
     def _build(self, n_rules: int) -> None:
         self.scheduler = GaussianScheduler(
-            n_rules, self.n_antecedents, per_dimension_width=self.per_dimension_width,
+            n_rules,
+            self.n_antecedents,
+            per_dimension_width=self.per_dimension_width,
             learn_centers=self.learn_centers,
         ).to(**self._like())
         self.consequent = TSConsequent(n_rules, self.n_regressors, bias=self.bias).to(
-            **self._like())
+            **self._like()
+        )
 
     def set_rules(
         self, centers: Tensor, widths: Tensor | float = 1.0, theta: Tensor | None = None
@@ -301,8 +317,11 @@ class FractionalTSModel(nn.Module):
                 f"column per antecedent), got {tuple(c.shape)}"
             )
         n_rules = int(c.shape[0])
-        w = as_tensor(widths, "widths") if not isinstance(widths, (int, float)) else (
-            torch.tensor(float(widths), dtype=torch.float64))
+        w = (
+            as_tensor(widths, "widths")
+            if not isinstance(widths, (int, float))
+            else (torch.tensor(float(widths), dtype=torch.float64))
+        )
         check_floating(w, "widths")
         if self.per_dimension_width and w.ndim == 1 and w.shape[0] == n_rules:
             w = w[:, None].expand(n_rules, self.n_antecedents)
@@ -310,8 +329,9 @@ class FractionalTSModel(nn.Module):
         if w.ndim == 0:
             w = w.expand(expected)
         if tuple(w.shape) != expected:
-            raise ValueError(f"widths must be a scalar or have shape {expected}, got "
-                             f"{tuple(w.shape)}")
+            raise ValueError(
+                f"widths must be a scalar or have shape {expected}, got {tuple(w.shape)}"
+            )
         self._build(n_rules)
         assert self.scheduler is not None and self.consequent is not None
         self.scheduler.centers = c
@@ -329,8 +349,14 @@ class FractionalTSModel(nn.Module):
         return self.scheduler, self.consequent
 
     # -- data at the door -----------------------------------------------------------------------
-    def _check_io(self, u: object, y: object, u_name: str = "u", y_name: str = "y",
-                  min_length: int | None = None) -> tuple[Tensor, Tensor]:
+    def _check_io(
+        self,
+        u: object,
+        y: object,
+        u_name: str = "u",
+        y_name: str = "y",
+        min_length: int | None = None,
+    ) -> tuple[Tensor, Tensor]:
         u_t = as_btc(u, u_name)
         y_t = as_btc(y, y_name)
         if u_t.shape[-1] != self.n_inputs:
@@ -339,8 +365,10 @@ class FractionalTSModel(nn.Module):
                 f"{tuple(u_t.shape)} as (batch, time, channels)"
             )
         if y_t.shape[-1] != 1:
-            raise ValueError(f"{y_name} must have 1 output channel (a MISO model), got shape "
-                             f"{tuple(y_t.shape)}; fit one model per output")
+            raise ValueError(
+                f"{y_name} must have 1 output channel (a MISO model), got shape "
+                f"{tuple(y_t.shape)}; fit one model per output"
+            )
         if u_t.shape[:2] != y_t.shape[:2]:
             raise ValueError(
                 f"{u_name} and {y_name} must have the same batch size and length, got "
@@ -371,7 +399,7 @@ class FractionalTSModel(nn.Module):
             ``(phi, target)``: ``(batch, T - max_lag, n_regressors)``, ``(batch, T - max_lag, 1)``.
         """
         u, y = self._check_io(u, y)
-        return self._regressors(u, y), y[:, self.max_lag:]
+        return self._regressors(u, y), y[:, self.max_lag :]
 
     def antecedent_samples(self, u: Tensor, y: Tensor) -> Tensor:
         """The standardised antecedent z(k), ``(batch, T - max_lag, n_antecedents)``: the
@@ -389,7 +417,7 @@ class FractionalTSModel(nn.Module):
         scheduler, _ = self._require_rules()
         u, y = self._check_io(u, y)
         phi = self._regressors(u, y)
-        return phi, scheduler(self._standardise(phi)), y[:, self.max_lag:]
+        return phi, scheduler(self._standardise(phi)), y[:, self.max_lag :]
 
     @torch.no_grad()
     def fit_standardization(self, u: Tensor, y: Tensor) -> FractionalTSModel:
@@ -504,29 +532,42 @@ class FractionalTSModel(nn.Module):
         scheduler, consequent = self._require_rules()
         u = as_btc(u, "u")
         if u.shape[-1] != self.n_inputs:
-            raise ValueError(f"u must have {self.n_inputs} input channel(s) (n_inputs), got shape "
-                             f"{tuple(u.shape)} as (batch, time, channels)")
+            raise ValueError(
+                f"u must have {self.n_inputs} input channel(s) (n_inputs), got shape "
+                f"{tuple(u.shape)} as (batch, time, channels)"
+            )
         if (y_init is None) != (u_init is None):
-            raise ValueError("give both y_init and u_init (the measured warm-up history), or "
-                             "neither (start at rest)")
+            raise ValueError(
+                "give both y_init and u_init (the measured warm-up history), or "
+                "neither (start at rest)"
+            )
         if y_init is None:
             k0 = self.max_lag
             y_w = u.new_zeros(u.shape[0], k0, 1)
             u_w = u.new_zeros(u.shape[0], k0, self.n_inputs)
         else:
-            u_w, y_w = self._check_io(u_init, y_init, "u_init", "y_init",
-                                      min_length=self.max_lag)
+            u_w, y_w = self._check_io(u_init, y_init, "u_init", "y_init", min_length=self.max_lag)
             if u_w.shape[0] != u.shape[0]:
-                raise ValueError(f"the warm-up has batch size {u_w.shape[0]} but u has "
-                                 f"{u.shape[0]}; give one history per experiment")
+                raise ValueError(
+                    f"the warm-up has batch size {u_w.shape[0]} but u has "
+                    f"{u.shape[0]}; give one history per experiment"
+                )
         dtype = torch.promote_types(u.dtype, y_w.dtype)
         if block_size is not None:
             _check_int(block_size, "block_size", 1)
         if divergence_factor is not None and not divergence_factor > 0:
-            raise ValueError(f"divergence_factor must be positive or None, got "
-                             f"{divergence_factor!r}")
-        return self._simulate(u.to(dtype), y_w.to(dtype), u_w.to(dtype), scheduler, consequent,
-                              divergence_factor, block_size)
+            raise ValueError(
+                f"divergence_factor must be positive or None, got {divergence_factor!r}"
+            )
+        return self._simulate(
+            u.to(dtype),
+            y_w.to(dtype),
+            u_w.to(dtype),
+            scheduler,
+            consequent,
+            divergence_factor,
+            block_size,
+        )
 
     def _simulate(
         self,
@@ -554,7 +595,8 @@ class FractionalTSModel(nn.Module):
         # Input part of φ for k = T0 … N-1 (u is known for the whole horizon).
         du = self.gl.difference(torch.cat([u_w, u], dim=1))
         phi_u = lag_regressor(du.new_zeros(B, N, 1), du, na, self.nb, self.nk)[
-            :, T0 - self.max_lag:, na:]
+            :, T0 - self.max_lag :, na:
+        ]
 
         # log μ_l = -Σ_d W_ld (φ_d - c'_ld)² over the antecedent columns, in raw φ units:
         # W = 1/(std² s²), c' = mean + std·c. Split into the u-columns (precomputed, difference
@@ -574,7 +616,7 @@ class FractionalTSModel(nn.Module):
             z_u = (phi_u[..., cols] - mean[pos_u]) / std[pos_u]
             diff = (z_u[..., None, :] - centers[:, pos_u]) / s[:, pos_u]
             logit_u = -(diff * diff).sum(-1)
-        y_u = phi_u @ theta[:, na:self.n_regressors].T
+        y_u = phi_u @ theta[:, na : self.n_regressors].T
         if self.bias:
             y_u = y_u + theta[:, -1]
         # y-part: logit_y = -Σ_{d∈A_y} W_ld φ_d² + 2 Σ W_ld c'_ld φ_d - Σ W_ld c'_ld².
@@ -589,10 +631,13 @@ class FractionalTSModel(nn.Module):
         else:
             quad = lin = u.new_zeros(n, na)
             const = u.new_zeros(n)
-        M = torch.cat([
-            torch.cat([quad.T, u.new_zeros(na, n)], dim=1),
-            torch.cat([lin.T, theta[:, :na].T], dim=1),
-        ], dim=0)  # (2 na, 2 n)
+        M = torch.cat(
+            [
+                torch.cat([quad.T, u.new_zeros(na, n)], dim=1),
+                torch.cat([lin.T, theta[:, :na].T], dim=1),
+            ],
+            dim=0,
+        )  # (2 na, 2 n)
         P = torch.cat([logit_u + const, y_u], dim=-1)  # (B, T, 2 n)
 
         # Bound for divergence, relative to the training output range.
@@ -614,7 +659,7 @@ class FractionalTSModel(nn.Module):
         lin: list[Tensor] = []
         if na:
             dy_w = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[:, :T0]
-            lin = list(dy_w[:, T0 - na:].flip(1).unbind(1))
+            lin = list(dy_w[:, T0 - na :].flip(1).unbind(1))
         sq = [v * v for v in lin]
         w0 = w[0]
         idx = torch.arange(L, device=device)
@@ -627,12 +672,13 @@ class FractionalTSModel(nn.Module):
         outputs = []
         for start in range(T0, N, L):
             stop = min(start + L, N)
-            P_rows = P[:, start - T0:stop - T0].unbind(1)
+            P_rows = P[:, start - T0 : stop - T0].unbind(1)
             if na:
                 # Far past: F(k) = Σ_{j<start} w_{k-j} ŷ(j) for the whole block by one FFT
                 # product; the circular wrap of length nfft only reaches outputs < start.
                 G = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[
-                    :, start:start + L].T  # (L, B)
+                    :, start : start + L
+                ].T  # (L, B)
                 block = []
                 for t, p_row in enumerate(P_rows):
                     out = torch.addmm(p_row, torch.stack(sq + lin, dim=1), M)
@@ -662,7 +708,8 @@ class FractionalTSModel(nn.Module):
             t_bad = bad.any(0).nonzero()[0, 0]
             b_bad = bad[:, t_bad].nonzero()[0, 0]
             raise SimulationDivergedError(
-                int(t_bad) + offset, int(b_bad), float(y_blk[b_bad, t_bad]), bound)
+                int(t_bad) + offset, int(b_bad), float(y_blk[b_bad, t_bad]), bound
+            )
 
     # -- the rule base as data ------------------------------------------------------------------
     def rules(self) -> RuleBase:
@@ -679,8 +726,9 @@ class FractionalTSModel(nn.Module):
         if self.n_inputs == 1:
             b_names = tuple(f"b_l{j}" for j in range(1, self.nb[0] + 1))
         else:
-            b_names = tuple(f"b{m}_l{j}" for m, nb in enumerate(self.nb, start=1)
-                            for j in range(1, nb + 1))
+            b_names = tuple(
+                f"b{m}_l{j}" for m, nb in enumerate(self.nb, start=1) for j in range(1, nb + 1)
+            )
         return RuleBase(
             centers=scheduler.centers.detach().clone(),
             widths=scheduler.widths.detach().clone(),
@@ -707,7 +755,8 @@ class FractionalTSModel(nn.Module):
 
     @classmethod
     def load(
-        cls, path: str | os.PathLike | io.BufferedIOBase,
+        cls,
+        path: str | os.PathLike | io.BufferedIOBase,
         map_location: str | torch.device | None = None,
     ) -> FractionalTSModel:
         """Rebuild a model written by :meth:`save`; predictions are bit-identical.
@@ -719,11 +768,15 @@ class FractionalTSModel(nn.Module):
         try:
             obj = torch.load(path, map_location=map_location, weights_only=True)
         except _NOT_A_CHECKPOINT as err:
-            raise ValueError(f"{path!r} is not a FractionalTSModel checkpoint (torch.load "
-                             f"failed: {type(err).__name__}: {err})") from err
+            raise ValueError(
+                f"{path!r} is not a FractionalTSModel checkpoint (torch.load "
+                f"failed: {type(err).__name__}: {err})"
+            ) from err
         if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path!r} is not a FractionalTSModel checkpoint (no "
-                             f"format tag {CHECKPOINT_FORMAT!r}); write one with model.save()")
+            raise ValueError(
+                f"{path!r} is not a FractionalTSModel checkpoint (no "
+                f"format tag {CHECKPOINT_FORMAT!r}); write one with model.save()"
+            )
         if obj.get("version") != CHECKPOINT_VERSION:
             raise ValueError(
                 f"{path!r} has checkpoint format version {obj.get('version')!r}; this torchfuzzy "

@@ -115,8 +115,7 @@ def _check_tag(tag: object) -> str:
 def _as_float(value: object, name: str) -> float:
     if isinstance(value, Tensor):
         if value.numel() != 1:
-            raise ValueError(f"{name} must be a scalar, got a tensor of shape "
-                             f"{tuple(value.shape)}")
+            raise ValueError(f"{name} must be a scalar, got a tensor of shape {tuple(value.shape)}")
         return float(value.detach().cpu().reshape(()))
     try:
         return float(value)  # type: ignore[arg-type]
@@ -167,8 +166,9 @@ class TensorBoardLogger:
         ValueError: ``flush_secs`` or ``max_queue`` is not positive.
     """
 
-    def __init__(self, log_dir: str | os.PathLike[str], *, flush_secs: float = 10.0,
-                 max_queue: int = 10) -> None:
+    def __init__(
+        self, log_dir: str | os.PathLike[str], *, flush_secs: float = 10.0, max_queue: int = 10
+    ) -> None:
         if not flush_secs > 0:
             raise ValueError(f"flush_secs must be positive, got {flush_secs!r}")
         if isinstance(max_queue, bool) or not isinstance(max_queue, int) or max_queue < 1:
@@ -187,8 +187,9 @@ class TensorBoardLogger:
         if self._writer is None:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._writer = SummaryWriter(log_dir=str(self.log_dir), max_queue=self.max_queue,
-                                         flush_secs=self.flush_secs)
+            self._writer = SummaryWriter(
+                log_dir=str(self.log_dir), max_queue=self.max_queue, flush_secs=self.flush_secs
+            )
         return self._writer
 
     def scalars(self, step: int, values: Mapping[str, float]) -> None:
@@ -288,8 +289,12 @@ class TensorBoardLogger:
     def __enter__(self) -> TensorBoardLogger:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
     def __repr__(self) -> str:
@@ -370,4 +375,3 @@ def _plugin_tags(acc: Any, plugin: str) -> list[str]:
         return sorted(acc.PluginTagToContent(plugin))
     except KeyError:  # no record of that plugin in the run
         return []
-

@@ -81,8 +81,9 @@ def _check_split(split: int | None, n_time: int) -> int | None:
     if isinstance(split, bool) or not isinstance(split, (int, np.integer)):
         raise TypeError(f"split must be an int sample index or None, got {split!r}")
     if not 0 < split < n_time:
-        raise ValueError(f"split must lie strictly inside the series (0 < split < {n_time}), "
-                         f"got {split}")
+        raise ValueError(
+            f"split must lie strictly inside the series (0 < split < {n_time}), got {split}"
+        )
     return int(split)
 
 
@@ -201,8 +202,10 @@ def plot_fit(
     yh = _as_series(y_hat, "y_hat")
     for a, name in ((ya, "y"), (yh, "y_hat")):
         if a.shape[1] != 1:
-            raise ValueError(f"{name} must have a single output channel, got shape {a.shape}; "
-                             f"plot one channel at a time, e.g. {name}[..., i]")
+            raise ValueError(
+                f"{name} must have a single output channel, got shape {a.shape}; "
+                f"plot one channel at a time, e.g. {name}[..., i]"
+            )
     if ya.shape[0] != yh.shape[0]:
         raise ValueError(
             f"y and y_hat must have the same number of samples, got {ya.shape[0]} and "
@@ -234,8 +237,16 @@ def plot_fit(
         note = f"error range {_range_text(e)}"
     else:
         note = f"error range: train {_range_text(e[:split])}, test {_range_text(e[split:])}"
-    ax_err.text(0.01, 0.97, note, transform=ax_err.transAxes, va="top", ha="left",
-                fontsize="small", bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"})
+    ax_err.text(
+        0.01,
+        0.97,
+        note,
+        transform=ax_err.transAxes,
+        va="top",
+        ha="left",
+        fontsize="small",
+        bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+    )
     for ax in (ax_fit, ax_err):
         ax.grid(True, alpha=0.3)
         _draw_split(ax, split)
@@ -247,8 +258,10 @@ def _history_arrays(
     history: Sequence[Mapping[str, Any]],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str | None]]:
     if isinstance(history, Mapping) or not isinstance(history, Sequence):
-        raise TypeError("history must be a list of dicts with 'iteration', 'alpha' and 'cost', "
-                        f"got {type(history).__name__}")
+        raise TypeError(
+            "history must be a list of dicts with 'iteration', 'alpha' and 'cost', "
+            f"got {type(history).__name__}"
+        )
     if len(history) == 0:
         raise ValueError("history is empty: nothing to plot")
     its, alphas, costs, stages = [], [], [], []
@@ -257,8 +270,10 @@ def _history_arrays(
             raise TypeError(f"history[{i}] must be a dict, got {type(rec).__name__}")
         missing = [key for key in _HISTORY_KEYS if key not in rec]
         if missing:
-            raise ValueError(f"history[{i}] lacks {missing}; each entry needs 'iteration', "
-                             f"'alpha' and 'cost' (and optionally 'stage'), got keys {list(rec)}")
+            raise ValueError(
+                f"history[{i}] lacks {missing}; each entry needs 'iteration', "
+                f"'alpha' and 'cost' (and optionally 'stage'), got keys {list(rec)}"
+            )
         try:
             its.append(float(rec["iteration"]))
             alphas.append(float(rec["alpha"]))
@@ -306,15 +321,19 @@ def plot_alpha(
     ax = fig.subplots()
     ax.plot(x, alpha, color="C0", marker="o", markersize=3, linewidth=1.2, label="α")
     if true_alpha is not None:
-        ax.axhline(float(true_alpha), color="C0", linestyle=":", linewidth=1.0,
-                   label=f"true α = {float(true_alpha):g}")
+        ax.axhline(
+            float(true_alpha),
+            color="C0",
+            linestyle=":",
+            linewidth=1.0,
+            label=f"true α = {float(true_alpha):g}",
+        )
     ax.set_xlabel("iteration")
     ax.set_ylabel("α", color="C0")
     ax.grid(True, alpha=0.3)
 
     ax_cost = ax.twinx()
-    ax_cost.plot(x, np.where(np.isfinite(cost), cost, np.nan), color="C1", linewidth=1.0,
-                 label="J")
+    ax_cost.plot(x, np.where(np.isfinite(cost), cost, np.nan), color="C1", linewidth=1.0, label="J")
     finite = cost[np.isfinite(cost)]
     if finite.size and bool((finite > 0).all()):
         ax_cost.set_yscale("log")
@@ -325,8 +344,16 @@ def plot_alpha(
         if stage is not None and stage != previous:
             if previous is not None:
                 ax.axvline(x[i] - 0.5, color="0.4", linestyle=":", linewidth=1.0)
-            ax.text(x[i], 1.0, f" {stage}", transform=ax.get_xaxis_transform(), va="top",
-                    ha="left", fontsize="small", color="0.3")
+            ax.text(
+                x[i],
+                1.0,
+                f" {stage}",
+                transform=ax.get_xaxis_transform(),
+                va="top",
+                ha="left",
+                fontsize="small",
+                color="0.3",
+            )
         previous = stage
     handles = ax.get_legend_handles_labels()
     handles_cost = ax_cost.get_legend_handles_labels()
@@ -361,13 +388,18 @@ def plot_memberships(
     """
     m = _to_numpy(memberships, "memberships")
     if m.ndim == 1:
-        raise ValueError(f"memberships must have shape (time, n_rules) or (1, time, n_rules), "
-                         f"got 1 dimension {m.shape}; for a single rule pass m[:, None]")
+        raise ValueError(
+            f"memberships must have shape (time, n_rules) or (1, time, n_rules), "
+            f"got 1 dimension {m.shape}; for a single rule pass m[:, None]"
+        )
     m = _as_series(m, "memberships", what="n_rules")
     split = _check_split(split, m.shape[0])
     n_rules = m.shape[1]
-    names = (_names(rule_names, n_rules, "rule", "rule_names") if rule_names is not None
-             else [f"rule {i + 1}" for i in range(n_rules)])
+    names = (
+        _names(rule_names, n_rules, "rule", "rule_names")
+        if rule_names is not None
+        else [f"rule {i + 1}" for i in range(n_rules)]
+    )
 
     fig = _new_figure(1, row_height=3.6)
     ax = fig.subplots()

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from ._validation import as_btc, per_input
+from ._validation import as_io, per_input
 from .functional import _alpha_tensor, _gl_difference
 
 __all__ = ["fractional_regressor", "lag_regressor", "max_lag", "regressor_names"]
@@ -116,13 +116,7 @@ def fractional_regressor(
         ValueError: mismatched u/y batch or length, NaN/Inf in the data, negative orders,
             α < 0, or a sequence too short for the lags.
     """
-    u = as_btc(u, "u")
-    y = as_btc(y, "y", channels=1)
-    if u.shape[:2] != y.shape[:2]:
-        raise ValueError(
-            f"u and y must have the same batch size and length, got u {tuple(u.shape)} and "
-            f"y {tuple(y.shape)} (as (batch, time, channels))"
-        )
+    u, y = as_io(u, y)
     na_, nb_, nk_ = _orders(na, nb, nk, u.shape[-1])
     k0 = _k0(na_, nb_, nk_)
     T = y.shape[1]

@@ -67,10 +67,12 @@ class GaussianScheduler(nn.Module):
         width_shape = (n_rules, n_features) if per_dimension_width else (n_rules,)
         # Parameters in both cases (requires_grad toggles learning), so state_dict keys do not
         # depend on what is being learnt.
-        self.centers_param = nn.Parameter(torch.zeros(n_rules, n_features, dtype=torch.float64),
-                                          requires_grad=learn_centers)
-        self.raw_widths = nn.Parameter(torch.zeros(width_shape, dtype=torch.float64),
-                                       requires_grad=learn_widths)
+        self.centers_param = nn.Parameter(
+            torch.zeros(n_rules, n_features, dtype=torch.float64), requires_grad=learn_centers
+        )
+        self.raw_widths = nn.Parameter(
+            torch.zeros(width_shape, dtype=torch.float64), requires_grad=learn_widths
+        )
 
     # -- constrained parameters -------------------------------------------------------------
     @property

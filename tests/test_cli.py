@@ -1,0 +1,276 @@
+"""The command line end to end on a small generated recording: fit → evaluate → simulate."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchfuzzy import FractionalTSModel, academic_example
+from torchfuzzy.cli import build_parser, main
+
+N = 300
+FAST = ["--na", "2", "--nb", "2", "--rules", "2", "--max-iter", "2", "--sim-max-iter", "1"]
+
+
+def run(argv: list[str]) -> int:
+    """``main`` in-process; argparse's own errors raise SystemExit, returned as the code."""
+    try:
+        return main([str(a) for a in argv])
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
+def one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("torchfuzzy: error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def data_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    u, y, _ = academic_example(N, seed=1)
+    path = tmp_path_factory.mktemp("data") / "academic.csv"
+    rows = ["u,y", *(f"{a!r},{b!r}" for a, b in zip(u.tolist(), y.tolist()))]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def fitted(data_csv: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One fit with plots and baselines (what a user gets), shared by the module."""
+    out = tmp_path_factory.mktemp("fit") / "run"
+    assert main(["fit", str(data_csv), "--out", str(out), *FAST]) == 0
+    return out
+
+
+def test_fit_writes_every_result(fitted: Path, data_csv: Path) -> None:
+    for name in ("model.pt", "metrics.json", "history.json", "rules.md", "rules.csv",
+                 "io.png", "prediction.png", "simulation.png", "alpha.png"):
+        assert (fitted / name).is_file(), name
+    assert not list(fitted.glob(".*tmp*")), "a temporary file was left behind"
+    metrics = json.loads((fitted / "metrics.json").read_text())
+    assert metrics["n_rules"] == 2 and 0 < metrics["alpha"] < 1.5
+    assert metrics["n_train"] == N // 2 and metrics["n_test"] == N - N // 2
+    for part in ("train", "test"):
+        for mode in ("prediction", "simulation"):
+            assert math.isfinite(metrics[part][mode]["fit"])
+    assert set(metrics["baselines"]) == {"arx", "fractional_arx"}
+    assert metrics["data"] == {"path": str(data_csv), "inputs": ["u"], "output": "y",
+                               "n_samples": N}
+    assert metrics["settings"]["na"] == 2 and metrics["settings"]["max_iter"] == 2
+    model = FractionalTSModel.load(fitted / "model.pt")
+    assert model.n_rules == 2 and model.na == 2 and model.nb == (2,)
+
+
+def test_fit_prints_the_summary(data_csv: Path, tmp_path: Path,
+                                capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    argv = ["fit", data_csv, "--out", out, *FAST, "--no-plots", "--no-baselines",
+            "--inputs", "u", "--output", "y", "--train-fraction", "0.6"]
+    assert run(argv) == 0
+    text = capsys.readouterr().out
+    assert "fuzzy model" in text and "fit% pred tr" in text and "α̂ =" in text
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["n_train"] == round(0.6 * N)
+    assert not (out / "io.png").exists() and "baselines" not in metrics
+
+
+def test_fit_refuses_to_overwrite_without_force(
+    fitted: Path, data_csv: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = (fitted / "model.pt").read_bytes()
+    assert run(["fit", data_csv, "--out", fitted, *FAST]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "already exists" in line and "--force" in line
+    assert (fitted / "model.pt").read_bytes() == before
+
+
+def test_fit_force_overwrites(data_csv: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cheap = [*FAST, "--no-plots", "--no-baselines"]
+    assert run(["fit", data_csv, "--out", out, *cheap]) == 0
+    (out / "metrics.json").write_text("{}")
+    assert run(["fit", data_csv, "--out", out, *cheap]) == 2
+    assert run(["fit", data_csv, "--out", out, *cheap, "--force"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["n_rules"] == 2
+
+
+def test_evaluate_json_matches_the_fit_test_metrics(
+    fitted: Path, data_csv: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # With the training part as warm-up, evaluate scores exactly the fit's test samples.
+    assert run(["evaluate", fitted / "model.pt", data_csv, "--json", "--warmup", N // 2]) == 0
+    result = json.loads(capsys.readouterr().out)
+    test = json.loads((fitted / "metrics.json").read_text())["test"]
+    assert result["warmup"] == N // 2 and result["n_evaluated"] == N - N // 2
+    for mode in ("prediction", "simulation"):
+        for key in ("mse", "fit"):
+            assert result[mode][key] == pytest.approx(test[mode][key], rel=1e-9)
+    assert result["simulation"]["diverged"] is False
+
+
+def test_evaluate_default_warmup_is_max_lag(
+    fitted: Path, data_csv: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run(["evaluate", fitted / "model.pt", data_csv, "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["warmup"] == result["max_lag"] == 2
+    assert result["n_evaluated"] == N - 2
+    assert run(["evaluate", fitted / "model.pt", data_csv]) == 0
+    text = capsys.readouterr().out
+    assert "prediction" in text and "simulation" in text and f"last {N - 2}" in text
+
+
+def test_simulate_writes_the_free_run(
+    fitted: Path, data_csv: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "sim.csv"
+    assert run(["simulate", fitted / "model.pt", data_csv, "--out", out, "--warmup", 10]) == 0
+    lines = out.read_text().splitlines()
+    assert lines[0] == "k,u,y,y_sim"
+    assert len(lines) == N + 1
+    table = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_array_equal(table["k"], np.arange(N))
+    assert np.isnan(table["y_sim"][:10]).all() and np.isfinite(table["y_sim"][10:]).all()
+    model = FractionalTSModel.load(fitted / "model.pt")
+    u = torch.from_numpy(table["u"])[None, :, None]
+    y = torch.from_numpy(table["y"])[None, :, None]
+    with torch.no_grad():
+        expected = model.simulate(u[:, 10:], y[:, :10], u[:, :10])[0, :, 0].numpy()
+    np.testing.assert_array_equal(table["y_sim"][10:], expected)
+
+
+def test_simulate_inputs_only_starts_at_rest(
+    fitted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = tmp_path / "u.txt"
+    data.write_text("\n".join(str(v) for v in np.linspace(-1, 1, 40)) + "\n")
+    out = tmp_path / "sim.csv"
+    assert run(["simulate", fitted / "model.pt", data, "--out", out]) == 0
+    assert "at rest" in capsys.readouterr().out
+    lines = out.read_text().splitlines()
+    assert lines[0] == "k,u,y_sim" and len(lines) == 41
+    assert run(["simulate", fitted / "model.pt", data, "--out", out]) == 2
+    assert "--force" in one_error_line(capsys.readouterr().err)
+    assert run(["simulate", fitted / "model.pt", data, "--out", out, "--warmup", 5,
+                "--force"]) == 2
+    assert "measured output" in one_error_line(capsys.readouterr().err)
+
+
+def test_evaluate_reads_npz(fitted: Path, tmp_path: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    u, y, _ = academic_example(80, seed=3)
+    path = tmp_path / "new.npz"
+    np.savez(path, u=u.numpy(), y=y.numpy())
+    assert run(["evaluate", fitted / "model.pt", path, "--inputs", "u", "--output", "y",
+                "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n_samples"] == 80
+
+
+@pytest.mark.parametrize("command", ["demo", "fit", "evaluate", "simulate"])
+def test_help_describes_every_option(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run([command, "--help"]) == 0
+    text = capsys.readouterr().out
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    parser = sub.choices[command]
+    for action in parser._actions:
+        assert action.help, f"{command}: {action.option_strings or action.dest} has no help"
+        for flag in action.option_strings:
+            assert flag in text, f"{command} --help does not list {flag}"
+        if not action.option_strings:
+            assert action.metavar in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--inputs", "7"], "column 7 does not exist"),
+        (["--output", "torque"], "column 'torque' does not exist"),
+        (["--inputs", "u", "--output", "u"], "both an input and the output"),
+        (["--inputs", "u,y"], "every column is an input"),
+    ],
+)
+def test_fit_bad_columns(argv: list[str], needle: str, data_csv: Path, tmp_path: Path,
+                         capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["fit", data_csv, "--out", tmp_path / "run", *FAST, *argv]) == 2
+    assert needle in one_error_line(capsys.readouterr().err)
+    assert not (tmp_path / "run" / "model.pt").exists()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["fit", "data.csv"],  # --out missing
+        ["fit", "data.csv", "--out", "o", "--rules", "0"],
+        ["fit", "data.csv", "--out", "o", "--train-fraction", "1.5"],
+        ["fit", "data.csv", "--out", "o", "--solver", "newton"],
+        ["fit", "data.csv", "--out", "o", "--nb", "3,x"],
+        ["fit", "data.csv", "--out", "o", "--inputs", "0,,1"],
+        ["evaluate", "model.pt"],
+        ["simulate", "model.pt", "data.csv"],  # --out missing
+        ["frobnicate"],
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(argv: list[str],
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(argv) == 2
+    one_error_line(capsys.readouterr().err)
+
+
+def test_bad_files(fitted: Path, data_csv: Path, tmp_path: Path,
+                   capsys: pytest.CaptureFixture[str]) -> None:
+    model = fitted / "model.pt"
+    bad = tmp_path / "bad.csv"
+    lines = data_csv.read_text().splitlines()
+    lines[4] = "0.25,abc"
+    bad.write_text("\n".join(lines) + "\n")
+    cases = [
+        (["fit", bad, "--out", tmp_path / "o", *FAST], "line 5, column 2: 'abc' is not a number"),
+        (["fit", tmp_path / "missing.csv", "--out", tmp_path / "o"], "no such data file"),
+        (["evaluate", model, tmp_path / "missing.csv"], "no such data file"),
+        (["evaluate", tmp_path / "missing.pt", data_csv], "no such model file"),
+        (["evaluate", data_csv, data_csv], "is not a FractionalTSModel checkpoint"),
+        (["evaluate", model, bad], "line 5"),
+        (["evaluate", model, data_csv, "--warmup", 1], "--warmup 1"),
+        (["evaluate", model, data_csv, "--warmup", N], f"--warmup {N}"),
+        (["simulate", model, data_csv, "--out", tmp_path / "s.csv", "--inputs", "0,1",
+          "--output", "0"], "both an input and the output"),
+    ]
+    for argv, needle in cases:
+        assert run(argv) == 2, argv
+        assert needle in one_error_line(capsys.readouterr().err), argv
+    three = tmp_path / "three.csv"
+    three.write_text("a,b,c\n" + "\n".join("1.0,2.0,3.0" for _ in range(20)) + "\n")
+    assert run(["evaluate", model, three]) == 2
+    assert "the model has 1 input(s) but 2" in one_error_line(capsys.readouterr().err)
+
+
+def test_cuda_unavailable_is_a_clear_error(data_csv: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    assert run(["fit", data_csv, "--out", tmp_path / "o", "--device", "cuda"]) == 2
+    assert "CUDA is not available" in one_error_line(capsys.readouterr().err)
+
+
+def test_python_dash_m(fitted: Path, data_csv: Path, tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "torchfuzzy", "evaluate", str(fitted / "model.pt"),
+           str(data_csv), "--json"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["n_samples"] == N
+    cmd = [sys.executable, "-m", "torchfuzzy", "evaluate", str(fitted / "model.pt"),
+           str(tmp_path / "missing.csv")]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2
+    assert "no such data file" in one_error_line(done.stderr)

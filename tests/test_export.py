@@ -1,0 +1,99 @@
+"""torch.export of the one-step predictor and of the free run: same numbers, saved and reloaded."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchfuzzy import FractionalTSModel, NotFittedError, academic_example
+from torchfuzzy.export import (
+    FreeRunSimulator,
+    OneStepPredictor,
+    export_predictor,
+    export_simulator,
+)
+
+CONFIGS = {
+    "siso": {"n_inputs": 1, "na": 2, "nb": 2},
+    "miso_bias_memory": {"n_inputs": 2, "na": 1, "nb": (2, 1), "nk": (1, 0), "bias": True,
+                         "per_dimension_width": True, "h": 0.5, "memory": 40},
+}
+
+
+def make_model(config: str, device: torch.device, n_rules: int = 3) -> tuple:
+    """A fitted model without the optimiser: k-means-free centres, LS consequents."""
+    settings = CONFIGS[config]
+    u, y, _ = academic_example(200, seed=2)
+    u = torch.stack([u, u * u], -1) if settings["n_inputs"] == 2 else u[:, None]
+    u, y = u[None].to(device), y[None, :, None].to(device)
+    model = FractionalTSModel(**settings, alpha=0.6).to(device)
+    model.fit_standardization(u, y)
+    gen = torch.Generator().manual_seed(0)
+    centers = torch.randn(n_rules, model.n_antecedents, generator=gen, dtype=torch.float64)
+    model.set_rules(centers.to(device), widths=1.5)
+    model.fit_consequents(u, y)
+    return model.requires_grad_(False), u, y
+
+
+@pytest.mark.parametrize("config", list(CONFIGS))
+def test_static_predictor_is_bit_identical_and_reloads(
+    config: str, device: torch.device, tmp_path: Path
+) -> None:
+    model, u, y = make_model(config, device)
+    program = export_predictor(model, u, y, dynamic=False)
+    expected = model(u, y)
+    assert torch.equal(program.module()(u, y), expected)
+    path = tmp_path / "predictor.pt2"
+    torch.export.save(program, path)
+    assert torch.equal(torch.export.load(path).module()(u, y), expected)
+
+
+@pytest.mark.parametrize("config", list(CONFIGS))
+def test_dynamic_predictor_any_batch_and_length(
+    config: str, device: torch.device, tmp_path: Path
+) -> None:
+    model, u, y = make_model(config, device)
+    program = export_predictor(model, u[:, :100], y[:, :100])
+    path = tmp_path / "predictor.pt2"
+    torch.export.save(program, path)
+    loaded = torch.export.load(path).module()
+    gen = torch.Generator().manual_seed(1)
+    for batch, length in ((1, 200), (3, 57), (2, 313)):
+        uu = torch.randn(batch, length, model.n_inputs, generator=gen, dtype=torch.float64)
+        yy = torch.randn(batch, length, 1, generator=gen, dtype=torch.float64)
+        uu, yy = uu.to(device), yy.to(device)
+        expected = model(uu, yy)
+        got = loaded(uu, yy)
+        assert got.shape == expected.shape == (batch, length - model.max_lag, 1)
+        torch.testing.assert_close(got, expected, rtol=0, atol=1e-12)
+    # The unchecked wrapper is the same function (before export).
+    torch.testing.assert_close(OneStepPredictor(model)(u, y), model(u, y), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("config", list(CONFIGS))
+def test_simulator_is_bit_identical_and_reloads(
+    config: str, device: torch.device, tmp_path: Path
+) -> None:
+    model, u, y = make_model(config, device)
+    w, horizon = 6, 40
+    args = (u[:, w:w + horizon], y[:, :w], u[:, :w])
+    expected = model.simulate(*args)
+    assert torch.equal(FreeRunSimulator(model)(*args), expected)
+    program = export_simulator(model, *args)
+    path = tmp_path / "simulator.pt2"
+    torch.export.save(program, path)
+    assert torch.equal(torch.export.load(path).module()(*args), expected)
+
+
+def test_export_rejects_bad_input(device: torch.device) -> None:
+    model, u, y = make_model("siso", device)
+    with pytest.raises(NotFittedError, match="no rules"):
+        export_predictor(FractionalTSModel(), u, y)
+    with pytest.raises(ValueError, match="at least"):
+        export_predictor(model, u[:, :3], y[:, :3])
+    with pytest.raises(ValueError, match="input channel"):
+        export_predictor(model, torch.cat([u, u], -1), y)
+    with pytest.raises(ValueError, match="example_u must have shape"):
+        export_simulator(model, u[:, :10, :0], y[:, :5], u[:, :5])

@@ -22,6 +22,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._io import atomic_write, write_text_atomic
 from ._validation import as_io
 from .identification import FitHistory, identify
 from .metrics import report
@@ -142,18 +143,6 @@ def alpha_profile(
             }
         )
     return out
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write a text file through a temporary file and a rename (no half-written file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _baselines(
@@ -297,9 +286,7 @@ def run_experiment(
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
-    tmp_model = out / f".model.pt.tmp-{os.getpid()}"
-    model.save(tmp_model)
-    os.replace(tmp_model, out / "model.pt")
+    atomic_write(out / "model.pt", model.save)
     write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
     write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")
 

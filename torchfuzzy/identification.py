@@ -36,6 +36,7 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call
 
+from ._io import save_atomic
 from ._validation import as_io, check_option
 from .clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
 from .consequent import _solve_consequents
@@ -166,17 +167,6 @@ class _Packer:
         params = dict(self.module.named_parameters())
         for name, value in self.unflat(p).items():
             params[name].copy_(value)
-
-
-def _atomic_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 # -- settings ----------------------------------------------------------------------------------
@@ -334,7 +324,7 @@ class _Run:
         if self.checkpoint is None:
             return
         self.history.fit_seconds = self.elapsed_before + time.perf_counter() - self.started
-        _atomic_save(
+        save_atomic(
             {
                 "format": _CHECKPOINT_FORMAT,
                 "version": _CHECKPOINT_VERSION,

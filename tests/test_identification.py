@@ -1,0 +1,403 @@
+"""identify(): LM descent, recovery of a known fractional ARX, Jacobians, checkpoints, solvers,
+determinism, finiteness, input errors, the regressor wrapper and TensorBoard logging."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+from torch.func import functional_call
+
+import torchfuzzy.identification as identification
+from torchfuzzy import (
+    FOCUSES,
+    SOLVERS,
+    FractionalTSRegressor,
+    TensorBoardLogger,
+    academic_example,
+    identify,
+    read_scalars,
+)
+from torchfuzzy.optim import residual_jacobian
+
+# Small, fast settings shared by most fits: 200 training samples, φ of 4 columns.
+SMALL = {"na": 2, "nb": 2, "progress": False}
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[torch.Tensor, torch.Tensor]:
+    u, y, _ = academic_example(400, seed=1)
+    return u[:200], y[:200]
+
+
+def fractional_arx(n: int, alpha: float, a: tuple[float, float], b: tuple[float, float],
+                   seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """y(k) = -a1 Δ^α y(k-1) - a2 Δ^α y(k-2) + b1 Δ^α u(k-1) + b2 Δ^α u(k-2), zero history,
+    by a plain loop over k (independent of the library's GL code)."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.randn(n, generator=g, dtype=torch.float64).tolist()
+    w = [1.0]
+    for j in range(1, n):
+        w.append(w[-1] * (1.0 - (alpha + 1.0) / j))
+
+    def gl(x: list[float], k: int) -> float:
+        return sum(w[j] * x[k - j] for j in range(k + 1))
+
+    du = [gl(u, k) for k in range(n)]
+    y, dy = [0.0] * n, [0.0] * n
+    for k in range(n):
+        for i in (1, 2):
+            if k >= i:
+                y[k] += -a[i - 1] * dy[k - i] + b[i - 1] * du[k - i]
+        dy[k] = gl(y, k)
+    return torch.tensor(u, dtype=torch.float64), torch.tensor(y, dtype=torch.float64)
+
+
+def assert_same_state(m1: nn.Module, m2: nn.Module) -> None:
+    s1, s2 = m1.state_dict(), m2.state_dict()
+    assert s1.keys() == s2.keys()
+    for k in s1:
+        assert torch.equal(s1[k], s2[k]), f"{k} differs: {s1[k]} vs {s2[k]}"
+
+
+def trace(history) -> list[tuple]:
+    return [(r["stage"], r["iteration"], r["cost"], r["holdout"], r["alpha"])
+            for r in history.records]
+
+
+class Interrupt(Exception):
+    pass
+
+
+def interrupt_at(stage: str, iteration: int):
+    def callback(record: dict) -> None:
+        if record["stage"] == stage and record["iteration"] == iteration:
+            raise Interrupt
+
+    return callback
+
+
+# -- the reference fit: both stages, LM ---------------------------------------------------------
+FULL = {**SMALL, "rules": 2, "max_iter": 6, "sim_max_iter": 4, "rel_tol": 0.0, "patience": 100}
+
+
+@pytest.fixture(scope="module")
+def full_fit(data):
+    return identify(*data, **FULL)
+
+
+def test_lm_cost_never_increases_within_a_stage(full_fit):
+    _, history = full_fit
+    for stage in FOCUSES:
+        recs = [r for r in history.records if r["stage"] == stage]
+        assert recs[0]["iteration"] == 0 and len(recs) >= 3, stage
+        costs = [r["cost"] for r in recs]
+        assert all(math.isfinite(c) for c in costs)
+        assert all(b <= a for a, b in itertools.pairwise(costs)), (stage, costs)
+        accepted = [r["cost"] for r in recs[1:] if r["accepted"]]
+        assert len(accepted) >= 2
+        assert all(b < a for a, b in itertools.pairwise(accepted)), (stage, accepted)
+        assert costs[-1] < costs[0]
+
+
+def test_determinism_two_fits_are_bit_identical(data, full_fit):
+    model, history = full_fit
+    model2, history2 = identify(*data, **FULL)
+    assert_same_state(model, model2)
+    assert trace(history) == trace(history2)
+    assert history.stop_reasons == history2.stop_reasons
+
+
+# -- recovery of a known system ------------------------------------------------------------------
+@pytest.mark.parametrize("ridge", [0.0, 1e-8])
+def test_recovers_alpha_and_theta_of_a_noise_free_fractional_arx(ridge):
+    a, b, alpha = (-0.4, 0.1), (0.5, 0.25), 0.7
+    u, y = fractional_arx(300, alpha, a, b)
+    model, history = identify(u, y, na=2, nb=2, rules=1, focus="prediction", alpha0=0.5,
+                              rel_tol=0.0, cost_tol=1e-30, max_iter=100, patience=1000,
+                              ridge=ridge, progress=False)
+    rules = model.rules()
+    assert abs(rules.alpha - alpha) < 1e-6, history.records[-3:]
+    torch.testing.assert_close(rules.a, torch.tensor([a], dtype=torch.float64), rtol=0, atol=1e-6)
+    torch.testing.assert_close(rules.b, torch.tensor([b], dtype=torch.float64), rtol=0, atol=1e-6)
+    assert history.records[-1]["cost"] < 1e-14
+
+
+# -- the Jacobian LM uses ------------------------------------------------------------------------
+class VarProResidual(nn.Module):
+    """One-step residual with θ re-solved by least squares inside (what LM differentiates)."""
+
+    def __init__(self, model: nn.Module, ridge: float) -> None:
+        super().__init__()
+        self.model = model
+        self.ridge = ridge
+
+    def forward(self, u: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        phi, mu, target = self.model.design(u, y)
+        theta = self.model.solve_theta(u, y, ridge=self.ridge)
+        y_hat = (mu * (phi @ theta.T)).sum(-1)
+        return (target[..., 0] - y_hat).reshape(-1)
+
+
+def test_autograd_jacobian_matches_central_differences(data):
+    u, y = data
+    model, _ = identify(u, y, **SMALL, rules=3, max_iter=0, focus="prediction")
+    model.scheduler.widths = model.scheduler.widths * torch.tensor([0.7, 1.0, 1.4])
+    u3 = u[None, :, None].double()
+    y3 = y[None, :, None].double()
+    res = VarProResidual(model, ridge=1e-8)
+    names = ["model.gl.raw_alpha", "model.scheduler.raw_widths"]
+    params = dict(res.named_parameters())
+    shapes = [params[n].shape for n in names]
+    p0 = torch.cat([params[n].detach().reshape(-1) for n in names])
+
+    def fn(p: torch.Tensor) -> torch.Tensor:
+        return functional_call(res, {"model.gl.raw_alpha": p[0].reshape(shapes[0]),
+                                     "model.scheduler.raw_widths": p[1:].reshape(shapes[1])},
+                               (u3, y3))
+
+    J = residual_jacobian(fn, p0)
+    assert J.shape == (y.shape[0] - model.max_lag, 4)
+    eps = 1e-6
+    cols = []
+    for i in range(p0.numel()):
+        e = torch.zeros_like(p0)
+        e[i] = eps
+        with torch.no_grad():
+            cols.append((fn(p0 + e) - fn(p0 - e)) / (2 * eps))
+    J_fd = torch.stack(cols, dim=1)
+    assert bool((J.abs().amax(0) > 1e-4).all()), "every parameter must move the residual"
+    torch.testing.assert_close(J, J_fd, rtol=1e-5, atol=1e-7 * float(J_fd.abs().max()))
+
+
+# -- checkpoint and resume -----------------------------------------------------------------------
+@pytest.mark.parametrize(("stage", "iteration"), [("prediction", 3), ("simulation", 2)])
+def test_resume_after_interruption_is_bit_identical(data, full_fit, tmp_path, stage, iteration):
+    model, history = full_fit
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(*data, **FULL, checkpoint=ckpt, callback=interrupt_at(stage, iteration))
+    assert ckpt.is_file()
+    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
+    assert_same_state(model, resumed)
+    assert trace(resumed_history) == trace(history)
+    assert resumed_history.stop_reasons == history.stop_reasons
+
+
+@pytest.mark.xfail(strict=True, reason="the LM checkpoint of a stage's stopping iteration is "
+                   "written before LM's rel_tol test, so resuming from it continues the stage")
+def test_resume_from_the_iteration_where_rel_tol_stops(data, tmp_path):
+    settings = {**SMALL, "rules": 3, "max_iter": 8, "focus": "prediction", "rel_tol": 5e-3,
+                "patience": 100}
+    model, history = identify(*data, **settings)
+    assert history.stop_reasons["prediction"] == "rel_tol"
+    last = history.records[-1]["iteration"]
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(*data, **settings, checkpoint=ckpt, callback=interrupt_at("prediction", last))
+    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
+    assert trace(resumed_history) == trace(history)
+    assert_same_state(model, resumed)
+
+
+@pytest.mark.xfail(strict=True, reason="resuming an adam/lbfgs prediction stage diverges from "
+                   "the uninterrupted run at the first resumed step (one cause: refit_head "
+                   "re-solves θ at the resume point; guarding it alone does not fix it)")
+@pytest.mark.parametrize("solver", ["adam", "lbfgs"])
+def test_resume_torch_optimiser_is_bit_identical(data, tmp_path, solver):
+    settings = {**SMALL, "rules": 3, "max_iter": 4, "focus": "prediction", "rel_tol": 0.0,
+                "patience": 100, "solver": solver, "lr": 0.1}
+    model, history = identify(*data, **settings)
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(*data, **settings, checkpoint=ckpt, callback=interrupt_at("prediction", 2))
+    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
+    assert trace(resumed_history) == trace(history)
+    assert_same_state(model, resumed)
+
+
+def test_resume_rejects_files_that_are_not_checkpoints(data, tmp_path):
+    ckpt = tmp_path / "ckpt.pt"
+    identify(*data, **SMALL, rules=1, max_iter=1, focus="prediction", checkpoint=ckpt)
+    raw = ckpt.read_bytes()
+    (tmp_path / "truncated.pt").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "garbage.pt").write_bytes(b"\x00not a checkpoint" * 10)
+    torch.save({"a": torch.ones(2)}, tmp_path / "other.pt")
+    obj = torch.load(ckpt, weights_only=False)
+    obj["version"] = 999
+    torch.save(obj, tmp_path / "future.pt")
+    for name, match in [("truncated.pt", "not a readable identification checkpoint"),
+                        ("garbage.pt", "not a readable identification checkpoint"),
+                        ("other.pt", "not an identification checkpoint"),
+                        ("future.pt", "version 999")]:
+        with pytest.raises(ValueError, match=match):
+            identify(*data, resume=tmp_path / name, progress=False)
+    with pytest.raises(FileNotFoundError):
+        identify(*data, resume=tmp_path / "missing.pt", progress=False)
+    # The intact file still resumes (to a finished fit).
+    model, _ = identify(*data, resume=ckpt, progress=False)
+    assert model.n_rules == 1
+
+
+# -- solvers and options -------------------------------------------------------------------------
+@pytest.mark.parametrize("solver", ["adam", "lbfgs"])
+def test_torch_optimisers_run_and_lower_the_cost(data, solver):
+    model, history = identify(*data, **SMALL, rules=3, solver=solver, focus="prediction",
+                              max_iter=5, rel_tol=0.0, patience=100, lr=0.05)
+    costs = [r["cost"] for r in history.records]
+    assert len(costs) == 6 and all(math.isfinite(c) for c in costs)
+    assert min(costs[1:]) < costs[0]
+    assert history.stop_reasons["prediction"] == "max_iter"
+    assert all(bool(torch.isfinite(v).all()) for v in model.state_dict().values())
+
+
+def test_option_names_are_checked_and_listed(data):
+    assert set(SOLVERS) == {"lm", "adam", "lbfgs"}
+    assert set(FOCUSES) == {"prediction", "simulation"}
+    for key in ("solver", "sim_solver"):
+        with pytest.raises(ValueError, match=rf"unknown {key} 'sgd'.*'lm', 'adam', 'lbfgs'"):
+            identify(*data, **SMALL, rules=1, **{key: "sgd"})
+    with pytest.raises(ValueError, match=r"unknown focus 'both'.*'prediction', 'simulation'"):
+        identify(*data, **SMALL, rules=1, focus="both")
+
+
+# -- never NaN -----------------------------------------------------------------------------------
+def test_diverging_trial_points_are_rejected_and_the_model_stays_finite(data, monkeypatch):
+    """Every other LM trial point of the free-run stage diverges (an all-inf residual, what
+    _FreeRunResidual returns on SimulationDivergedError): LM must reject them and go on."""
+    original = identification._FreeRunResidual.forward
+    calls = {"trial": 0, "diverged": 0}
+
+    def forward(self, *args):
+        r = original(self, *args)
+        raw = self.model.gl.raw_alpha
+        plain = not torch._C._functorch.is_functorch_wrapped_tensor(raw)
+        if plain and not raw.requires_grad and torch.is_grad_enabled():  # an LM trial point
+            calls["trial"] += 1
+            if calls["trial"] % 2 == 0:
+                calls["diverged"] += 1
+                return torch.full_like(r, math.inf)
+        return r
+
+    monkeypatch.setattr(identification._FreeRunResidual, "forward", forward)
+    model, history = identify(*data, **SMALL, rules=2, max_iter=2, sim_max_iter=3, rel_tol=0.0,
+                              patience=100)
+    assert calls["diverged"] >= 2
+    sim = [r for r in history.records if r["stage"] == "simulation"]
+    assert len(sim) == 4 and sum(bool(r["accepted"]) for r in sim[1:]) >= 2
+    assert all(math.isfinite(r["cost"]) and math.isfinite(r["holdout"]) for r in history.records)
+    assert all(bool(torch.isfinite(v).all()) for v in model.state_dict().values())
+    assert sim[-1]["cost"] < sim[0]["cost"]
+
+
+def test_unstable_system_skips_the_free_run_stage_with_a_warning():
+    g = torch.Generator().manual_seed(0)
+    n = 200
+    u = torch.randn(n, generator=g, dtype=torch.float64)
+    y = torch.zeros(n, dtype=torch.float64)
+    for k in range(1, n):  # slightly unstable, mildly nonlinear
+        y[k] = 1.01 * y[k - 1] + 0.5 * u[k - 1] + 0.3 * torch.tanh(y[k - 1]) * u[k - 1]
+    y = y / y.abs().max() + 0.05 * torch.randn(n, generator=g, dtype=torch.float64)
+    with pytest.warns(RuntimeWarning, match="diverges in free run"):
+        model, history = identify(u, y, **SMALL, rules=2, alpha0=1.2, max_iter=5, sim_max_iter=5)
+    assert history.stop_reasons["simulation"] == "diverged_at_start"
+    assert all(math.isfinite(r["cost"]) for r in history.records)
+    assert all(bool(torch.isfinite(v).all()) for v in model.state_dict().values())
+
+
+# -- bad input -----------------------------------------------------------------------------------
+def test_bad_input_is_rejected_with_clear_errors(data):
+    u, y = data
+    cases = [
+        ((u[:5], y[:5]), {}, ValueError, r"5 samples.*max_lag=2"),
+        ((u[:12], y[:12]), {"holdout": 0.99}, ValueError, r"holdout=0.99"),
+        ((u, y), {"holdout": 0.0}, ValueError, r"holdout=0.0"),
+        ((u, y), {"rules": 60}, ValueError, r"rules=60 needs 240 consequent parameters"),
+        ((u, y), {"rules": 0}, ValueError, r"rules must be 'auto' or an int >= 1"),
+        ((u, y), {"alpha0": 1.5}, ValueError, r"alpha0=1.5 must lie strictly inside"),
+        ((u, y), {"alpha0": 0.2, "alpha_bounds": (0.3, 1.0)}, ValueError, r"alpha_bounds"),
+        ((u, y), {"max_iter": -1}, ValueError, r"max_iter must be an int >= 0"),
+        ((u, y), {"ridge": -1.0}, ValueError, r"ridge must be finite and >= 0"),
+        ((u, y[:-1]), {}, ValueError, r"same batch size and length"),
+        ((u, torch.stack([y, y], -1)), {}, ValueError, r"y must have 1 channel"),
+        ((u[None, None, :, None], y), {}, ValueError, r"u must have shape \(time,\)"),
+        ((torch.ones(200, dtype=torch.int64), y), {}, TypeError, r"real floating-point"),
+    ]
+    u_nan = u.clone()
+    u_nan[17] = math.nan
+    y_inf = y.clone()
+    y_inf[3] = math.inf
+    cases += [((u_nan, y), {}, ValueError, r"u contains 1 non-finite value.*index \(0, 17, 0\)"),
+              ((u, y_inf), {}, ValueError, r"y contains 1 non-finite value")]
+    for args, kwargs, err, match in cases:
+        with pytest.raises(err, match=match):
+            identify(*args, **{**SMALL, "rules": 2, "max_iter": 0, **kwargs})
+
+
+# -- the scikit-learn style wrapper --------------------------------------------------------------
+def test_regressor_wrapper(data):
+    u, y = data
+    reg = FractionalTSRegressor(**SMALL, rules=2, max_iter=2, sim_max_iter=1)
+    assert reg.get_params()["rules"] == 2
+    for call in (lambda: reg.predict(u, y), lambda: reg.simulate(u), lambda: reg.score(u, y)):
+        with pytest.raises(ValueError, match="not fitted"):
+            call()
+    assert not any(k.endswith("_") for k in vars(reg))
+    assert reg.fit(u, y) is reg
+    assert {"model_", "history_", "alpha_", "n_rules_"} <= set(vars(reg))
+    assert reg.n_rules_ == 2 and isinstance(reg.alpha_, float) and 0 < reg.alpha_ < 1.5
+    assert reg.alpha_ == float(reg.model_.alpha.detach())
+    k0 = reg.model_.max_lag
+    assert reg.predict(u, y).shape == (1, 200 - k0, 1)
+    assert reg.simulate(u[k0:], y[:k0], u[:k0]).shape == (1, 200 - k0, 1)
+    assert reg.simulate(u).shape == (1, 200, 1)
+    for mode in ("prediction", "simulation"):
+        score = reg.score(u, y, mode=mode)
+        assert isinstance(score, float) and 0.0 < score <= 100.0
+    assert reg.score(u, y, mode="prediction") > reg.score(u, y) - 50
+    with pytest.raises(ValueError, match="unknown mode"):
+        reg.score(u, y, mode="free")
+
+
+# -- monitoring ----------------------------------------------------------------------------------
+def test_tensorboard_scalars_follow_the_records(data, tmp_path):
+    u, y = data
+    logger = TensorBoardLogger(tmp_path / "tb")
+    _, history = identify(u, y, **SMALL, rules=2, max_iter=3, focus="prediction", rel_tol=0.0,
+                          patience=100, logger=logger, validation=(u, y))
+    logger.close()
+    scalars = read_scalars(tmp_path / "tb")
+    n = len(history.records)
+    assert n == 4
+    for tag in ("alpha", "J/prediction", "J_holdout/prediction", "J/validation", "lambda",
+                "widths/mean", "rules"):
+        assert tag in scalars, sorted(scalars)
+    assert [s for s, _ in scalars["J/prediction"]] == list(range(1, n + 1))
+    assert len(scalars["alpha"]) == n
+    for (_, logged), rec in zip(scalars["alpha"], history.records):
+        assert logged == pytest.approx(rec["alpha"], rel=1e-6)
+    for (_, logged), rec in zip(scalars["J/prediction"], history.records):
+        assert logged == pytest.approx(rec["cost"], rel=1e-6)
+    assert all(v == 2.0 for _, v in scalars["rules"])
+
+
+def test_fit_history_and_progress_free_defaults(full_fit):
+    _, history = full_fit
+    d = history.to_dict()
+    assert set(d) >= {"records", "rule_search", "n_rules", "stop_reasons", "fit_seconds"}
+    assert history.alpha_trace() == [r["alpha"] for r in history.records]
+    assert history.n_rules == 2 and history.fit_seconds > 0
+    assert set(history.stop_reasons) == {"prediction", "simulation"}
+
+
+def test_no_warnings_beyond_known_ones(data, recwarn):
+    warnings.simplefilter("always")
+    identify(*data, **SMALL, rules=2, max_iter=1, sim_max_iter=1)
+    ours = [w for w in recwarn if "torchfuzzy" in str(w.filename) or
+            Path(str(w.filename)).name.startswith("test_")]
+    assert not ours, [str(w.message) for w in ours]

@@ -189,8 +189,6 @@ def test_resume_after_interruption_is_bit_identical(data, full_fit, tmp_path, st
     assert resumed_history.stop_reasons == history.stop_reasons
 
 
-@pytest.mark.xfail(strict=True, reason="the LM checkpoint of a stage's stopping iteration is "
-                   "written before LM's rel_tol test, so resuming from it continues the stage")
 def test_resume_from_the_iteration_where_rel_tol_stops(data, tmp_path):
     settings = {**SMALL, "rules": 3, "max_iter": 8, "focus": "prediction", "rel_tol": 5e-3,
                 "patience": 100}
@@ -205,9 +203,6 @@ def test_resume_from_the_iteration_where_rel_tol_stops(data, tmp_path):
     assert_same_state(model, resumed)
 
 
-@pytest.mark.xfail(strict=True, reason="resuming an adam/lbfgs prediction stage diverges from "
-                   "the uninterrupted run at the first resumed step (one cause: refit_head "
-                   "re-solves θ at the resume point; guarding it alone does not fix it)")
 @pytest.mark.parametrize("solver", ["adam", "lbfgs"])
 def test_resume_torch_optimiser_is_bit_identical(data, tmp_path, solver):
     settings = {**SMALL, "rules": 3, "max_iter": 4, "focus": "prediction", "rel_tol": 0.0,

@@ -468,6 +468,14 @@ def _optimise(
     )
     if stage_state is None:  # the starting point, so that traces begin at alpha0
         run.record(stage, 0, cost0, hold0, {}, lambda: None)
+    else:
+        # A checkpoint written on the iteration that ended the stage resumes to the same end.
+        done = (stage_state.get("lm") or {}).get("done") or stage_state.get("done")
+        if done is None and stopper.misses >= s.patience:
+            done = "callback"
+        if done is not None:
+            packer.load(stopper.best_params)
+            return "holdout_stagnation" if done == "callback" else done
 
     def observe(p: Tensor) -> tuple[float, float, bool]:
         cost, hold = objective.costs(packer.unflat(p))
@@ -544,10 +552,10 @@ def _torch_loop(
             tolerance_grad=0.0,
             tolerance_change=0.0,
         )
-    start = 0
+    start, previous = 0, math.inf
     if stage_state is not None:
         opt.load_state_dict(stage_state["optimizer"])
-        start = int(stage_state["iteration"])
+        start, previous = int(stage_state["iteration"]), float(stage_state["previous"])
 
     def closure() -> Tensor:
         opt.zero_grad()
@@ -556,8 +564,6 @@ def _torch_loop(
             loss.backward()
         return loss
 
-    previous = math.inf
-    reason = "max_iter"
     for it in range(start, max_iter):
         if refresh is not None and it % s.ls_every == 0:
             refresh()
@@ -569,26 +575,35 @@ def _torch_loop(
             for group in opt.param_groups:
                 group["lr"] *= 0.5
             cost, hold, stop = observe(saved)
+        done = None
+        if stop:
+            done = "callback"
+        elif cost <= s.cost_tol:
+            done = "cost_tol"
+        elif (
+            solver == "lbfgs"
+            and math.isfinite(previous)
+            and (previous - cost < s.rel_tol * previous)
+        ):
+            done = "rel_tol"
+        previous = cost
         run.record(
             stage,
             it + 1,
             cost,
             hold,
             {},
-            lambda it=it: {
+            lambda it=it, done=done, previous=previous: {
                 "optimizer": opt.state_dict(),
                 "iteration": it + 1,
+                "previous": previous,
                 "early_stop": stopper.state(),
+                "done": done,
             },
         )
-        if stop:
-            return "callback"
-        if cost <= s.cost_tol:
-            return "cost_tol"
-        if solver == "lbfgs" and math.isfinite(previous) and previous - cost < s.rel_tol * previous:
-            return "rel_tol"
-        previous = cost
-    return reason
+        if done is not None:
+            return done
+    return "max_iter"
 
 
 def _prediction_stage(run: _Run, u: Tensor, y: Tensor, n_fit: int, stage_state: dict | None) -> str:
@@ -607,7 +622,7 @@ def _prediction_stage(run: _Run, u: Tensor, y: Tensor, n_fit: int, stage_state: 
             )
             m.consequent.load_solution(theta)
 
-    if not varpro:
+    if not varpro and stage_state is None:
         refit_head()
     args = (u, y)
     objective = _Objective(residual, args, slice(0, n_fit), args, slice(n_fit, None))

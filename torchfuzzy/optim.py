@@ -32,6 +32,9 @@ class LMState:
     iteration: int = 0
     cost: float = math.inf
     history: list[dict] = field(default_factory=list)
+    # Why the run ended, set before the last callback so that a checkpoint written there
+    # resumes to "finished" rather than to one more iteration.
+    done: str | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -40,6 +43,7 @@ class LMState:
             "iteration": self.iteration,
             "cost": self.cost,
             "history": list(self.history),
+            "done": self.done,
         }
 
     @classmethod
@@ -50,6 +54,7 @@ class LMState:
             int(d["iteration"]),
             float(d["cost"]),
             list(d["history"]),
+            d.get("done"),
         )
 
 
@@ -127,8 +132,8 @@ def levenberg_marquardt(
             "initial parameters"
         )
     state.cost = cost
-    reason = "max_iter"
-    while state.iteration < max_iter:
+    reason = state.done or "max_iter"
+    while state.done is None and state.iteration < max_iter:
         if cost <= cost_tol:
             reason = "cost_tol"
             break
@@ -164,7 +169,7 @@ def levenberg_marquardt(
             state.history.append(
                 {"iteration": state.iteration, "cost": cost, "lam": lam_now, "accepted": False}
             )
-            reason = "lam_max"
+            reason = state.done = "lam_max"
             if callback is not None:
                 callback(state)
             break
@@ -174,10 +179,11 @@ def levenberg_marquardt(
         state.history.append(
             {"iteration": state.iteration, "cost": cost, "lam": lam_now, "accepted": True}
         )
-        if callback is not None and callback(state):
-            reason = "callback"
-            break
         if improvement < rel_tol:
-            reason = "rel_tol"
+            state.done = "rel_tol"
+        if callback is not None and callback(state):
+            state.done = state.done or "callback"
+        if state.done is not None:
+            reason = state.done
             break
     return LMResult(p, cost, state.iteration, reason, state.history, state)

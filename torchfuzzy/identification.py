@@ -849,10 +849,21 @@ def identify(
         history.rule_search, history.collapse = search, collapse
         stage, stage_state = "prediction", None
     else:
-        model.set_rules(
-            torch.zeros(ckpt["model_settings"]["n_rules"], model.n_antecedents, dtype=dtype)
-        )
-        model.load_state_dict(ckpt["model_state"])
+        written = ckpt["model_settings"]["n_inputs"]
+        if written != u_t.shape[-1]:
+            raise ValueError(
+                f"{resume}: the checkpoint was written for {written} input(s) but the data have "
+                f"{u_t.shape[-1]}; resume with the data of the interrupted fit"
+            )
+        try:
+            model.set_rules(
+                torch.zeros(ckpt["model_settings"]["n_rules"], model.n_antecedents, dtype=dtype)
+            )
+            model.load_state_dict(ckpt["model_state"])
+        except (RuntimeError, KeyError) as err:
+            raise ValueError(
+                f"{resume}: the checkpoint's model does not match its settings or these data: {err}"
+            ) from err
         h = ckpt["history"]
         history = FitHistory(**h)
         stage, stage_state = ckpt["stage"], ckpt["stage_state"]
@@ -891,7 +902,7 @@ def identify(
 
 def _load_checkpoint(path: str | os.PathLike) -> dict:
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
+        obj = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise
     except Exception as err:  # torch.load raises many types on a corrupt file

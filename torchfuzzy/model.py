@@ -769,25 +769,32 @@ class FractionalTSModel(nn.Module):
             obj = torch.load(path, map_location=map_location, weights_only=True)
         except _NOT_A_CHECKPOINT as err:
             raise ValueError(
-                f"{path!r} is not a FractionalTSModel checkpoint (torch.load "
-                f"failed: {type(err).__name__}: {err})"
+                f"{path} is not a FractionalTSModel checkpoint: torch.load raised "
+                f"{type(err).__name__} (a damaged, truncated or foreign file; see the chained "
+                "exception)"
             ) from err
         if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(
-                f"{path!r} is not a FractionalTSModel checkpoint (no "
+                f"{path} is not a FractionalTSModel checkpoint (no "
                 f"format tag {CHECKPOINT_FORMAT!r}); write one with model.save()"
             )
         if obj.get("version") != CHECKPOINT_VERSION:
             raise ValueError(
-                f"{path!r} has checkpoint format version {obj.get('version')!r}; this torchfuzzy "
+                f"{path} has checkpoint format version {obj.get('version')!r}; this torchfuzzy "
                 f"reads version {CHECKPOINT_VERSION}. Re-save it with a matching torchfuzzy."
             )
         settings = dict(obj["settings"])
         state = obj["state_dict"]
         # α comes from the state; the midpoint avoids a saturated sigmoid landing on a bound.
         settings["alpha"] = 0.5 * sum(settings["alpha_bounds"])
-        model = cls(**settings)
-        ref = state["gl.raw_alpha"]
-        model.to(dtype=ref.dtype, device=ref.device)
-        model.load_state_dict(state)
+        try:
+            model = cls(**settings)
+            ref = state["gl.raw_alpha"]
+            model.to(dtype=ref.dtype, device=ref.device)
+            model.load_state_dict(state)
+        except (RuntimeError, TypeError, ValueError, KeyError) as err:
+            raise ValueError(
+                f"{path}: the checkpoint's settings do not match its tensors (a file edited or "
+                f"written by another configuration?): {err}"
+            ) from err
         return model

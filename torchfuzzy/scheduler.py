@@ -135,7 +135,21 @@ class GaussianScheduler(nn.Module):
         Returns:
             Tensor ``(batch, time, n_rules)``, finite, rows summing to 1.
         """
-        return torch.softmax(self.log_memberships(z), dim=-1)
+        logits = self.log_memberships(z)
+        overflow = torch.isinf(logits).all(-1, keepdim=True)
+        if bool(overflow.any()):
+            # Every squared distance overflowed (|z| ≳ 1e19 in float32): the nearest centre, found
+            # in units scaled by the largest coordinate so the comparison itself stays finite.
+            diff = (z[..., None, :] - self.centers.to(z.dtype)) / self._dimension_widths(z.dtype)
+            scale = diff.abs().amax(dim=(-1, -2), keepdim=True).clamp_min(torch.finfo(z.dtype).tiny)
+            nearest = ((diff / scale) ** 2).sum(-1).argmin(-1)
+            one_hot = torch.nn.functional.one_hot(nearest, self.n_rules).to(z.dtype)
+            return torch.where(overflow, one_hot, torch.softmax(logits, dim=-1))
+        return torch.softmax(logits, dim=-1)
+
+    def _dimension_widths(self, dtype: torch.dtype) -> Tensor:
+        widths = self.widths.to(dtype)
+        return widths if widths.ndim == 2 else widths[:, None]
 
     def extra_repr(self) -> str:
         return (

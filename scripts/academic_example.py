@@ -5,7 +5,7 @@ and writes ``metrics.json``, ``rules.md``/``rules.csv``, ``model.pt``, ``history
 figures (paper Figs 3–5) into ``--out``.
 
     python scripts/academic_example.py [--out runs/academic_example] [--seed 1]
-        [--square-input] [--tensorboard] [--quick]
+        [--noise-var 0.01] [--square-input] [--tensorboard] [--quick]
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default runs/academic_example[_u_and_u2])")
     parser.add_argument("--seed", type=int, default=1, help="seed of the data generator")
+    parser.add_argument("--noise-var", type=float, default=0.01,
+                        help="variance of the output noise (default 0.01, the paper's)")
     parser.add_argument("--square-input", action="store_true",
                         help="feed u² as a second input (φ then holds the true system's Δ[u²])")
     parser.add_argument("--tensorboard", action="store_true", help="log to OUT/tensorboard")
@@ -28,7 +30,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     out = args.out or Path("runs") / ("academic_example" + ("_u_and_u2" if args.square_input
                                                             else ""))
-    result = run_academic(out, seed=args.seed, square_input=args.square_input, quick=args.quick,
+    result = run_academic(out, seed=args.seed, noise_var=args.noise_var,
+                          square_input=args.square_input, quick=args.quick,
                           tensorboard=args.tensorboard)
     print(format_summary(result))
     print(f"fit in {result['fit_seconds']:.2f} s; wrote {out}/metrics.json")

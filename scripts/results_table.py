@@ -36,7 +36,7 @@ def table(run_dirs: list[Path]) -> str:
             mse = block["test"]["prediction"]["mse"]
             fit_time = f"{metrics['fit_seconds']:.1f} s" if label == "fuzzy" else ""
             lines.append(
-                f"| {metrics['name'] if label == 'fuzzy' else ''} | {label.replace('_', ' ')} "
+                f"| {run.name if label == 'fuzzy' else ''} | {label.replace('_', ' ')} "
                 f"| {block['alpha']:.3f} | {block['n_rules']} | {block['n_parameters']} "
                 f"| {mse:.4g} | {_range(block, 'test', 'prediction')} "
                 f"| {_fit(block, 'train', 'prediction')} / {_fit(block, 'test', 'prediction')} "

@@ -135,16 +135,23 @@ class GaussianScheduler(nn.Module):
         Returns:
             Tensor ``(batch, time, n_rules)``, finite, rows summing to 1.
         """
-        logits = self.log_memberships(z)
-        overflow = torch.isinf(logits).all(-1, keepdim=True)
-        if bool(overflow.any()):
-            # Every squared distance overflowed (|z| ≳ 1e19 in float32): the nearest centre, found
-            # in units scaled by the largest coordinate so the comparison itself stays finite.
-            diff = (z[..., None, :] - self.centers.to(z.dtype)) / self._dimension_widths(z.dtype)
-            scale = diff.abs().amax(dim=(-1, -2), keepdim=True).clamp_min(torch.finfo(z.dtype).tiny)
-            nearest = ((diff / scale) ** 2).sum(-1).argmin(-1)
-            one_hot = torch.nn.functional.one_hot(nearest, self.n_rules).to(z.dtype)
-            return torch.where(overflow, one_hot, torch.softmax(logits, dim=-1))
+        if z.shape[-1] != self.n_features:
+            raise ValueError(
+                f"z must have {self.n_features} features in its last dimension, got shape "
+                f"{tuple(z.shape)}"
+            )
+        # softmax(-d²) computed as softmax(-(d² - d²_min)) with the distances measured in units of
+        # each sample's largest scaled coordinate a: q = d²/a² never overflows, the nearest rule's
+        # logit is exactly 0, and only the far rules' logits may round to -inf (|z| ≳ 1e19 in
+        # float32 would otherwise make every logit -inf and the softmax NaN). No branch, so
+        # torch.func and torch.export trace it.
+        scaled = (z[..., None, :] - self.centers.to(z.dtype)) / self._dimension_widths(z.dtype)
+        a = scaled.detach().abs().amax(dim=(-1, -2), keepdim=True)
+        a = a.clamp_min(torch.finfo(z.dtype).tiny)
+        q = ((scaled / a) ** 2).sum(-1)
+        excess = q - q.min(dim=-1, keepdim=True).values
+        a2 = (a * a)[..., 0]
+        logits = -torch.where(excess > 0, excess * a2, torch.zeros_like(excess))
         return torch.softmax(logits, dim=-1)
 
     def _dimension_widths(self, dtype: torch.dtype) -> Tensor:

@@ -108,14 +108,6 @@ CASES: list[tuple[str, Callable[[Path], object]]] = [
     ("unknown solver", lambda tmp: tf.identify(*_data(), solver="sgd", progress=False)),
     ("unknown focus", lambda tmp: tf.identify(*_data(), focus="both", progress=False)),
     ("more rules than the data allow", lambda tmp: tf.identify(*_data(), rules=50, progress=False)),
-    (
-        "fewer LS equations than unknowns",
-        lambda tmp: tf.solve_consequents(
-            torch.ones(1, 4, 3, dtype=F64),
-            torch.ones(1, 4, 2, dtype=F64),
-            torch.ones(1, 4, 1, dtype=F64),
-        ),
-    ),
     ("missing data file", lambda tmp: tf.load_table(tmp / "missing.csv")),
     ("non-numeric cell", _non_numeric_cell),
     ("ragged rows", _ragged_rows),

@@ -139,8 +139,8 @@ def test_bad_inputs() -> None:
         solve_consequents(phi, mu[:, :9], target)
     with pytest.raises(ValueError, match="ridge"):
         solve_consequents(phi, mu, target, ridge=-1.0)
-    with pytest.raises(ValueError, match="equations"):
-        solve_consequents(phi[:, :3], mu[:, :3], target[:, :3])
+    with pytest.warns(IllConditionedWarning, match="equations"):  # underdetermined: warn, solve
+        assert torch.isfinite(solve_consequents(phi[:, :3], mu[:, :3], target[:, :3])).all()
     with pytest.raises(ValueError, match="non-finite"):
         solve_consequents(phi.clone().index_fill_(1, torch.tensor([4]), float("nan")), mu, target)
     with pytest.raises(TypeError, match="floating"):

@@ -22,6 +22,7 @@ from torchfuzzy import (
     FractionalTSModel,
     IllConditionedWarning,
     SimulationDivergedError,
+    TSConsequent,
     academic_example,
     evaluate,
     identify,
@@ -326,10 +327,14 @@ def test_identify_on_a_constant_input_is_finite_and_no_worse_than_zero() -> None
     assert float(e.square().mean()) <= float(y[model.max_lag :].square().mean())
 
 
-def test_fewer_equations_than_unknowns_is_a_clear_error() -> None:
-    phi, mu, y = _ls_problem("collinear_regressors")
-    with pytest.raises(ValueError, match="5 equations for 6 unknowns"):
-        solve_consequents(phi[:, :5], mu[:, :5], y[:, :5])
+def test_fewer_equations_than_unknowns_warns_and_fits_the_data() -> None:
+    phi, mu, y = _ls_problem("well_posed")  # full row rank: the data can be met exactly
+    with pytest.warns(IllConditionedWarning, match="5 equations for 6 unknowns"):
+        theta = solve_consequents(phi[:, :5], mu[:, :5], y[:, :5], ridge=0.0)
+    assert bool(torch.isfinite(theta).all())
+    # Underdetermined and consistent: the (minimum-norm) solution reproduces the data.
+    y_hat = TSConsequent(theta.shape[0], theta.shape[1]).load_solution(theta)(phi[:, :5], mu[:, :5])
+    torch.testing.assert_close(y_hat, y[:, :5], rtol=0, atol=1e-8)
     u, yy, _ = academic_example(40, seed=1)
     with pytest.raises(ValueError, match="rules=30 needs"):
         identify(u, yy, rules=30, progress=False)

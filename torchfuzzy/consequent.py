@@ -73,8 +73,11 @@ def solve_consequents(
 
     Raises:
         TypeError: a non-floating input.
-        ValueError: mismatched shapes, non-finite data, a negative ridge, or fewer equations
-            than unknowns.
+        ValueError: mismatched shapes, non-finite data or a negative ridge.
+
+    Warns:
+        IllConditionedWarning: fewer equations than unknowns, or normal equations too
+            ill-conditioned for Cholesky (then ``torch.linalg.lstsq`` solves them).
     """
     for name, t in (("phi", phi), ("memberships", memberships), ("target", target)):
         check_floating(t, name)
@@ -93,10 +96,13 @@ def solve_consequents(
     n_unknowns = n_rules * (phi.shape[-1] + int(bias))
     n_eq = target.numel()
     if n_eq < n_unknowns:
-        raise ValueError(
+        warnings.warn(
             f"the least-squares problem has {n_eq} equations for {n_unknowns} unknowns "
-            f"({n_rules} rules × {phi.shape[-1] + int(bias)} regressors); use more data, fewer "
-            "rules or shorter lags"
+            f"({n_rules} rules × {phi.shape[-1] + int(bias)} regressors): θ is only "
+            "determined by the ridge (or is the minimum-norm solution without one); use more "
+            "data, fewer rules or shorter lags",
+            IllConditionedWarning,
+            stacklevel=2,
         )
     return _solve_consequents(phi, memberships, target, ridge=float(ridge), bias=bias)
 

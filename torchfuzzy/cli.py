@@ -283,29 +283,15 @@ def _fit(args: argparse.Namespace) -> int:
 def _metrics(model: Any, u: Any, y: Any, warmup: int) -> dict[str, Any]:
     import torch
 
+    from .experiment import _simulate_report
     from .metrics import report
-    from .model import SimulationDivergedError
 
     k0 = model.max_lag
     with torch.no_grad():
         y_pred = model(u, y)[:, warmup - k0 :]
         pred = report(y[:, warmup:], y_pred)
-        try:
-            y_sim = (
-                model.simulate(u[:, warmup:], y[:, :warmup], u[:, :warmup])
-                if warmup
-                else model.simulate(u)
-            )
-            sim: dict[str, Any] = {**report(y[:, warmup:], y_sim), "diverged": False}
-        except SimulationDivergedError as err:
-            sim = {
-                "diverged": True,
-                "diverged_at_step": err.step,
-                "mse": None,
-                "rmse": None,
-                "fit": None,
-                "error_range": None,
-            }
+        history = (u[:, :warmup], y[:, :warmup]) if warmup else (None, None)
+        sim, _ = _simulate_report(model, u[:, warmup:], y[:, warmup:], *history)
     return {"prediction": pred, "simulation": sim}
 
 

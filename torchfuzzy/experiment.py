@@ -45,8 +45,10 @@ def count_parameters(model: FractionalTSModel) -> int:
 
 
 def _simulate_report(
-    model: FractionalTSModel, u: Tensor, y: Tensor, u_w: Tensor, y_w: Tensor
+    model: FractionalTSModel, u: Tensor, y: Tensor, u_w: Tensor | None, y_w: Tensor | None
 ) -> tuple[dict, Tensor | None]:
+    """Free-run metrics of ``model`` on (u, y) after the warm-up (u_w, y_w) (``None``: at rest);
+    a divergence is reported, not raised."""
     try:
         y_sim = model.simulate(u, y_w, u_w)
     except SimulationDivergedError as err:

@@ -73,7 +73,18 @@ class LMResult:
 def residual_jacobian(fn: Callable[[Tensor], Tensor], params: Tensor) -> Tensor:
     """∂r/∂p, ``(n_residuals, n_params)``: forward mode, reverse mode where vmap cannot trace."""
     try:
-        return torch.func.jacfwd(fn)(params)
+        with warnings.catch_warnings():
+            # torch.func registers its decompositions through the deprecated torch.jit.script on
+            # first use: torch's own notice, nothing the caller can act on.
+            warnings.filterwarnings(
+                "ignore",
+                message=r".*torch\.jit\.script.* is deprecated",
+                category=DeprecationWarning,
+            )
+            warnings.filterwarnings(
+                "ignore", message=r".*torch\.jit\.script.* is deprecated", category=FutureWarning
+            )
+            return torch.func.jacfwd(fn)(params)
     except RuntimeError:
         return torch.autograd.functional.jacobian(fn, params, vectorize=False)
 

@@ -22,11 +22,23 @@ from .identification import FOCUSES, SOLVERS, FitHistory, FractionalTSRegressor,
 from .metrics import error_range, fit_percent, mse, report, rmse
 from .model import FractionalTSModel, NotFittedError, RuleBase, SimulationDivergedError
 from .monitoring import Logger, NullLogger, TensorBoardLogger, make_logger, read_scalars, read_tags
-from .plots import plot_alpha, plot_fit, plot_io, plot_memberships, save_figure
 from .regressors import fractional_regressor, lag_regressor, max_lag, regressor_names
 from .scheduler import GaussianScheduler
 
 __version__ = "0.1.0"
+
+# Figures need matplotlib, which costs more to import than the rest of the package: they are
+# loaded on first use, so a model embedded in a controller never pays for them.
+_LAZY = {name: "plots" for name in
+         ("plot_alpha", "plot_fit", "plot_io", "plot_memberships", "save_figure")}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
     "FOCUSES",

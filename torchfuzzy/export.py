@@ -24,9 +24,6 @@ Shape:
 
 from __future__ import annotations
 
-import math
-from typing import Any
-
 import torch
 from torch import Tensor, nn
 
@@ -88,25 +85,6 @@ class OneStepPredictor(nn.Module):
         return m.consequent(phi, m.scheduler(m._standardise(phi)))
 
 
-class _NoDivergenceCheck:
-    """Stands in for the model inside ``_simulate``: the output range reads as unknown (so no
-    ``.item()`` bound) and the divergence check, which raises from Python, does nothing."""
-
-    def __init__(self, model: FractionalTSModel) -> None:
-        self._model = model
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "y_range":
-            return torch.full((2,), math.nan, dtype=torch.float64)
-        if name == "_check_divergence":
-            return _no_check
-        return getattr(self._model, name)
-
-
-def _no_check(*args: object) -> None:
-    return None
-
-
 class FreeRunSimulator(nn.Module):
     """Free-run simulation of a fitted model from a measured warm-up, without checks.
 
@@ -131,8 +109,7 @@ class FreeRunSimulator(nn.Module):
     def forward(self, u: Tensor, y_init: Tensor, u_init: Tensor) -> Tensor:
         m = self.model
         dtype = torch.promote_types(u.dtype, y_init.dtype)
-        return FractionalTSModel._simulate(
-            _NoDivergenceCheck(m),  # type: ignore[arg-type]
+        return m._simulate(
             u.to(dtype),
             y_init.to(dtype),
             u_init.to(dtype),
@@ -140,6 +117,7 @@ class FreeRunSimulator(nn.Module):
             m.consequent,
             None,
             self.block_size,
+            check=False,
         )
 
 

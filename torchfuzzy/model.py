@@ -578,7 +578,10 @@ class FractionalTSModel(nn.Module):
         consequent: TSConsequent,
         divergence_factor: float | None,
         block_size: int | None,
+        check: bool = True,
     ) -> Tensor:
+        """Unchecked :meth:`simulate`. ``check=False`` also skips the divergence test, whose
+        Python-side ``bool()`` neither ``torch.export`` nor a compiled graph can trace."""
         B, T, _ = u.shape
         T0 = y_w.shape[1]
         N = T0 + T
@@ -641,7 +644,7 @@ class FractionalTSModel(nn.Module):
         P = torch.cat([logit_u + const, y_u], dim=-1)  # (B, T, 2 n)
 
         # Bound for divergence, relative to the training output range.
-        y_lo, y_hi = self.y_range[0].item(), self.y_range[1].item()
+        y_lo, y_hi = (self.y_range[0].item(), self.y_range[1].item()) if check else (0.0, 0.0)
         if divergence_factor is None or not (math.isfinite(y_lo) and math.isfinite(y_hi)):
             centre, bound = 0.0, math.inf
         else:
@@ -692,7 +695,8 @@ class FractionalTSModel(nn.Module):
             else:  # no output lags: no feedback, one vectorised step for the block
                 logit, y_loc = torch.stack(P_rows, dim=1).split(n, dim=-1)
                 y_blk = (torch.softmax(logit, dim=-1) * y_loc).sum(-1)
-            self._check_divergence(y_blk, start - T0, centre, bound)
+            if check:
+                self._check_divergence(y_blk, start - T0, centre, bound)
             outputs.append(y_blk)
             hist = torch.cat([hist, y_blk], dim=1)
         return torch.cat(outputs, dim=1)[..., None]

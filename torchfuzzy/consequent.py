@@ -104,6 +104,9 @@ def solve_consequents(
             IllConditionedWarning,
             stacklevel=2,
         )
+        with warnings.catch_warnings():  # the lstsq fallback that follows is already explained
+            warnings.simplefilter("ignore", IllConditionedWarning)
+            return _solve_consequents(phi, memberships, target, ridge=float(ridge), bias=bias)
     return _solve_consequents(phi, memberships, target, ridge=float(ridge), bias=bias)
 
 

@@ -220,6 +220,12 @@ def _demo(args: argparse.Namespace) -> int:
         f"α̂ = {result['alpha']:.4f} (true 0.6), {result['n_rules']} rules, fit in "
         f"{result['fit_seconds']:.2f} s; results in {args.out}/"
     )
+    print(
+        "note: with the paper's regressor the one-step cost falls as α → 0 (the system's "
+        "Δ^α[u²] terms are not in its span; see alpha_profile in metrics.json and the README's "
+        "Results); 'python scripts/academic_example.py --square-input' adds u² as an input "
+        "and recovers α"
+    )
     return 0
 
 

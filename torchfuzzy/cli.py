@@ -206,6 +206,15 @@ def _add_columns(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
+    """The arguments 'evaluate' and 'simulate' share: a saved model, data, columns, warm-up."""
+    p.add_argument("model", type=Path, metavar="MODEL", help="a model.pt written by 'fit'")
+    p.add_argument("data", type=Path, metavar="DATA", help="data file, as for 'fit'")
+    _add_columns(p)
+    p.add_argument("--warmup", type=_nonneg_int, metavar="N", help=warmup_help)
+    p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="where to run the model")
+
+
 # -- commands --------------------------------------------------------------------------------
 def _demo(args: argparse.Namespace) -> int:
     from .experiment import format_summary, run_academic
@@ -560,16 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
         "of MODEL on the whole of DATA. The first WARMUP samples are measured history: the "
         "free run starts after them, and both modes are scored on the same samples k >= WARMUP.",
     )
-    ev.add_argument("model", type=Path, metavar="MODEL", help="a model.pt written by 'fit'")
-    ev.add_argument("data", type=Path, metavar="DATA", help="data file, as for 'fit'")
-    _add_columns(ev)
-    ev.add_argument(
-        "--warmup",
-        type=_nonneg_int,
-        metavar="N",
-        help="measured warm-up samples, at least the model's max_lag (default: max_lag)",
+    _add_saved_model_io(
+        ev, "measured warm-up samples, at least the model's max_lag (default: max_lag)"
     )
-    ev.add_argument("--device", default="cpu", metavar="cpu|cuda", help="where to run the model")
     ev.add_argument("--json", action="store_true", help="print the metrics as JSON")
     ev.set_defaults(func=_evaluate)
 
@@ -581,18 +583,12 @@ def build_parser() -> argparse.ArgumentParser:
         "with columns k, the inputs, the measured output (if DATA has one) and <output>_sim "
         "(NaN during the warm-up). A file with only the model's input columns starts at rest.",
     )
-    sim.add_argument("model", type=Path, metavar="MODEL", help="a model.pt written by 'fit'")
-    sim.add_argument("data", type=Path, metavar="DATA", help="data file, as for 'fit'")
-    sim.add_argument("--out", type=Path, required=True, metavar="FILE", help="the CSV to write")
-    _add_columns(sim)
-    sim.add_argument(
-        "--warmup",
-        type=_nonneg_int,
-        metavar="N",
-        help="measured warm-up samples: 0 starts at rest, otherwise at least "
-        "max_lag (default: max_lag with a measured output, else 0)",
+    _add_saved_model_io(
+        sim,
+        "measured warm-up samples: 0 starts at rest, otherwise at least max_lag (default: "
+        "max_lag with a measured output, else 0)",
     )
-    sim.add_argument("--device", default="cpu", metavar="cpu|cuda", help="where to run the model")
+    sim.add_argument("--out", type=Path, required=True, metavar="FILE", help="the CSV to write")
     sim.add_argument("--force", action="store_true", help="overwrite FILE")
     sim.set_defaults(func=_simulate)
     return parser

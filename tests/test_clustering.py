@@ -336,14 +336,14 @@ def test_bad_inputs_kmeans_fcm(Z):
         kmeans(Z, Z[:3, :2])
     with pytest.raises(TypeError, match="random_state"):
         fcm(Z, 3, random_state="seven")
-    with pytest.raises(ValueError, match="empty must be one of 'farthest', 'keep'"):
+    with pytest.raises(ValueError, match="unknown empty 'drop'; valid values are 'farthest', 'keep'"):
         kmeans(Z, Z[:3], empty="drop")
     with pytest.raises(ValueError, match="tol"):
         fcm(Z, Z[:3], tol=-1.0)
 
 
 def test_bad_inputs_estimators(Z):
-    with pytest.raises(ValueError, match="criterion must be one of 'score', 'objective'"):
+    with pytest.raises(ValueError, match="valid values are 'score', 'objective'"):
         SKFCM(criterion="bic").fit(Z)
     with pytest.raises(ValueError, match=r"needs fit\(Z, score=\.\.\.\)"):
         SKFCM().fit(Z)

@@ -33,6 +33,8 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
+from ._checks import check_int, check_option, check_real
+
 __all__ = [
     "CRITERIA",
     "EMPTY_CLUSTER_STRATEGIES",
@@ -123,13 +125,6 @@ class CandidateResult(NamedTuple):
 # --------------------------------------------------------------------------------------------
 
 
-def _lookup(registry: dict[str, str], name: Any, arg: str) -> str:
-    if not isinstance(name, str) or name not in registry:
-        valid = ", ".join(repr(k) for k in registry)
-        raise ValueError(f"{arg} must be one of {valid}; got {name!r}.")
-    return name
-
-
 def _check_samples(Z: Any, name: str = "Z", *, min_rows: int = 1) -> Tensor:
     if not isinstance(Z, Tensor):
         raise TypeError(
@@ -203,40 +198,8 @@ def _check_init(init: Any, Z: Tensor, *, at_most_n: bool = True) -> Tensor:
     return init.to(dtype=Z.dtype, device=Z.device)
 
 
-def _check_int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(
-            f"{name} must be an int >= {minimum}; got {type(value).__name__} {value!r}."
-        )
-    if value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}; got {value}.")
-    return value
-
-
-def _check_float(
-    value: Any,
-    name: str,
-    *,
-    low: float,
-    high: float = math.inf,
-    low_open: bool = False,
-    high_open: bool = True,
-    hint: str = "",
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{name} must be a real number; got {type(value).__name__} {value!r}.")
-    v = float(value)
-    ok = math.isfinite(v) or (high == math.inf and v == math.inf and not high_open)
-    ok = ok and (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
-    if not ok:
-        lb = "(" if low_open else "["
-        rb = ")" if high_open else "]"
-        raise ValueError(f"{name} must lie in {lb}{low}, {high}{rb}; got {value!r}.{hint}")
-    return v
-
-
 def _check_m(m: Any) -> float:
-    return _check_float(
+    return check_real(
         m,
         "m",
         low=1.0,
@@ -385,9 +348,9 @@ def kmeans(
     """
     Z = _check_samples(Z)
     C = _check_init(init, Z)
-    max_iter = _check_int(max_iter, "max_iter", 1)
-    tol = _check_float(tol, "tol", low=0.0)
-    empty = _lookup(EMPTY_CLUSTER_STRATEGIES, empty, "empty")
+    max_iter = check_int(max_iter, "max_iter", 1)
+    tol = check_real(tol, "tol", low=0.0)
+    empty = check_option(empty, EMPTY_CLUSTER_STRATEGIES, "empty")
 
     Zc, z_sq, mean = _centred(Z)
     C = C - mean
@@ -480,13 +443,13 @@ def fcm(
     """
     Z = _check_samples(Z)
     m = _check_m(m)
-    tol = _check_float(tol, "tol", low=0.0)
-    max_iter = _check_int(max_iter, "max_iter", 1)
+    tol = check_real(tol, "tol", low=0.0)
+    max_iter = check_int(max_iter, "max_iter", 1)
     Zc, z_sq, mean = _centred(Z)
     if isinstance(init, Tensor):
         C = _check_init(init, Z) - mean
     else:
-        c = _check_int(init, "init (number of clusters c)", 1)
+        c = check_int(init, "init (number of clusters c)", 1)
         if c > Z.shape[0]:
             raise ValueError(
                 f"init asks for c={c} clusters but Z has only N={Z.shape[0]} samples; use c <= N."
@@ -559,8 +522,8 @@ def satisfactory_candidates(
     """
     Z = _check_samples(Z, min_rows=2)
     _check_spread(Z)
-    delta = _check_float(delta, "delta", low=0.0, low_open=True)
-    alpha_w = _check_float(
+    delta = check_real(delta, "delta", low=0.0, low_open=True)
+    alpha_w = check_real(
         alpha_w,
         "alpha_w",
         low=0.0,
@@ -568,7 +531,7 @@ def satisfactory_candidates(
         low_open=True,
         hint=" alpha_w is the weight decay of new centres (Table 1: alpha_w < 1).",
     )
-    max_centers = _check_int(max_centers, "max_centers", 2)
+    max_centers = check_int(max_centers, "max_centers", 2)
     max_centers = min(max_centers, Z.shape[0])
 
     Zc, z_sq, _ = _centred(Z)
@@ -746,7 +709,7 @@ class SatisfactoryFCM:
         Z = _check_samples(Z, min_rows=2)
         _check_spread(Z)
         m = _check_m(self.m)
-        collapse_tol = _check_float(self.collapse_tol, "collapse_tol", low=0.0)
+        collapse_tol = check_real(self.collapse_tol, "collapse_tol", low=0.0)
         cand = satisfactory_candidates(
             Z, delta=self.delta, alpha_w=self.alpha_w, max_centers=self.max_clusters
         )
@@ -842,12 +805,12 @@ class SKFCM:
         self.kmeans_max_iter = kmeans_max_iter
 
     def _validate(self, score: ScoreFn | None) -> tuple[str, float | None]:
-        criterion = _lookup(CRITERIA, self.criterion, "criterion")
+        criterion = check_option(self.criterion, CRITERIA, "criterion")
         _check_m(self.m)
-        _check_float(self.rel_tol, "rel_tol", low=0.0)
-        _check_int(self.patience, "patience", 1)
-        _check_int(self.max_clusters, "max_clusters", 2)
-        _check_float(self.collapse_tol, "collapse_tol", low=0.0)
+        check_real(self.rel_tol, "rel_tol", low=0.0)
+        check_int(self.patience, "patience", 1)
+        check_int(self.max_clusters, "max_clusters", 2)
+        check_real(self.collapse_tol, "collapse_tol", low=0.0)
         threshold = None
         if criterion == "score":
             if score is None or not callable(score):
@@ -863,7 +826,7 @@ class SKFCM:
                     "criterion='objective' needs objective_threshold (a threshold on H/N, the "
                     "FCM objective per sample); got None."
                 )
-            threshold = _check_float(self.objective_threshold, "objective_threshold", low=0.0)
+            threshold = check_real(self.objective_threshold, "objective_threshold", low=0.0)
         return criterion, threshold
 
     def _one(self, Z: Tensor, init: Tensor) -> tuple[_Fit, KMeansResult]:

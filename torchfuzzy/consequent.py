@@ -21,7 +21,7 @@ import warnings
 import torch
 from torch import Tensor, nn
 
-from ._validation import check_finite, check_floating
+from ._checks import check_finite, check_floating
 
 __all__ = ["IllConditionedWarning", "TSConsequent", "solve_consequents"]
 

@@ -22,8 +22,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._checks import as_io
 from ._io import atomic_write, write_text_atomic
-from ._validation import as_io
 from .identification import FitHistory, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError

@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ._validation import as_btc
+from ._checks import as_btc
 from .model import FractionalTSModel, NotFittedError
 from .regressors import lag_regressor
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ._validation import as_btc, check_option
+from ._checks import as_btc, check_int, check_option
 from .constraints import Interval
 from .functional import GL_METHODS, _gl_difference, _weights
 
@@ -49,16 +49,10 @@ class GLDifference(nn.Module):
         method: str = "auto",
     ) -> None:
         super().__init__()
-        if channels is not None and (
-            isinstance(channels, bool) or not isinstance(channels, int) or channels < 1
-        ):
-            raise ValueError(f"channels must be None or an int >= 1, got {channels!r}")
+        check_int(channels, "channels", 1, allow_none=True)
         if not h > 0:
             raise ValueError(f"h (the sampling time) must be positive, got {h!r}")
-        if memory is not None and (
-            isinstance(memory, bool) or not isinstance(memory, int) or memory < 1
-        ):
-            raise ValueError(f"memory must be None or an int >= 1, got {memory!r}")
+        check_int(memory, "memory", 1, allow_none=True)
         self.channels = channels
         self.h = float(h)
         self.memory = memory

@@ -22,7 +22,7 @@ import math
 import torch
 from torch import Tensor
 
-from ._validation import check_finite, check_floating, check_option
+from ._checks import check_finite, check_floating, check_option
 
 __all__ = ["GL_METHODS", "gl_difference", "gl_weights"]
 

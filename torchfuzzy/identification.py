@@ -36,8 +36,8 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call
 
+from ._checks import as_io, check_option
 from ._io import save_atomic
-from ._validation import as_io, check_option
 from .clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
 from .consequent import _solve_consequents
 from .model import FractionalTSModel, SimulationDivergedError

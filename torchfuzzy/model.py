@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from ._validation import as_btc, as_tensor, check_finite, check_floating, per_input
+from ._checks import as_btc, as_tensor, check_finite, check_floating, check_int, per_input
 from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_consequents
 from .fractional import GLDifference
 from .functional import _next_fast_len
@@ -145,12 +145,6 @@ class RuleBase:
         return "\n".join(lines) + "\n"
 
 
-def _check_int(value: object, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return value
-
-
 class FractionalTSModel(nn.Module):
     """Fractional-order TS fuzzy multi-model of a MISO system (paper eqs 6–13).
 
@@ -199,8 +193,8 @@ class FractionalTSModel(nn.Module):
         memory: int | None = None,
     ) -> None:
         super().__init__()
-        self.n_inputs = _check_int(n_inputs, "n_inputs", 1)
-        self.na = _check_int(na, "na", 0)
+        self.n_inputs = check_int(n_inputs, "n_inputs", 1)
+        self.na = check_int(na, "na", 0)
         self.nb = per_input(nb, n_inputs, "nb", minimum=0)
         self.nk = per_input(nk, n_inputs, "nk", minimum=0)
         self.max_lag = max_lag(self.na, self.nb, self.nk)  # also rejects an empty regressor
@@ -232,7 +226,7 @@ class FractionalTSModel(nn.Module):
         self.scheduler: GaussianScheduler | None = None
         self.consequent: TSConsequent | None = None
         if n_rules is not None:
-            self._build(_check_int(n_rules, "n_rules", 1))
+            self._build(check_int(n_rules, "n_rules", 1))
 
     # -- settings -------------------------------------------------------------------------------
     @property
@@ -554,7 +548,7 @@ class FractionalTSModel(nn.Module):
                 )
         dtype = torch.promote_types(u.dtype, y_w.dtype)
         if block_size is not None:
-            _check_int(block_size, "block_size", 1)
+            check_int(block_size, "block_size", 1)
         if divergence_factor is not None and not divergence_factor > 0:
             raise ValueError(
                 f"divergence_factor must be positive or None, got {divergence_factor!r}"

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from ._validation import as_io, per_input
+from ._checks import as_io, per_input
 from .functional import _alpha_tensor, _gl_difference
 
 __all__ = ["fractional_regressor", "lag_regressor", "max_lag", "regressor_names"]

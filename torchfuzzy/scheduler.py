@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ._validation import as_tensor, check_finite, check_floating
+from ._checks import as_tensor, check_finite, check_floating, check_int
 from .constraints import Positive
 
 __all__ = ["GaussianScheduler"]
@@ -57,9 +57,8 @@ class GaussianScheduler(nn.Module):
         learn_widths: bool = True,
     ) -> None:
         super().__init__()
-        for name, v in (("n_rules", n_rules), ("n_features", n_features)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        check_int(n_rules, "n_rules", 1)
+        check_int(n_features, "n_features", 1)
         self.n_rules = n_rules
         self.n_features = n_features
         self.per_dimension_width = bool(per_dimension_width)

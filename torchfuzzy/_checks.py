@@ -1,12 +1,18 @@
-"""Input checks shared by the public entry points.
+"""Input checks shared by the public entry points: one message style, one policy.
 
 Every public function validates its arguments once, here, and then calls unchecked internals, so
 that the identification inner loop pays for no repeated checks.
+
+Policy: a value of the wrong *type* (a float or bool where an int is due, a string where a number
+is) raises ``TypeError``; a value of the right type outside its range or among no valid options
+raises ``ValueError``. Messages say what was expected, what came, and, where it helps, what to do.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -17,7 +23,9 @@ __all__ = [
     "as_tensor",
     "check_finite",
     "check_floating",
+    "check_int",
     "check_option",
+    "check_real",
     "per_input",
 ]
 
@@ -106,6 +114,52 @@ def as_io(u: object, y: object, *, u_name: str = "u", y_name: str = "y") -> tupl
             "(batch, time, channels)"
         )
     return u_t, y_t
+
+
+def check_int(value: Any, name: str, minimum: int, *, allow_none: bool = False) -> Any:
+    """Return ``value`` if it is an int ``>= minimum`` (or ``None`` where allowed).
+
+    Raises:
+        TypeError: not an int (a bool is not an int here).
+        ValueError: below ``minimum``.
+    """
+    if value is None and allow_none:
+        return None
+    expected = f"None or an int >= {minimum}" if allow_none else f"an int >= {minimum}"
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{name} must be {expected}, got {type(value).__name__} {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
+    return value
+
+
+def check_real(
+    value: Any,
+    name: str,
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    high_open: bool = True,
+    hint: str = "",
+) -> float:
+    """Return ``float(value)`` if it is a real number in the interval (finite unless the
+    interval is closed at infinity).
+
+    Raises:
+        TypeError: not a real number.
+        ValueError: outside the interval; ``hint`` is appended to the message.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    ok = math.isfinite(v) or (high == math.inf and v == math.inf and not high_open)
+    ok = ok and (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
+    if not ok:
+        lb = "(" if low_open else "["
+        rb = ")" if high_open else "]"
+        raise ValueError(f"{name} must lie in {lb}{low}, {high}{rb}; got {value!r}.{hint}")
+    return v
 
 
 def check_option(value: str, options: Iterable[str], name: str) -> str:

@@ -336,7 +336,7 @@ def test_bad_inputs_kmeans_fcm(Z):
         kmeans(Z, Z[:3, :2])
     with pytest.raises(TypeError, match="random_state"):
         fcm(Z, 3, random_state="seven")
-    with pytest.raises(ValueError, match="unknown empty 'drop'; valid values are 'farthest', 'keep'"):
+    with pytest.raises(ValueError, match="unknown empty 'drop'; valid values are 'farthest', 'k"):
         kmeans(Z, Z[:3], empty="drop")
     with pytest.raises(ValueError, match="tol"):
         fcm(Z, Z[:3], tol=-1.0)

@@ -18,7 +18,14 @@ from .datasets import Table, academic_example, load_daisy, load_io, load_table, 
 from .experiment import evaluate, format_summary, run_academic, run_experiment
 from .fractional import GLDifference
 from .functional import gl_difference, gl_weights
-from .identification import FOCUSES, SOLVERS, FitHistory, FractionalTSRegressor, identify
+from .identification import (
+    FOCUSES,
+    SOLVERS,
+    FitHistory,
+    FractionalTSRegressor,
+    Settings,
+    identify,
+)
 from .metrics import error_range, fit_percent, mse, report, rmse
 from .model import FractionalTSModel, NotFittedError, RuleBase, SimulationDivergedError
 from .monitoring import Logger, NullLogger, TensorBoardLogger, make_logger, read_scalars, read_tags
@@ -57,6 +64,7 @@ __all__ = [
     "Positive",
     "RuleBase",
     "SatisfactoryFCM",
+    "Settings",
     "SimulationDivergedError",
     "TSConsequent",
     "Table",

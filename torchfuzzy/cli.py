@@ -43,30 +43,6 @@ def _columns(text: str) -> list[str]:
     return items
 
 
-def _int_list(text: str) -> int | list[int]:
-    try:
-        values = [int(c) for c in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected an integer or a comma list of integers (one per input), got {text!r}"
-        ) from None
-    if any(v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
-    return values[0] if len(values) == 1 else values
-
-
-def _rules(text: str) -> int | str:
-    if text == "auto":
-        return text
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected 'auto' or a positive integer, got {text!r}")
-    return value
-
-
 def _nonneg_int(text: str) -> int:
     try:
         value = int(text)
@@ -206,6 +182,33 @@ def _add_columns(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _setting_names() -> list[str]:
+    from .identification.settings import setting_fields
+
+    return [name for name, *_ in setting_fields()]
+
+
+def _add_settings(p: argparse.ArgumentParser) -> None:
+    """One flag per identification setting, generated from its declaration (type, default,
+    choices, help), grouped by stage: a new setting needs no edit here."""
+    from .identification.settings import GROUPS, Choice, Flag, setting_fields
+
+    groups = {key: p.add_argument_group(title) for key, title in GROUPS.items()}
+    for name, default, kind, group, text in setting_fields():
+        flag = "--" + name.replace("_", "-")
+        target = groups[group]
+        if isinstance(kind, Flag):
+            target.add_argument(
+                flag, action=argparse.BooleanOptionalAction, default=default, help=text
+            )
+        elif isinstance(kind, Choice):
+            target.add_argument(flag, choices=kind.options, default=default, help=text)
+        else:
+            target.add_argument(
+                flag, type=kind.parse, default=default, metavar=kind.metavar, help=text
+            )
+
+
 def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
     """The arguments 'evaluate' and 'simulate' share: a saved model, data, columns, warm-up."""
     p.add_argument("model", type=Path, metavar="MODEL", help="a model.pt written by 'fit'")
@@ -249,20 +252,8 @@ def _fit(args: argparse.Namespace) -> int:
     device = _check_device(args.device)
     table = load_table(args.data, key=args.key)
     u, y, input_names, output_name = _select(table, args.inputs, args.output)
-    settings: dict[str, Any] = {
-        "na": args.na,
-        "nb": args.nb,
-        "nk": args.nk,
-        "rules": args.rules,
-        "alpha0": args.alpha0,
-        "solver": args.solver,
-        "focus": args.focus,
-        "max_iter": args.max_iter,
-        "sim_max_iter": args.sim_max_iter,
-        "max_rules": args.max_rules,
-        "seed": args.seed,
-        "device": device,
-    }
+    settings: dict[str, Any] = {name: getattr(args, name) for name in _setting_names()}
+    settings["device"] = device
     print(
         f"torchfuzzy fit: {args.data} ({u.shape[0]} samples), inputs {input_names}, output "
         f"{output_name!r}; the first {args.train_fraction:g} trains, the rest tests"
@@ -432,7 +423,6 @@ class _Formatter(argparse.HelpFormatter):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command (``torchfuzzy COMMAND --help`` lists the options)."""
     from . import __version__
-    from .identification import FOCUSES, SOLVERS
 
     parser = _Parser(
         prog=PROG,
@@ -474,74 +464,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     _add_columns(fit)
-    fit.add_argument("--na", type=_nonneg_int, default=3, metavar="N", help="output lags")
-    fit.add_argument(
-        "--nb",
-        type=_int_list,
-        default=3,
-        metavar="N[,N…]",
-        help="lags per input: one value, or a comma list with one per input",
-    )
-    fit.add_argument(
-        "--nk",
-        type=_int_list,
-        default=1,
-        metavar="N[,N…]",
-        help="delay per input, one value or one per input; 0 allows direct feed-through",
-    )
-    fit.add_argument(
-        "--rules",
-        type=_rules,
-        default="auto",
-        metavar="auto|N",
-        help="number of rules, or 'auto' (SKFCM picks it on held-out data)",
-    )
-    fit.add_argument(
-        "--max-rules",
-        type=_nonneg_int,
-        default=20,
-        metavar="N",
-        help="cap of the automatic rule count",
-    )
-    fit.add_argument(
-        "--alpha0",
-        type=float,
-        default=0.5,
-        metavar="A",
-        help="initial fractional order, inside (0, 1.5)",
-    )
-    fit.add_argument(
-        "--solver", choices=SOLVERS, default="lm", help="solver of the prediction stage"
-    )
-    fit.add_argument(
-        "--focus",
-        choices=FOCUSES,
-        default="simulation",
-        help="'prediction' (one-step cost, the paper) or 'simulation' (then a free-run refinement)",
-    )
+    _add_settings(fit)
     fit.add_argument(
         "--train-fraction",
         type=_fraction,
         default=0.5,
         metavar="F",
         help="fraction of the samples, from the start, that trains",
-    )
-    fit.add_argument(
-        "--max-iter",
-        type=_nonneg_int,
-        default=50,
-        metavar="N",
-        help="iteration cap of the prediction stage",
-    )
-    fit.add_argument(
-        "--sim-max-iter",
-        type=_nonneg_int,
-        default=30,
-        metavar="N",
-        help="iteration cap of the simulation stage",
-    )
-    fit.add_argument(
-        "--seed", type=int, default=0, metavar="S", help="seed of torch's generator for the fit"
     )
     fit.add_argument(
         "--device",

@@ -9,7 +9,6 @@ the model and the figures into one directory.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
@@ -24,7 +23,7 @@ from torch import Tensor
 
 from ._checks import as_io
 from ._io import atomic_write, write_text_atomic
-from .identification import FitHistory, identify
+from .identification import FitHistory, alpha_profile, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
 
@@ -98,53 +97,6 @@ def evaluate(model: FractionalTSModel, u: Tensor, y: Tensor, n_train: int) -> tu
     if s_te is not None:
         y_sim[:, n_train:T] = s_te
     return metrics, {"prediction": y_pred, "simulation": y_sim}
-
-
-@torch.no_grad()
-def alpha_profile(
-    model: FractionalTSModel,
-    u: Tensor,
-    y: Tensor,
-    alphas: Sequence[float],
-    *,
-    holdout: float = 0.25,
-    ridge: float = 1e-8,
-) -> list[dict]:
-    """One-step cost against α with the model's rules fixed and θ re-solved at each α.
-
-    Shows whether the data determine α at all: the consequents are refitted by least squares on
-    the first ``1 - holdout`` of the rows and J is reported there (``fit``) and on the rest
-    (``holdout``). The model itself is left unchanged.
-
-    Returns:
-        One dict ``{"alpha", "fit", "holdout"}`` per grid value.
-    """
-    from .consequent import _solve_consequents
-
-    probe = copy.deepcopy(model)
-    u, y = probe._check_io(u, y)
-    rows = y.shape[1] - probe.max_lag
-    n_fit = round(rows * (1.0 - holdout))
-    lo, hi = probe.gl.alpha_bounds
-    out = []
-    for a in alphas:
-        if not lo < a < hi:
-            continue
-        probe.alpha = a
-        phi, mu, target = probe.design(u, y)
-        theta = _solve_consequents(
-            phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=ridge, bias=probe.bias
-        )
-        probe.consequent.load_solution(theta)
-        e = (target - probe.consequent(phi, mu))[..., 0]
-        out.append(
-            {
-                "alpha": float(a),
-                "fit": float(e[:, :n_fit].square().mean()),
-                "holdout": float(e[:, n_fit:].square().mean()),
-            }
-        )
-    return out
 
 
 def _baselines(

@@ -1,5 +1,5 @@
-"""identify(): LM descent, recovery of a known fractional ARX, Jacobians, checkpoints, solvers,
-determinism, finiteness, input errors, the regressor wrapper and TensorBoard logging."""
+"""identify(): LM descent, recovery of a known fractional ARX, Jacobians, determinism,
+finiteness, input errors and TensorBoard logging."""
 
 from __future__ import annotations
 
@@ -10,85 +10,24 @@ from pathlib import Path
 
 import pytest
 import torch
+from ident_helpers import (
+    FULL,
+    SMALL,
+    assert_same_state,
+    fractional_arx,
+    trace,
+)
 from torch import nn
 from torch.func import functional_call
 
-import torchfuzzy.identification as identification
 from torchfuzzy import (
     FOCUSES,
-    SOLVERS,
-    FractionalTSRegressor,
     TensorBoardLogger,
-    academic_example,
     identify,
     read_scalars,
 )
+from torchfuzzy.identification.objective import FreeRunResidual
 from torchfuzzy.optim import residual_jacobian
-
-# Small, fast settings shared by most fits: 200 training samples, φ of 4 columns.
-SMALL = {"na": 2, "nb": 2, "progress": False}
-
-
-@pytest.fixture(scope="module")
-def data() -> tuple[torch.Tensor, torch.Tensor]:
-    u, y, _ = academic_example(400, seed=1)
-    return u[:200], y[:200]
-
-
-def fractional_arx(n: int, alpha: float, a: tuple[float, float], b: tuple[float, float],
-                   seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """y(k) = -a1 Δ^α y(k-1) - a2 Δ^α y(k-2) + b1 Δ^α u(k-1) + b2 Δ^α u(k-2), zero history,
-    by a plain loop over k (independent of the library's GL code)."""
-    g = torch.Generator().manual_seed(seed)
-    u = torch.randn(n, generator=g, dtype=torch.float64).tolist()
-    w = [1.0]
-    for j in range(1, n):
-        w.append(w[-1] * (1.0 - (alpha + 1.0) / j))
-
-    def gl(x: list[float], k: int) -> float:
-        return sum(w[j] * x[k - j] for j in range(k + 1))
-
-    du = [gl(u, k) for k in range(n)]
-    y, dy = [0.0] * n, [0.0] * n
-    for k in range(n):
-        for i in (1, 2):
-            if k >= i:
-                y[k] += -a[i - 1] * dy[k - i] + b[i - 1] * du[k - i]
-        dy[k] = gl(y, k)
-    return torch.tensor(u, dtype=torch.float64), torch.tensor(y, dtype=torch.float64)
-
-
-def assert_same_state(m1: nn.Module, m2: nn.Module) -> None:
-    s1, s2 = m1.state_dict(), m2.state_dict()
-    assert s1.keys() == s2.keys()
-    for k in s1:
-        assert torch.equal(s1[k], s2[k]), f"{k} differs: {s1[k]} vs {s2[k]}"
-
-
-def trace(history) -> list[tuple]:
-    return [(r["stage"], r["iteration"], r["cost"], r["holdout"], r["alpha"])
-            for r in history.records]
-
-
-class Interrupt(Exception):
-    pass
-
-
-def interrupt_at(stage: str, iteration: int):
-    def callback(record: dict) -> None:
-        if record["stage"] == stage and record["iteration"] == iteration:
-            raise Interrupt
-
-    return callback
-
-
-# -- the reference fit: both stages, LM ---------------------------------------------------------
-FULL = {**SMALL, "rules": 2, "max_iter": 6, "sim_max_iter": 4, "rel_tol": 0.0, "patience": 100}
-
-
-@pytest.fixture(scope="module")
-def full_fit(data):
-    return identify(*data, **FULL)
 
 
 def test_lm_cost_never_increases_within_a_stage(full_fit):
@@ -175,97 +114,11 @@ def test_autograd_jacobian_matches_central_differences(data):
     torch.testing.assert_close(J, J_fd, rtol=1e-5, atol=1e-7 * float(J_fd.abs().max()))
 
 
-# -- checkpoint and resume -----------------------------------------------------------------------
-@pytest.mark.parametrize(("stage", "iteration"), [("prediction", 3), ("simulation", 2)])
-def test_resume_after_interruption_is_bit_identical(data, full_fit, tmp_path, stage, iteration):
-    model, history = full_fit
-    ckpt = tmp_path / "ckpt.pt"
-    with pytest.raises(Interrupt):
-        identify(*data, **FULL, checkpoint=ckpt, callback=interrupt_at(stage, iteration))
-    assert ckpt.is_file()
-    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
-    assert_same_state(model, resumed)
-    assert trace(resumed_history) == trace(history)
-    assert resumed_history.stop_reasons == history.stop_reasons
-
-
-def test_resume_from_the_iteration_where_rel_tol_stops(data, tmp_path):
-    settings = {**SMALL, "rules": 3, "max_iter": 8, "focus": "prediction", "rel_tol": 5e-3,
-                "patience": 100}
-    model, history = identify(*data, **settings)
-    assert history.stop_reasons["prediction"] == "rel_tol"
-    last = history.records[-1]["iteration"]
-    ckpt = tmp_path / "ckpt.pt"
-    with pytest.raises(Interrupt):
-        identify(*data, **settings, checkpoint=ckpt, callback=interrupt_at("prediction", last))
-    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
-    assert trace(resumed_history) == trace(history)
-    assert_same_state(model, resumed)
-
-
-@pytest.mark.parametrize("solver", ["adam", "lbfgs"])
-def test_resume_torch_optimiser_is_bit_identical(data, tmp_path, solver):
-    settings = {**SMALL, "rules": 3, "max_iter": 4, "focus": "prediction", "rel_tol": 0.0,
-                "patience": 100, "solver": solver, "lr": 0.1}
-    model, history = identify(*data, **settings)
-    ckpt = tmp_path / "ckpt.pt"
-    with pytest.raises(Interrupt):
-        identify(*data, **settings, checkpoint=ckpt, callback=interrupt_at("prediction", 2))
-    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
-    assert trace(resumed_history) == trace(history)
-    assert_same_state(model, resumed)
-
-
-def test_resume_rejects_files_that_are_not_checkpoints(data, tmp_path):
-    ckpt = tmp_path / "ckpt.pt"
-    identify(*data, **SMALL, rules=1, max_iter=1, focus="prediction", checkpoint=ckpt)
-    raw = ckpt.read_bytes()
-    (tmp_path / "truncated.pt").write_bytes(raw[: len(raw) // 2])
-    (tmp_path / "garbage.pt").write_bytes(b"\x00not a checkpoint" * 10)
-    torch.save({"a": torch.ones(2)}, tmp_path / "other.pt")
-    obj = torch.load(ckpt, weights_only=False)
-    obj["version"] = 999
-    torch.save(obj, tmp_path / "future.pt")
-    for name, match in [("truncated.pt", "not a readable identification checkpoint"),
-                        ("garbage.pt", "not a readable identification checkpoint"),
-                        ("other.pt", "not an identification checkpoint"),
-                        ("future.pt", "version 999")]:
-        with pytest.raises(ValueError, match=match):
-            identify(*data, resume=tmp_path / name, progress=False)
-    with pytest.raises(FileNotFoundError):
-        identify(*data, resume=tmp_path / "missing.pt", progress=False)
-    # The intact file still resumes (to a finished fit).
-    model, _ = identify(*data, resume=ckpt, progress=False)
-    assert model.n_rules == 1
-
-
-# -- solvers and options -------------------------------------------------------------------------
-@pytest.mark.parametrize("solver", ["adam", "lbfgs"])
-def test_torch_optimisers_run_and_lower_the_cost(data, solver):
-    model, history = identify(*data, **SMALL, rules=3, solver=solver, focus="prediction",
-                              max_iter=5, rel_tol=0.0, patience=100, lr=0.05)
-    costs = [r["cost"] for r in history.records]
-    assert len(costs) == 6 and all(math.isfinite(c) for c in costs)
-    assert min(costs[1:]) < costs[0]
-    assert history.stop_reasons["prediction"] == "max_iter"
-    assert all(bool(torch.isfinite(v).all()) for v in model.state_dict().values())
-
-
-def test_option_names_are_checked_and_listed(data):
-    assert set(SOLVERS) == {"lm", "adam", "lbfgs"}
-    assert set(FOCUSES) == {"prediction", "simulation"}
-    for key in ("solver", "sim_solver"):
-        with pytest.raises(ValueError, match=rf"unknown {key} 'sgd'.*'lm', 'adam', 'lbfgs'"):
-            identify(*data, **SMALL, rules=1, **{key: "sgd"})
-    with pytest.raises(ValueError, match=r"unknown focus 'both'.*'prediction', 'simulation'"):
-        identify(*data, **SMALL, rules=1, focus="both")
-
-
 # -- never NaN -----------------------------------------------------------------------------------
 def test_diverging_trial_points_are_rejected_and_the_model_stays_finite(data, monkeypatch):
     """Every other LM trial point of the free-run stage diverges (an all-inf residual, what
     _FreeRunResidual returns on SimulationDivergedError): LM must reject them and go on."""
-    original = identification._FreeRunResidual.forward
+    original = FreeRunResidual.forward
     calls = {"trial": 0, "diverged": 0}
 
     def forward(self, *args):
@@ -279,7 +132,7 @@ def test_diverging_trial_points_are_rejected_and_the_model_stays_finite(data, mo
                 return torch.full_like(r, math.inf)
         return r
 
-    monkeypatch.setattr(identification._FreeRunResidual, "forward", forward)
+    monkeypatch.setattr(FreeRunResidual, "forward", forward)
     model, history = identify(*data, **SMALL, rules=2, max_iter=2, sim_max_iter=3, rel_tol=0.0,
                               patience=100)
     assert calls["diverged"] >= 2
@@ -311,13 +164,15 @@ def test_bad_input_is_rejected_with_clear_errors(data):
     cases = [
         ((u[:5], y[:5]), {}, ValueError, r"5 samples.*max_lag=2"),
         ((u[:12], y[:12]), {"holdout": 0.99}, ValueError, r"holdout=0.99"),
-        ((u, y), {"holdout": 0.0}, ValueError, r"holdout=0.0"),
+        ((u, y), {"holdout": 0.0}, ValueError, r"holdout must lie in \(0.0, 1.0\)"),
         ((u, y), {"rules": 60}, ValueError, r"rules=60 needs 240 consequent parameters"),
         ((u, y), {"rules": 0}, ValueError, r"rules must be 'auto' or an int >= 1"),
         ((u, y), {"alpha0": 1.5}, ValueError, r"alpha0=1.5 must lie strictly inside"),
         ((u, y), {"alpha0": 0.2, "alpha_bounds": (0.3, 1.0)}, ValueError, r"alpha_bounds"),
         ((u, y), {"max_iter": -1}, ValueError, r"max_iter must be an int >= 0"),
-        ((u, y), {"ridge": -1.0}, ValueError, r"ridge must be finite and >= 0"),
+        ((u, y), {"ridge": -1.0}, ValueError, r"ridge must lie in \[0.0, inf\)"),
+        ((u, y), {"max_iters": 3}, TypeError, r"unknown setting\(s\) 'max_iters'.*max_iter"),
+        ((u, y), {"na": 1.5}, TypeError, r"na must be an int >= 0, got float 1.5"),
         ((u, y[:-1]), {}, ValueError, r"same batch size and length"),
         ((u, torch.stack([y, y], -1)), {}, ValueError, r"y must have 1 channel"),
         ((u[None, None, :, None], y), {}, ValueError, r"u must have shape \(time,\)"),
@@ -332,31 +187,6 @@ def test_bad_input_is_rejected_with_clear_errors(data):
     for args, kwargs, err, match in cases:
         with pytest.raises(err, match=match):
             identify(*args, **{**SMALL, "rules": 2, "max_iter": 0, **kwargs})
-
-
-# -- the scikit-learn style wrapper --------------------------------------------------------------
-def test_regressor_wrapper(data):
-    u, y = data
-    reg = FractionalTSRegressor(**SMALL, rules=2, max_iter=2, sim_max_iter=1)
-    assert reg.get_params()["rules"] == 2
-    for call in (lambda: reg.predict(u, y), lambda: reg.simulate(u), lambda: reg.score(u, y)):
-        with pytest.raises(ValueError, match="not fitted"):
-            call()
-    assert not any(k.endswith("_") for k in vars(reg))
-    assert reg.fit(u, y) is reg
-    assert {"model_", "history_", "alpha_", "n_rules_"} <= set(vars(reg))
-    assert reg.n_rules_ == 2 and isinstance(reg.alpha_, float) and 0 < reg.alpha_ < 1.5
-    assert reg.alpha_ == float(reg.model_.alpha.detach())
-    k0 = reg.model_.max_lag
-    assert reg.predict(u, y).shape == (1, 200 - k0, 1)
-    assert reg.simulate(u[k0:], y[:k0], u[:k0]).shape == (1, 200 - k0, 1)
-    assert reg.simulate(u).shape == (1, 200, 1)
-    for mode in ("prediction", "simulation"):
-        score = reg.score(u, y, mode=mode)
-        assert isinstance(score, float) and 0.0 < score <= 100.0
-    assert reg.score(u, y, mode="prediction") > reg.score(u, y) - 50
-    with pytest.raises(ValueError, match="unknown mode"):
-        reg.score(u, y, mode="free")
 
 
 # -- monitoring ----------------------------------------------------------------------------------

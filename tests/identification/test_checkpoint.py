@@ -1,0 +1,71 @@
+"""Checkpoints: interrupted fits resume bit-identically; foreign or damaged files are refused."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from ident_helpers import (
+    FULL,
+    SMALL,
+    Interrupt,
+    assert_same_state,
+    interrupt_at,
+    trace,
+)
+
+from torchfuzzy import (
+    identify,
+)
+
+
+# -- checkpoint and resume -----------------------------------------------------------------------
+@pytest.mark.parametrize(("stage", "iteration"), [("prediction", 3), ("simulation", 2)])
+def test_resume_after_interruption_is_bit_identical(data, full_fit, tmp_path, stage, iteration):
+    model, history = full_fit
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(*data, **FULL, checkpoint=ckpt, callback=interrupt_at(stage, iteration))
+    assert ckpt.is_file()
+    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
+    assert_same_state(model, resumed)
+    assert trace(resumed_history) == trace(history)
+    assert resumed_history.stop_reasons == history.stop_reasons
+
+
+def test_resume_from_the_iteration_where_rel_tol_stops(data, tmp_path):
+    settings = {**SMALL, "rules": 3, "max_iter": 8, "focus": "prediction", "rel_tol": 5e-3,
+                "patience": 100}
+    model, history = identify(*data, **settings)
+    assert history.stop_reasons["prediction"] == "rel_tol"
+    last = history.records[-1]["iteration"]
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(*data, **settings, checkpoint=ckpt, callback=interrupt_at("prediction", last))
+    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
+    assert trace(resumed_history) == trace(history)
+    assert_same_state(model, resumed)
+
+
+def test_resume_rejects_files_that_are_not_checkpoints(data, tmp_path):
+    ckpt = tmp_path / "ckpt.pt"
+    identify(*data, **SMALL, rules=1, max_iter=1, focus="prediction", checkpoint=ckpt)
+    raw = ckpt.read_bytes()
+    (tmp_path / "truncated.pt").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "garbage.pt").write_bytes(b"\x00not a checkpoint" * 10)
+    torch.save({"a": torch.ones(2)}, tmp_path / "other.pt")
+    obj = torch.load(ckpt, weights_only=False)
+    obj["version"] = 999
+    torch.save(obj, tmp_path / "future.pt")
+    for name, match in [("truncated.pt", "not a readable identification checkpoint"),
+                        ("garbage.pt", "not a readable identification checkpoint"),
+                        ("other.pt", "not an identification checkpoint"),
+                        ("future.pt", "version 999")]:
+        with pytest.raises(ValueError, match=match):
+            identify(*data, resume=tmp_path / name, progress=False)
+    with pytest.raises(FileNotFoundError):
+        identify(*data, resume=tmp_path / "missing.pt", progress=False)
+    # The intact file still resumes (to a finished fit).
+    model, _ = identify(*data, resume=ckpt, progress=False)
+    assert model.n_rules == 1
+
+

@@ -1,0 +1,34 @@
+"""Identification of a fractional TS fuzzy model from data (SPEC §4, paper section 3.2, Table 1).
+
+The pipeline reads as its stages, one file each:
+
+- :mod:`.settings` — every setting, declared once (defaults, checks, help, CLI flags);
+- :mod:`.rules` — SKFCM centres, widths and the rule count, then θ by least squares (eq 20);
+- :mod:`.prediction` — α and widths on the one-step cost (LM with variable projection, or a
+  torch optimiser alternating with LS);
+- :mod:`.simulation` — α, widths and θ on the free-run error;
+- :mod:`.solvers` (``SOLVERS``), :mod:`.objective` (residuals, stop reasons), :mod:`.run`
+  (records, logging, progress), :mod:`.checkpoint` (save and resume);
+- :mod:`.pipeline` — :func:`identify`, which composes them (``STAGES``);
+- :mod:`.alpha_start` — the α profile; :mod:`.estimator` — the scikit-learn style wrapper.
+"""
+
+from __future__ import annotations
+
+from .alpha_start import alpha_profile
+from .estimator import FractionalTSRegressor
+from .history import FitHistory
+from .pipeline import STAGES, identify
+from .settings import FOCUSES, Settings
+from .solvers import SOLVERS
+
+__all__ = [
+    "FOCUSES",
+    "SOLVERS",
+    "STAGES",
+    "FitHistory",
+    "FractionalTSRegressor",
+    "Settings",
+    "alpha_profile",
+    "identify",
+]

@@ -1,0 +1,62 @@
+"""How the cost depends on α with the rules fixed: the α profile (SPEC §4).
+
+Shows whether the data determine α at all, and where a local search on α should start.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from ..consequent import _solve_consequents
+from ..model import FractionalTSModel
+
+__all__ = ["alpha_profile"]
+
+
+@torch.no_grad()
+def alpha_profile(
+    model: FractionalTSModel,
+    u: Tensor,
+    y: Tensor,
+    alphas: Sequence[float],
+    *,
+    holdout: float = 0.25,
+    ridge: float = 1e-8,
+) -> list[dict]:
+    """One-step cost against α with the model's rules fixed and θ re-solved at each α.
+
+    The consequents are refitted by least squares on the first ``1 - holdout`` of the rows and J
+    is reported there (``fit``) and on the rest (``holdout``). The model itself is left
+    unchanged; grid values outside the model's ``alpha_bounds`` are skipped.
+
+    Returns:
+        One dict ``{"alpha", "fit", "holdout"}`` per grid value.
+    """
+    probe = copy.deepcopy(model)
+    u, y = probe._check_io(u, y)
+    rows = y.shape[1] - probe.max_lag
+    n_fit = round(rows * (1.0 - holdout))
+    lo, hi = probe.gl.alpha_bounds
+    out = []
+    for a in alphas:
+        if not lo < a < hi:
+            continue
+        probe.alpha = a
+        phi, mu, target = probe.design(u, y)
+        theta = _solve_consequents(
+            phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=ridge, bias=probe.bias
+        )
+        probe.consequent.load_solution(theta)
+        e = (target - probe.consequent(phi, mu))[..., 0]
+        out.append(
+            {
+                "alpha": float(a),
+                "fit": float(e[:, :n_fit].square().mean()),
+                "holdout": float(e[:, n_fit:].square().mean()),
+            }
+        )
+    return out

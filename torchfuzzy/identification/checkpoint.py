@@ -1,0 +1,116 @@
+"""Identification checkpoints: the one place that writes, reads and restores them.
+
+A checkpoint holds the settings, the model (settings and state), the :class:`FitHistory` so far,
+and where the fit stands: the stage to run next (or the one interrupted, with its solver state).
+It is written atomically, so a kill at any moment leaves the previous checkpoint or the new one.
+
+Stage state schema (``stage_state``), by solver:
+
+- Levenberg–Marquardt: ``{"lm": LMState.to_dict(), "early_stop": EarlyStop.state()}``;
+- torch optimisers: ``{"optimizer": state_dict, "iteration", "previous", "early_stop", "done"}``;
+- ``None``: the stage has not started.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import torch
+
+from .._io import save_atomic
+from ..model import FractionalTSModel
+from .history import FitHistory
+from .settings import Settings
+
+__all__ = ["DONE", "load_checkpoint", "restore", "save_checkpoint"]
+
+FORMAT = "torchfuzzy.identify-checkpoint"
+VERSION = 1
+DONE = "done"  # the stage name of a checkpoint written after the last stage
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    settings: Settings,
+    model: FractionalTSModel,
+    history: FitHistory,
+    stage: str,
+    stage_state: dict | None,
+) -> None:
+    """Write the whole state of a fit to ``path`` (atomically)."""
+    save_atomic(
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "settings": settings.to_dict(),
+            "model_settings": model.settings(),
+            "model_state": model.state_dict(),
+            "history": history.to_dict(),
+            "stage": stage,
+            "stage_state": stage_state,
+        },
+        path,
+    )
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_checkpoint`.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a readable identification checkpoint, or another format version.
+    """
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # torch.load raises many types on a corrupt file
+        raise ValueError(
+            f"{path!s} is not a readable identification checkpoint ({type(err).__name__}: {err})"
+        ) from err
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise ValueError(
+            f"{path!s} is not an identification checkpoint (written by identify(checkpoint=...))"
+        )
+    if obj.get("version") != VERSION:
+        raise ValueError(
+            f"{path!s} has checkpoint version {obj.get('version')!r}; this "
+            f"torchfuzzy reads version {VERSION}"
+        )
+    return obj
+
+
+def restore(
+    model: FractionalTSModel, ckpt: dict[str, Any], n_inputs: int, path: str | os.PathLike
+) -> tuple[FitHistory, str, dict | None]:
+    """Load a checkpoint's model state into ``model`` (built from the same settings).
+
+    Returns:
+        ``(history, stage, stage_state)``: where the interrupted fit stood.
+
+    Raises:
+        ValueError: the checkpoint was written for other data or its model does not match.
+    """
+    written = ckpt["model_settings"]["n_inputs"]
+    if written != n_inputs:
+        raise ValueError(
+            f"{path}: the checkpoint was written for {written} input(s) but the data have "
+            f"{n_inputs}; resume with the data of the interrupted fit"
+        )
+    ref = next(model.parameters())
+    try:
+        model.set_rules(
+            torch.zeros(
+                ckpt["model_settings"]["n_rules"],
+                model.n_antecedents,
+                dtype=ref.dtype,
+                device=ref.device,
+            )
+        )
+        model.load_state_dict(ckpt["model_state"])
+    except (RuntimeError, KeyError) as err:
+        raise ValueError(
+            f"{path}: the checkpoint's model does not match its settings or these data: {err}"
+        ) from err
+    return FitHistory(**ckpt["history"]), ckpt["stage"], ckpt["stage_state"]

@@ -1,0 +1,38 @@
+"""The record of one identification (what each stage did, and why it stopped)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+__all__ = ["FitHistory"]
+
+
+@dataclass
+class FitHistory:
+    """What happened during :func:`~torchfuzzy.identification.identify`.
+
+    Attributes:
+        records: one dict per iteration: ``stage``, ``iteration``, ``cost`` (J on the training
+            data for that stage), ``holdout`` (J on the held-out rows), ``alpha``, and ``lam``
+            (LM damping) where it applies.
+        rule_search: one dict per rule count SKFCM tried (``n_clusters``, ``score``, …).
+        n_rules: the rule count used.
+        stop_reasons: why each stage stopped (the constants of
+            :mod:`torchfuzzy.identification.objective`).
+        collapse: SKFCM's collapse report, or ``None``.
+        fit_seconds: wall time of the whole fit (all stages, across resumptions).
+    """
+
+    records: list[dict] = field(default_factory=list)
+    rule_search: list[dict] = field(default_factory=list)
+    n_rules: int = 0
+    stop_reasons: dict[str, str] = field(default_factory=dict)
+    collapse: dict | None = None
+    fit_seconds: float = 0.0
+
+    def alpha_trace(self) -> list[float]:
+        """α after each iteration, all stages in order."""
+        return [r["alpha"] for r in self.records]
+
+    def to_dict(self) -> dict:
+        return asdict(self)

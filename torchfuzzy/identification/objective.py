@@ -1,0 +1,210 @@
+"""What a stage minimises, and how it decides to stop.
+
+A stage minimises the mean square of a residual module's output over some of its parameters,
+packed into one flat vector (:class:`Packer`) so that Levenberg–Marquardt and ``jacfwd`` see a
+function of a vector. :class:`Objective` pairs the rows it fits with the held-out rows its model
+selection scores; :class:`EarlyStop` keeps the iterate with the best held-out cost.
+
+Shape:
+    residuals are ``(batch, rows)``: one row per regression row (one step) or per simulated
+    step (free run).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torch.func import functional_call
+
+from ..consequent import _solve_consequents
+from ..model import FractionalTSModel, SimulationDivergedError
+
+__all__ = [
+    "COST_TOL",
+    "DIVERGED_AT_START",
+    "HOLDOUT_STAGNATION",
+    "MAX_ITER",
+    "NOTHING_TO_OPTIMISE",
+    "REL_TOL",
+    "EarlyStop",
+    "FreeRunResidual",
+    "Objective",
+    "OneStepResidual",
+    "Packer",
+    "nonlinear_names",
+]
+
+# Why a stage stopped (FitHistory.stop_reasons). Levenberg–Marquardt adds its own
+# ("lam_max", "nonfinite_jacobian"); its "callback" is the held-out stop and is reported as such.
+MAX_ITER = "max_iter"
+REL_TOL = "rel_tol"
+COST_TOL = "cost_tol"
+HOLDOUT_STAGNATION = "holdout_stagnation"
+NOTHING_TO_OPTIMISE = "nothing_to_optimise"
+DIVERGED_AT_START = "diverged_at_start"
+CALLBACK = "callback"
+
+# sigmoid(±6) leaves 0.25 % of α's interval at each end: one-step J pushes α to a bound on some
+# data (noise bias), and past this the gradient that the simulation stage needs to bring it back
+# would vanish.
+RAW_ALPHA_BOX = 6.0
+
+
+class OneStepResidual(nn.Module):
+    """One-step residuals y - ŷ, ``(batch, rows)``; with ``varpro`` θ is re-solved by LS on the
+    first ``n_fit`` rows (the rest are held out) inside every evaluation."""
+
+    def __init__(self, model: FractionalTSModel, ridge: float, varpro: bool, n_fit: int) -> None:
+        super().__init__()
+        self.model = model
+        self.ridge = ridge
+        self.varpro = varpro
+        self.n_fit = n_fit
+
+    def forward(self, u: Tensor, y: Tensor) -> Tensor:
+        m = self.model
+        phi = m._regressors(u, y)
+        mu = m.scheduler(m._standardise(phi))
+        target = y[:, m.max_lag :]
+        if self.varpro:
+            f = self.n_fit
+            theta = _solve_consequents(
+                phi[:, :f], mu[:, :f], target[:, :f, 0], ridge=self.ridge, bias=m.bias
+            )
+            if m.bias:
+                phi = torch.cat([phi, phi.new_ones(*phi.shape[:-1], 1)], dim=-1)
+            y_hat = (mu * (phi @ theta.T)).sum(-1, keepdim=True)
+        else:
+            y_hat = m.consequent(phi, mu)
+        return (target - y_hat)[..., 0]
+
+
+class FreeRunResidual(nn.Module):
+    """Free-run residual y - ŷ_sim after the measured warm-up (u_w, y_w); a trial point that
+    diverges gives an all-inf residual, which every solver rejects."""
+
+    def __init__(self, model: FractionalTSModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, u: Tensor, y: Tensor, u_w: Tensor, y_w: Tensor) -> Tensor:
+        m = self.model
+        try:
+            y_sim = m._simulate(u, y_w, u_w, m.scheduler, m.consequent, 100.0, None)
+        except SimulationDivergedError:
+            return torch.full(y.shape[:2], math.inf, dtype=y.dtype, device=y.device)
+        return (y - y_sim)[..., 0]
+
+
+class Packer:
+    """A flat vector view of some of a module's parameters (for LM and for jacfwd)."""
+
+    def __init__(self, module: nn.Module, names: Sequence[str]) -> None:
+        params = dict(module.named_parameters())
+        self.module = module
+        self.names = list(names)
+        self.shapes = [params[n].shape for n in self.names]
+        self.sizes = [math.prod(s) for s in self.shapes]
+
+    def parameters(self) -> list[nn.Parameter]:
+        params = dict(self.module.named_parameters())
+        return [params[n] for n in self.names]
+
+    def flat(self) -> Tensor:
+        return torch.cat([p.detach().reshape(-1) for p in self.parameters()])
+
+    def unflat(self, p: Tensor) -> dict[str, Tensor]:
+        out, i = {}, 0
+        for name, shape, size in zip(self.names, self.shapes, self.sizes):
+            out[name] = p[i : i + size].reshape(shape)
+            i += size
+        return out
+
+    def bounds(self, like: Tensor) -> tuple[Tensor, Tensor]:
+        """Boxes for LM: the raw order stays where the sigmoid is not saturated."""
+        lo = torch.full_like(like, -math.inf)
+        hi = torch.full_like(like, math.inf)
+        i = 0
+        for name, size in zip(self.names, self.sizes):
+            if name.endswith("raw_alpha"):
+                lo[i : i + size], hi[i : i + size] = -RAW_ALPHA_BOX, RAW_ALPHA_BOX
+            i += size
+        return lo, hi
+
+    @torch.no_grad()
+    def load(self, p: Tensor) -> None:
+        for param, value in zip(self.parameters(), self.unflat(p).values()):
+            param.copy_(value)
+
+
+@dataclass
+class Objective:
+    """What a stage minimises: ``residual(*fit_args)[:, fit_rows]``; its model selection uses
+    the mean square of ``residual(*hold_args)[:, hold_rows]``."""
+
+    residual: nn.Module
+    fit_args: tuple
+    fit_rows: slice
+    hold_args: tuple
+    hold_rows: slice
+
+    def fit(self, params: dict[str, Tensor] | None = None) -> Tensor:
+        r = self._call(params, self.fit_args)
+        return r[:, self.fit_rows]
+
+    def costs(self, params: dict[str, Tensor] | None = None) -> tuple[float, float]:
+        """``(J on the fitted rows, J on the held-out rows)``, without gradients."""
+        with torch.no_grad():
+            fit = self._call(params, self.fit_args)
+            hold = fit if self.hold_args is self.fit_args else self._call(params, self.hold_args)
+        return (
+            float(fit[:, self.fit_rows].square().mean()),
+            float(hold[:, self.hold_rows].square().mean()),
+        )
+
+    def _call(self, params: dict[str, Tensor] | None, args: tuple) -> Tensor:
+        if params is None:
+            return self.residual(*args)
+        return functional_call(self.residual, params, args)
+
+
+class EarlyStop:
+    """Keeps the parameters with the best held-out cost; says stop after ``patience`` misses."""
+
+    def __init__(
+        self, patience: int, params: Tensor, holdout: float, state: dict | None = None
+    ) -> None:
+        self.patience = patience
+        self.best = holdout
+        self.best_params = params.detach().clone()
+        self.misses = 0
+        if state is not None:
+            self.best, self.misses = float(state["best"]), int(state["misses"])
+            self.best_params = state["best_params"].to(params)
+
+    def update(self, params: Tensor, holdout: float) -> bool:
+        if holdout < self.best:
+            self.best, self.best_params, self.misses = holdout, params.detach().clone(), 0
+        else:
+            self.misses += 1
+        return self.misses >= self.patience
+
+    @property
+    def exhausted(self) -> bool:
+        return self.misses >= self.patience
+
+    def state(self) -> dict:
+        return {"best": self.best, "misses": self.misses, "best_params": self.best_params.cpu()}
+
+
+def nonlinear_names(learn_alpha: bool, learn_centers: bool) -> list[str]:
+    """The model parameters that the nonlinear stages move (θ aside)."""
+    names = ["gl.raw_alpha"] if learn_alpha else []
+    names.append("scheduler.raw_widths")
+    if learn_centers:
+        names.append("scheduler.centers_param")
+    return names

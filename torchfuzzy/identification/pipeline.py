@@ -1,0 +1,204 @@
+"""``identify``: validate, build, run the enabled stages, return (SPEC §4, Table 1)."""
+
+from __future__ import annotations
+
+import inspect
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .._checks import as_io
+from ..model import FractionalTSModel
+from .checkpoint import DONE, load_checkpoint, restore
+from .history import FitHistory
+from .prediction import prediction_stage
+from .rules import initialise
+from .run import Run, TrainingData
+from .settings import Settings, settings_doc
+from .simulation import simulation_stage
+
+__all__ = ["STAGES", "Stage", "identify"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A stage of the pipeline: ``run(run, data, stage_state) -> stop reason``, whether the
+    settings enable it, and its iteration cap (for the progress bar)."""
+
+    run: Callable[[Run, TrainingData, dict | None], str]
+    enabled: Callable[[Settings], bool]
+    iterations: Callable[[Settings], int]
+
+
+# In order. A checkpoint names the stage to run next; each stage's reason goes into
+# FitHistory.stop_reasons under its name.
+STAGES: dict[str, Stage] = {
+    "prediction": Stage(prediction_stage, lambda s: s.max_iter > 0, lambda s: s.max_iter),
+    "simulation": Stage(
+        simulation_stage,
+        lambda s: s.focus == "simulation" and s.sim_max_iter > 0,
+        lambda s: s.sim_max_iter,
+    ),
+}
+
+
+def identify(
+    u: Tensor,
+    y: Tensor,
+    settings: Settings | None = None,
+    *,
+    device: str | torch.device | None = None,
+    dtype: torch.dtype = torch.float64,
+    validation: tuple[Tensor, Tensor] | None = None,
+    logger: Any = None,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every: int = 1,
+    resume: str | os.PathLike | None = None,
+    progress: bool | None = None,
+    callback: Callable[[dict], None] | None = None,
+    **overrides: Any,
+) -> tuple[FractionalTSModel, FitHistory]:
+    """Fit a fractional TS fuzzy model to training data.
+
+    Pipeline, on the training data only: Δ^α regressors at α0 and the standardised antecedent;
+    the rules (SKFCM centres, widths and, with ``rules="auto"``, the count scored on a held-out
+    tail of the training rows); θ by weighted global least squares (eq 20); then the stages of
+    ``STAGES`` that the settings enable — the prediction stage (α and widths on the one-step
+    cost, eqs 21–24) and, with ``focus="simulation"``, the simulation stage (α, widths and θ on
+    the free-run error). Every stage accepts only finite steps and keeps the iterate with the
+    best held-out cost, so the returned model is never NaN.
+
+    Args:
+        u: training inputs ``(batch, time, n_inputs)``, ``(time, n_inputs)`` or ``(time,)``.
+        y: training output ``(batch, time, 1)``, ``(time, 1)`` or ``(time,)``.
+        settings: a :class:`Settings`; keywords override its fields (or the defaults).
+        device, dtype: where and in which precision to fit (default: the data's device,
+            float64).
+        validation: optional ``(u, y)`` whose one-step J is logged each iteration (monitoring
+            only; nothing is decided on it).
+        logger: a :class:`torchfuzzy.monitoring.Logger` (e.g. TensorBoardLogger), or ``None``.
+        checkpoint: file written every ``checkpoint_every`` iterations (atomically).
+        resume: a checkpoint file to continue from, to the same result as an uninterrupted
+            run; the settings are taken from it.
+        progress: show a tqdm bar (``None``: only when stderr is a terminal).
+        callback: called with each iteration's record (raising interrupts the fit).
+        **overrides: settings by name (below; also ``torchfuzzy fit --help``).
+
+    Settings:
+{settings}
+
+    Returns:
+        ``(model, history)``: the fitted :class:`FractionalTSModel` and a :class:`FitHistory`.
+
+    Raises:
+        TypeError, ValueError: bad data (NaN, mismatched shapes, too short), an unknown setting
+            or solver or focus (the valid names are listed), alpha0 outside its bounds, more
+            rules than the data allow, a bad holdout.
+    """
+    u_t, y_t = as_io(u, y)
+    device = u_t.device if device is None else torch.device(device)
+    u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
+    val = None
+    if validation is not None:
+        u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
+        val = (u_v.to(device=device, dtype=dtype), y_v.to(device=device, dtype=dtype))
+    ckpt = None if resume is None else load_checkpoint(resume)
+    s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
+
+    model = _build(s, u_t.shape[-1]).to(device=device, dtype=dtype)
+    data = TrainingData(u_t, y_t, _n_fit(s, u_t.shape[1], model.max_lag))
+    resolved = s.resolve(u_t.shape[0] * data.n_fit, model.n_regressors)
+    torch.manual_seed(s.seed)
+    if ckpt is None:
+        history = initialise(model, data, s, resolved)
+        stage, stage_state = next(iter(STAGES)), None
+    else:
+        history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
+    history.n_rules = int(model.n_rules)
+
+    run = Run(
+        model,
+        history,
+        s,
+        resolved,
+        checkpoint=checkpoint,
+        checkpoint_every=checkpoint_every,
+        logger=logger,
+        callback=callback,
+        progress=_progress_bar(s, progress),
+        validation=val,
+    )
+    names = list(STAGES)
+    try:
+        for i in range(names.index(stage) if stage in STAGES else len(names), len(names)):
+            name, st = names[i], STAGES[names[i]]
+            if st.enabled(s):
+                history.stop_reasons[name] = st.run(run, data, stage_state)
+            stage_state = None
+            run.save(names[i + 1] if i + 1 < len(names) else DONE, None)
+    finally:
+        if run.progress is not None:
+            run.progress.close()
+    history.fit_seconds = run.elapsed()
+    model.zero_grad(set_to_none=True)
+    return model, history
+
+
+def _build(s: Settings, n_inputs: int) -> FractionalTSModel:
+    return FractionalTSModel(
+        n_inputs,
+        s.na,
+        s.nb,
+        s.nk,
+        alpha=s.alpha0,
+        alpha_bounds=s.alpha_bounds,
+        bias=s.bias,
+        antecedent=s.antecedent,
+        per_dimension_width=s.per_dimension_width,
+        learn_centers=s.learn_centers,
+    )
+
+
+def _n_fit(s: Settings, n_samples: int, max_lag: int) -> int:
+    """Fitted rows of each experiment; the rest of its rows (the tail) are held out."""
+    rows = n_samples - max_lag
+    n_fit = round(rows * (1.0 - s.holdout))
+    if rows < 4 or not 1 <= n_fit < rows:
+        raise ValueError(
+            f"the training data have {n_samples} samples, {rows} regression rows after the "
+            f"lags (max_lag={max_lag}); with holdout={s.holdout} that leaves {n_fit} to fit "
+            f"and {rows - n_fit} to hold out. Use more data, smaller orders or another holdout."
+        )
+    return n_fit
+
+
+def _progress_bar(s: Settings, progress: bool | None) -> Any:
+    show = progress if progress is not None else bool(getattr(sys.stderr, "isatty", bool)())
+    if not show:
+        return None
+    from tqdm.auto import tqdm
+
+    total = sum(st.iterations(s) for st in STAGES.values() if st.enabled(s))
+    return tqdm(total=total, desc="identify", leave=False)
+
+
+def _signature() -> inspect.Signature:
+    """identify's signature with every setting as a keyword, for help() and IDEs."""
+    from .settings import setting_fields
+
+    sig = inspect.signature(identify)
+    params = [p for p in sig.parameters.values() if p.kind is not p.VAR_KEYWORD]
+    params += [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default)
+        for name, default, *_ in setting_fields()
+    ]
+    return sig.replace(parameters=params)
+
+
+identify.__doc__ = (identify.__doc__ or "").replace("{settings}", settings_doc())
+identify.__signature__ = _signature()  # type: ignore[attr-defined]

@@ -1,0 +1,369 @@
+"""Every setting of :func:`~torchfuzzy.identification.identify`, declared once.
+
+Each field of :class:`Settings` carries its default, its kind (which checks it and parses it from
+the command line), its stage group and its help text. :func:`identify`'s keywords, its validation,
+the ``torchfuzzy fit`` flags and :class:`FractionalTSRegressor`'s ``get_params``/``set_params``
+are all derived from these declarations, so adding or changing a setting is one edit here.
+
+Validation is pure: :class:`Settings` checks and normalises the values it is given (tuples for
+sequences, floats for reals) and never changes them afterwards; limits that depend on the data
+(the largest rule count the rows can support) are resolved into a separate :class:`Resolved`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from typing import Any
+
+from .._checks import check_int, check_option, check_real
+
+__all__ = ["FOCUSES", "GROUPS", "SOLVER_NAMES", "Resolved", "Settings", "setting_fields"]
+
+# Names only: the implementations live in `solvers.SOLVERS` and `pipeline.STAGES`; a test keeps
+# these and the registries equal.
+SOLVER_NAMES = ("lm", "adam", "lbfgs")
+FOCUSES = ("prediction", "simulation")
+GROUPS = {
+    "structure": "model structure",
+    "rules": "rules (SKFCM)",
+    "prediction": "prediction stage (one-step cost)",
+    "simulation": "simulation stage (free-run cost)",
+    "stopping": "stopping",
+    "solver": "solvers",
+}
+
+
+# -- kinds: how a value is checked and read from text ------------------------------------------
+class _Kind:
+    metavar: str | None = None
+
+    def check(self, name: str, value: Any) -> Any:
+        raise NotImplementedError
+
+    def parse(self, text: str) -> Any:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return ""
+
+    def _parsed(self, text: str, convert: Callable[[str], Any], expected: str) -> Any:
+        try:
+            value = convert(text)
+            return self.check("value", value)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
+@dataclass(frozen=True)
+class Int(_Kind):
+    minimum: int = 0
+    optional: bool = False
+
+    @property
+    def metavar(self) -> str:  # type: ignore[override]
+        return "N|none" if self.optional else "N"
+
+    def check(self, name: str, value: Any) -> Any:
+        return check_int(value, name, self.minimum, allow_none=self.optional)
+
+    def parse(self, text: str) -> Any:
+        if self.optional and text.lower() == "none":
+            return None
+        return self._parsed(text, int, self.describe())
+
+    def describe(self) -> str:
+        base = f"an integer >= {self.minimum}"
+        return f"'none' or {base}" if self.optional else base
+
+
+@dataclass(frozen=True)
+class Real(_Kind):
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = True
+    metavar: str = "X"
+
+    def check(self, name: str, value: Any) -> float:
+        return check_real(
+            value,
+            name,
+            low=self.low,
+            high=self.high,
+            low_open=self.low_open,
+            high_open=self.high_open,
+        )
+
+    def parse(self, text: str) -> float:
+        return self._parsed(text, float, self.describe())
+
+    def describe(self) -> str:
+        lb = "(" if self.low_open else "["
+        rb = ")" if self.high_open else "]"
+        return f"a number in {lb}{self.low}, {self.high}{rb}"
+
+
+@dataclass(frozen=True)
+class Flag(_Kind):
+    def check(self, name: str, value: Any) -> bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+        return value
+
+
+@dataclass(frozen=True)
+class Choice(_Kind):
+    options: tuple[str, ...] = ()
+
+    def check(self, name: str, value: Any) -> str:
+        return check_option(value, self.options, name)
+
+    def parse(self, text: str) -> str:
+        return self._parsed(text, str, "one of " + ", ".join(self.options))
+
+
+@dataclass(frozen=True)
+class PerInput(_Kind):
+    """An int shared by every input, or one int per input (checked against the data later)."""
+
+    minimum: int = 0
+    metavar: str = "N[,N…]"
+
+    def check(self, name: str, value: Any) -> int | tuple[int, ...]:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return check_int(value, name, self.minimum)
+        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+            raise TypeError(f"{name} must be an int or a sequence of ints, got {value!r}")
+        return tuple(check_int(v, f"{name} entries", self.minimum) for v in value)
+
+    def parse(self, text: str) -> int | tuple[int, ...]:
+        def convert(t: str) -> int | tuple[int, ...]:
+            values = [int(c) for c in t.split(",")]
+            return values[0] if len(values) == 1 else tuple(values)
+
+        return self._parsed(
+            text, convert, f"an integer >= {self.minimum} or a comma list (one per input)"
+        )
+
+
+@dataclass(frozen=True)
+class RuleCount(_Kind):
+    metavar: str = "auto|N"
+
+    def check(self, name: str, value: Any) -> int | str:
+        if value == "auto":
+            return value
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be 'auto' or an int >= 1, got {value!r}")
+        return value
+
+    def parse(self, text: str) -> int | str:
+        return self._parsed(text, lambda t: t if t == "auto" else int(t), "'auto' or N >= 1")
+
+
+@dataclass(frozen=True)
+class Bounds(_Kind):
+    """An open interval (lo, hi) with lo < hi, both finite."""
+
+    metavar: str = "LO,HI"
+
+    def check(self, name: str, value: Any) -> tuple[float, float]:
+        try:
+            lo, hi = value
+        except (TypeError, ValueError):
+            raise TypeError(f"{name} must be a pair (lo, hi), got {value!r}") from None
+        lo, hi = check_real(lo, f"{name}[0]"), check_real(hi, f"{name}[1]")
+        if not lo < hi:
+            raise ValueError(f"{name} must have lo < hi, got ({lo}, {hi})")
+        return lo, hi
+
+    def parse(self, text: str) -> tuple[float, float]:
+        return self._parsed(text, lambda t: tuple(float(c) for c in t.split(",")), "LO,HI")
+
+
+@dataclass(frozen=True)
+class Columns(_Kind):
+    """``None`` (all) or a non-empty sequence of distinct column indices."""
+
+    metavar: str = "I[,I…]"
+
+    def check(self, name: str, value: Any) -> tuple[int, ...] | None:
+        if value is None:
+            return None
+        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or not value:
+            raise TypeError(f"{name} must be None or a non-empty sequence of ints, got {value!r}")
+        return tuple(check_int(v, f"{name} entries", 0) for v in value)
+
+    def parse(self, text: str) -> tuple[int, ...] | None:
+        if text.lower() in ("none", "all"):
+            return None
+        return self._parsed(text, lambda t: tuple(int(c) for c in t.split(",")), "I[,I…]")
+
+
+def _setting(default: Any, kind: _Kind, group: str, help: str, *, cli: bool = True) -> Any:
+    return field(default=default, metadata={"kind": kind, "group": group, "help": help, "cli": cli})
+
+
+# -- the declaration ---------------------------------------------------------------------------
+@dataclass
+class Settings:
+    """The settings of one identification (see each field's help, or ``torchfuzzy fit --help``).
+
+    Constructing one checks and normalises every value; an unknown name in
+    :meth:`from_keywords` lists the valid ones.
+    """
+
+    # model structure
+    na: int = _setting(3, Int(0), "structure", "output lags Δ^α y(k-1..k-na)")
+    nb: int | tuple[int, ...] = _setting(
+        3, PerInput(0), "structure", "input lags: one value, or one per input"
+    )
+    nk: int | tuple[int, ...] = _setting(
+        1, PerInput(0), "structure", "input delay: one value, or one per input; 0 is feed-through"
+    )
+    alpha0: float = _setting(
+        0.5, Real(), "structure", "initial fractional order, strictly inside alpha_bounds"
+    )
+    alpha_bounds: tuple[float, float] = _setting(
+        (0.0, 1.5), Bounds(), "structure", "the open interval α lives in"
+    )
+    learn_alpha: bool = _setting(
+        True, Flag(), "structure", "estimate α (off: α = alpha0, a known order)"
+    )
+    bias: bool = _setting(False, Flag(), "structure", "a constant term in every rule")
+    antecedent: tuple[int, ...] | None = _setting(
+        None, Columns(), "structure", "φ columns that schedule the rules (default: all)"
+    )
+    per_dimension_width: bool = _setting(
+        False, Flag(), "structure", "one width per rule and antecedent dimension"
+    )
+    # rules
+    rules: int | str = _setting(
+        "auto", RuleCount(), "rules", "number of rules, or 'auto' (SKFCM scored on held-out data)"
+    )
+    max_rules: int = _setting(20, Int(1), "rules", "cap of the automatic rule count")
+    delta: float = _setting(
+        1.0, Real(0.0, low_open=True), "rules", "candidate-centre distance threshold (std units)"
+    )
+    alpha_w: float = _setting(
+        0.5, Real(0.0, 1.0, low_open=True), "rules", "candidate-centre weight decay"
+    )
+    learn_centers: bool = _setting(False, Flag(), "rules", "refine the centres too")
+    holdout: float = _setting(
+        0.25,
+        Real(0.0, 1.0, low_open=True),
+        "rules",
+        "fraction of the training rows (the last ones) held out to score rule counts and keep "
+        "each stage's best iterate",
+    )
+    ridge: float = _setting(1e-8, Real(0.0), "rules", "relative ridge of the least-squares solve")
+    # prediction stage
+    focus: str = _setting(
+        "simulation",
+        Choice(FOCUSES),
+        "prediction",
+        "'prediction' (one-step cost, the paper) or 'simulation' (then a free-run refinement)",
+    )
+    solver: str = _setting(
+        "lm", Choice(SOLVER_NAMES), "prediction", "solver of the prediction stage"
+    )
+    max_iter: int = _setting(50, Int(0), "prediction", "iteration cap of the prediction stage")
+    # simulation stage
+    sim_solver: str = _setting(
+        "lm", Choice(SOLVER_NAMES), "simulation", "solver of the simulation stage"
+    )
+    sim_max_iter: int = _setting(
+        30, Int(0), "simulation", "iteration cap of the simulation stage"
+    )
+    sim_window: int | None = _setting(
+        None,
+        Int(2, optional=True),
+        "simulation",
+        "fit on overlapping free runs of this many steps, each warmed up by its measured past "
+        "(none: one run over the training data)",
+    )
+    # stopping
+    patience: int = _setting(
+        3, Int(1), "stopping", "end a stage after this many iterations without a held-out best"
+    )
+    rel_tol: float = _setting(
+        1e-6, Real(0.0), "stopping", "stop when J improves by less than rel_tol·J"
+    )
+    cost_tol: float = _setting(0.0, Real(0.0), "stopping", "stop when J falls below this")
+    # torch optimisers
+    lr: float = _setting(1e-2, Real(0.0, low_open=True), "solver", "Adam's learning rate")
+    ls_every: int = _setting(
+        5, Int(1), "solver", "with adam/lbfgs, refresh θ by least squares every this many steps"
+    )
+    seed: int = _setting(0, Int(-(2**63)), "solver", "seed of torch's generator for the fit")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            setattr(self, f.name, f.metadata["kind"].check(f.name, getattr(self, f.name)))
+        lo, hi = self.alpha_bounds
+        if not (lo < self.alpha0 < hi):
+            raise ValueError(
+                f"alpha0={self.alpha0} must lie strictly inside alpha_bounds=({lo}, {hi}); "
+                "choose another alpha0 or widen the bounds"
+            )
+
+    @classmethod
+    def from_keywords(cls, base: Settings | None = None, /, **overrides: Any) -> Settings:
+        """``base`` (default: the defaults) with ``overrides``; unknown names are refused."""
+        names = [f.name for f in fields(cls)]
+        unknown = [k for k in overrides if k not in names]
+        if unknown:
+            raise TypeError(
+                f"unknown setting(s) {', '.join(map(repr, unknown))}; valid names are "
+                + ", ".join(names)
+            )
+        values = {} if base is None else asdict(base)
+        return cls(**{**values, **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (lists for tuples): what checkpoints and ``metrics.json`` hold."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def resolve(self, n_rows: int, n_regressors: int) -> Resolved:
+        """Limits that depend on the data: ``n_rows`` fitted regression rows (all experiments),
+        ``n_regressors`` consequent columns per rule (without the bias).
+
+        Raises:
+            ValueError: a fixed rule count needs more consequent parameters than there are rows.
+        """
+        n_theta = n_regressors + int(self.bias)
+        if self.rules == "auto":
+            # Not an error: SKFCM stops earlier in practice; cap it at what the data allow.
+            return Resolved(max_rules=min(self.max_rules, max(1, n_rows // n_theta)))
+        if self.rules * n_theta > n_rows:
+            raise ValueError(
+                f"rules={self.rules} needs {self.rules * n_theta} consequent parameters but the "
+                f"training data give only {n_rows} regression rows; use fewer rules, smaller "
+                "orders, or more training data"
+            )
+        return Resolved(max_rules=self.max_rules)
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """Settings resolved against the data (never written back into :class:`Settings`)."""
+
+    max_rules: int
+
+
+def setting_fields() -> Iterator[tuple[str, Any, _Kind, str, str]]:
+    """``(name, default, kind, group, help)`` of every declared setting, in declaration order."""
+    for f in fields(Settings):
+        default = f.default if f.default is not MISSING else None
+        yield f.name, default, f.metadata["kind"], f.metadata["group"], f.metadata["help"]
+
+
+def settings_doc() -> str:
+    """The settings as an ``Args``-style block, for docstrings generated from the declaration."""
+    lines = []
+    for name, default, _kind, _group, text in setting_fields():
+        lines.append(f"        {name}: {text} (default {default!r}).")
+    return "\n".join(lines)

@@ -1,0 +1,234 @@
+"""The solvers of the nonlinear stages, by name (``SOLVERS``, torchdiffeq's registry pattern).
+
+:func:`optimise` owns what every solver shares — packing the parameters, the starting record,
+keeping the best held-out iterate (:class:`EarlyStop`), resuming a stage that had already ended —
+and a solver adds only its iteration:
+
+- ``"lm"``: Levenberg–Marquardt (:func:`torchfuzzy.optim.levenberg_marquardt`) on the flat
+  residual, with variable projection in the prediction stage (θ re-solved inside each residual);
+- ``"adam"``, ``"lbfgs"``: torch optimisers on the same parameters, θ refreshed by least squares
+  every ``ls_every`` steps (``refresh``); a step to a non-finite cost is reverted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..optim import LMState, levenberg_marquardt
+from .objective import (
+    CALLBACK,
+    COST_TOL,
+    HOLDOUT_STAGNATION,
+    MAX_ITER,
+    REL_TOL,
+    EarlyStop,
+    Objective,
+    Packer,
+)
+from .run import Run
+
+__all__ = ["SOLVERS", "Solver", "optimise"]
+
+
+@dataclass
+class _Stage:
+    """What a solver iterates on: the run, the stage's name, its objective and parameters."""
+
+    run: Run
+    name: str
+    objective: Objective
+    packer: Packer
+    stopper: EarlyStop
+    refresh: Callable[[], None] | None
+
+    def observe(self, p: Tensor) -> tuple[float, float, bool]:
+        """Costs at ``p`` and whether the held-out stop fires."""
+        cost, hold = self.objective.costs(self.packer.unflat(p))
+        return cost, hold, self.stopper.update(p, hold)
+
+
+class Solver:
+    """A solver of :func:`optimise`.
+
+    Attributes:
+        variable_projection: θ is solved by least squares inside every residual evaluation
+            (the prediction stage then moves only the nonlinear parameters).
+    """
+
+    variable_projection = False
+
+    def __call__(self, stage: _Stage, max_iter: int, stage_state: dict | None) -> str:
+        raise NotImplementedError
+
+
+class LevenbergMarquardt(Solver):
+    variable_projection = True
+
+    def __call__(self, stage: _Stage, max_iter: int, stage_state: dict | None) -> str:
+        s, packer = stage.run.s, stage.packer
+        p0 = packer.flat()
+
+        def fn(p: Tensor) -> Tensor:
+            return stage.objective.fit(packer.unflat(p)).reshape(-1)
+
+        def callback(st: LMState) -> bool:
+            cost, hold, stop = stage.observe(st.params)
+            last = st.history[-1]
+            packer.load(st.params)
+            stage.run.record(
+                stage.name,
+                st.iteration,
+                cost,
+                hold,
+                {"lam": last["lam"], "accepted": last["accepted"]},
+                lambda: {"lm": st.to_dict(), "early_stop": stage.stopper.state()},
+            )
+            return stop
+
+        state = None if stage_state is None else LMState.from_dict(stage_state["lm"], like=p0)
+        return levenberg_marquardt(
+            fn,
+            p0,
+            bounds=packer.bounds(p0),
+            max_iter=max_iter,
+            rel_tol=s.rel_tol,
+            cost_tol=s.cost_tol,
+            state=state,
+            callback=callback,
+        ).reason
+
+
+class TorchOptimiser(Solver):
+    """A ``torch.optim`` optimiser built by ``make(params, settings)``; ``rel_tol`` stops it
+    only where its steps are line searches (a stochastic-style step's cost may rise)."""
+
+    def __init__(self, make: Callable, *, rel_tol_stop: bool) -> None:
+        self.make = make
+        self.rel_tol_stop = rel_tol_stop
+
+    def __call__(self, stage: _Stage, max_iter: int, stage_state: dict | None) -> str:
+        s, packer, run = stage.run.s, stage.packer, stage.run
+        opt = self.make(packer.parameters(), s)
+        start, previous = 0, math.inf
+        if stage_state is not None:
+            opt.load_state_dict(stage_state["optimizer"])
+            start, previous = int(stage_state["iteration"]), float(stage_state["previous"])
+
+        def closure() -> Tensor:
+            opt.zero_grad()
+            loss = stage.objective.fit().square().mean()
+            if torch.isfinite(loss):
+                loss.backward()
+            return loss
+
+        for it in range(start, max_iter):
+            if stage.refresh is not None and it % s.ls_every == 0:
+                stage.refresh()
+            saved = packer.flat()
+            opt.step(closure)
+            cost, hold, stop = stage.observe(packer.flat())
+            if not math.isfinite(cost):
+                packer.load(saved)
+                for group in opt.param_groups:
+                    group["lr"] *= 0.5
+                cost, hold, stop = stage.observe(saved)
+            done = None
+            if stop:
+                done = CALLBACK
+            elif cost <= s.cost_tol:
+                done = COST_TOL
+            elif (
+                self.rel_tol_stop
+                and math.isfinite(previous)
+                and (previous - cost < s.rel_tol * previous)
+            ):
+                done = REL_TOL
+            previous = cost
+            run.record(
+                stage.name,
+                it + 1,
+                cost,
+                hold,
+                {},
+                lambda it=it, done=done, previous=previous: {
+                    "optimizer": opt.state_dict(),
+                    "iteration": it + 1,
+                    "previous": previous,
+                    "early_stop": stage.stopper.state(),
+                    "done": done,
+                },
+            )
+            if done is not None:
+                return done
+        return MAX_ITER
+
+
+def _adam(params: list, s) -> torch.optim.Optimizer:
+    return torch.optim.Adam(params, lr=s.lr)
+
+
+def _lbfgs(params: list, s) -> torch.optim.Optimizer:
+    # LBFGS's default absolute tolerances (1e-7 on the gradient) would end the stage at once on
+    # data of small amplitude (robot-arm costs are ~1e-5): stopping is ours.
+    return torch.optim.LBFGS(
+        params,
+        lr=1.0,
+        max_iter=5,
+        history_size=20,
+        line_search_fn="strong_wolfe",
+        tolerance_grad=0.0,
+        tolerance_change=0.0,
+    )
+
+
+SOLVERS: dict[str, Solver] = {
+    "lm": LevenbergMarquardt(),
+    "adam": TorchOptimiser(_adam, rel_tol_stop=False),
+    "lbfgs": TorchOptimiser(_lbfgs, rel_tol_stop=True),
+}
+
+
+def optimise(
+    run: Run,
+    stage: str,
+    solver: str,
+    objective: Objective,
+    names: list[str],
+    max_iter: int,
+    stage_state: dict | None,
+    refresh: Callable[[], None] | None = None,
+) -> str:
+    """Minimise the mean square of the objective's fit residuals over the named parameters.
+
+    The parameters with the lowest held-out cost are kept (loaded into the model on return),
+    and the stage ends after ``patience`` iterations without a new best.
+
+    Returns:
+        Why the stage stopped (a constant of :mod:`.objective`, or the solver's own).
+    """
+    packer = Packer(objective.residual, names)
+    p0 = packer.flat()
+    cost0, hold0 = objective.costs()
+    stopper = EarlyStop(
+        run.s.patience, p0, hold0, None if stage_state is None else stage_state["early_stop"]
+    )
+    if stage_state is None:  # the starting point, so that traces begin at alpha0
+        run.record(stage, 0, cost0, hold0, {}, lambda: None)
+    else:
+        # A checkpoint written on the iteration that ended the stage resumes to the same end.
+        done = (stage_state.get("lm") or {}).get("done") or stage_state.get("done")
+        if done is None and stopper.exhausted:
+            done = CALLBACK
+        if done is not None:
+            packer.load(stopper.best_params)
+            return HOLDOUT_STAGNATION if done == CALLBACK else done
+    reason = SOLVERS[solver](
+        _Stage(run, stage, objective, packer, stopper, refresh), max_iter, stage_state
+    )
+    packer.load(stopper.best_params)
+    return HOLDOUT_STAGNATION if reason == CALLBACK else reason

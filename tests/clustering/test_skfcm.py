@@ -1,0 +1,144 @@
+"""Tests of torchfuzzy.clustering.skfcm: SKFCM's growth of the rule count and its stop rules."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import pytest
+import torch
+
+from torchfuzzy.clustering import SKFCM, kmeans, satisfactory_candidates
+
+from ._data import blobs, load_script, match_error, standardise
+
+
+def test_skfcm_three_clusters_objective_criterion():
+    Z, true = blobs()
+    Zs = standardise(Z)
+    # delta=3 gives 2 candidates, so growth to 3 is exercised
+    est = SKFCM(delta=3.0, alpha_w=0.5, criterion="objective", objective_threshold=0.3).fit(Zs)
+    assert est.candidates_.centers.shape[0] == 2
+    assert est.n_clusters_ == 3
+    assert est.stop_reason_ == "threshold"
+    assert [h["n_clusters"] for h in est.history_] == [2, 3]
+    assert est.history_[-1]["objective_per_sample"] <= 0.3 < est.history_[0]["objective_per_sample"]
+    true_s = (true - Z.mean(0)) / Z.std(0)
+    assert match_error(est.cluster_centers_, true_s) < 0.1
+    assert torch.allclose(est.membership_.sum(1), torch.ones(450, dtype=torch.float64))
+    assert est.widths_.shape == (3,)
+    assert math.isclose(float(est.objective_[-1]), est.history_[-1]["objective"])
+
+
+def test_skfcm_three_clusters_score_criterion():
+    Z, true = blobs()
+    Zs = standardise(Z)
+    true_s = (true - Z.mean(0)) / Z.std(0)
+    calls = []
+
+    def score(centers, widths):
+        # a stand-in for the held-out error: distance to the true centres plus a cost per rule
+        calls.append(centers.shape[0])
+        return match_error(centers, true_s) + 0.01 * centers.shape[0]
+
+    est = SKFCM(delta=3.0, alpha_w=0.5).fit(Zs, score=score)
+    assert est.n_clusters_ == 3
+    assert est.stop_reason_ == "no_improvement"
+    assert calls == [2, 3, 4]
+    assert est.history_[1]["score"] == min(h["score"] for h in est.history_)
+
+
+def test_skfcm_is_bit_identical_across_runs(dtype):
+    Z, _ = blobs(dtype)
+    Zs = standardise(Z)
+    kw = dict(delta=3.0, criterion="objective", objective_threshold=0.05, max_clusters=5)
+    with pytest.warns(UserWarning, match="still above objective_threshold"):
+        a = SKFCM(**kw).fit(Zs)
+    with pytest.warns(UserWarning, match="still above objective_threshold"):
+        b = SKFCM(**kw).fit(Zs.clone())
+    assert a.cluster_centers_.dtype == dtype
+    assert a.n_clusters_ == b.n_clusters_
+    for name in ("cluster_centers_", "membership_", "widths_", "objective_", "kmeans_centers_"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    assert a.history_ == b.history_
+
+
+def test_skfcm_reports_collapse_on_6d_gaussian():
+    # FCM with m = 2 in dimension >= 5 pulls distinct K-means centres onto the grand mean.
+    g = torch.Generator().manual_seed(0)
+    Z = torch.randn(1500, 6, generator=g, dtype=torch.float64)
+    km = kmeans(Z, satisfactory_candidates(Z, delta=2.0).centers)
+    assert torch.pdist(km.centers).min() > 0.5  # K-means centres are distinct
+    with pytest.warns(UserWarning, match="collapsed"):
+        est = SKFCM(delta=2.0, criterion="objective", objective_threshold=0.0).fit(Z)
+    assert est.stop_reason_ == "collapse"
+    rep = est.collapse_
+    assert rep is not None and rep["pairs"]
+    assert rep["min_distance"] < rep["threshold"]
+    assert est.history_[-1]["collapsed"]
+    # reported, not merged: all centres are still there
+    assert est.cluster_centers_.shape[0] == est.kmeans_centers_.shape[0] == rep["n_clusters"]
+    assert torch.pdist(est.cluster_centers_).min() < 0.05 * math.sqrt(6)
+
+
+def test_skfcm_collapse_ends_growth_and_keeps_last_good_fit():
+    # Two separated 6-D Gaussian blobs: c = 2 is fine, c = 3 puts two centres in one blob,
+    # where FCM with m = 2 collapses them.
+    # (Not standardised: that would shrink the separation to 2 of 6 unit dimensions, and FCM
+    # then collapses all centres to the grand mean at once.)
+    Z, _ = blobs(centers=[[0.0] * 6, [20.0] + [0.0] * 5], n_per=500)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a collapse after a good fit ends growth quietly
+        est = SKFCM(delta=8.0, criterion="objective", objective_threshold=0.0).fit(Z)
+    assert [h["collapsed"] for h in est.history_] == [False, True]
+    assert est.stop_reason_ == "collapse"
+    assert est.collapse_ is not None and est.collapse_["n_clusters"] == 3
+    assert est.n_clusters_ == 2
+
+
+def test_skfcm_works_on_float32_and_large_d():
+    g = torch.Generator().manual_seed(1)
+    Z = torch.randn(300, 20, generator=g).float()
+    Z[:150] += 6
+    est = SKFCM(delta=5.0, criterion="objective", objective_threshold=1e9).fit(standardise(Z))
+    assert est.cluster_centers_.dtype == torch.float32
+    assert est.n_clusters_ >= 2 and torch.isfinite(est.membership_).all()
+
+
+def test_init_stores_settings_only():
+    est = SKFCM(criterion="nonsense", m=-1)  # nothing checked before fit
+    assert est.criterion == "nonsense" and est.m == -1
+    assert not hasattr(est, "cluster_centers_")
+
+
+def test_bad_inputs_skfcm(Z):
+    with pytest.raises(ValueError, match="valid values are 'score', 'objective'"):
+        SKFCM(criterion="bic").fit(Z)
+    with pytest.raises(ValueError, match=r"needs fit\(Z, score=\.\.\.\)"):
+        SKFCM().fit(Z)
+    with pytest.raises(ValueError, match="objective_threshold"):
+        SKFCM(criterion="objective").fit(Z)
+    with pytest.raises(ValueError, match="m must lie in"):
+        SKFCM(m=1.0, criterion="objective", objective_threshold=1.0).fit(Z)
+    const = Z.clone()
+    const[:, 1] = 3.0
+    with pytest.raises(ValueError, match=r"constant feature column\(s\) \[1\]"):
+        SKFCM(criterion="objective", objective_threshold=1.0).fit(const)
+
+
+def test_duplicate_points_are_fine(Z):
+    dup = torch.cat([Z, Z, Z[:10]])
+    est = SKFCM(delta=3.0, criterion="objective", objective_threshold=0.3).fit(dup)
+    assert est.n_clusters_ == 3
+
+
+def test_clustering_study_smoke(tmp_path):
+    pytest.importorskip("matplotlib")
+    study = load_script("clustering_study")
+    out = tmp_path / "study"
+    study.main(["--quick", "--out", str(out)])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["skfcm"]["n_clusters_spread"] == 0
+    assert metrics["skfcm"]["objective_spread"] == 0.0
+    assert (out / "clustering_study.png").is_file()

@@ -1,0 +1,301 @@
+"""SKFCM: candidates → K-means → FCM, growing the rule count by one (paper section 3.1, Table 1
+steps 2–3; SPEC §3).
+
+Shape:
+    - ``Z``: ``(N, d)`` standardised antecedent samples.
+    - after ``fit``: ``cluster_centers_`` and ``kmeans_centers_`` ``(c, d)``, ``membership_``
+      ``(N, c)``, ``widths_`` ``(c,)``; a ``score`` callable receives ``(c, d)`` centres and
+      ``(c,)`` widths.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .._checks import check_int, check_option, check_real
+from ._checks import _check_m, _check_samples, _check_spread
+from ._kernels import _collapse, _data_scale, _min_pair_distance
+from .candidates import satisfactory_candidates
+from .fcm import fcm, fuzzy_widths
+from .kmeans import KMeansResult, kmeans
+
+__all__ = ["CRITERIA", "SKFCM"]
+
+ScoreFn = Callable[[Tensor, Tensor], float]
+
+#: Ways to choose the number of rules in :class:`SKFCM` (SPEC §3 step 4).
+CRITERIA: dict[str, str] = {
+    "score": "grow c while a user score(centers, widths) (lower is better) improves",
+    "objective": "grow c until the FCM objective per sample H/N falls to objective_threshold",
+}
+
+
+@dataclass
+class _Fit:
+    n_clusters: int
+    kmeans_centers: Tensor | None
+    centers: Tensor
+    membership: Tensor
+    objective: Tensor
+    n_iter: int
+    widths: Tensor
+
+
+def _split_init(Z: Tensor, km: KMeansResult) -> Tensor:
+    """c+1 initial centres for K-means: split the cluster of largest squared error in two.
+
+    The two halves start at ``c_j ± sqrt(2/π)·σ·v`` along the cluster's principal direction v
+    (σ² its variance there; ± sqrt(2/π)σ are the means of the two halves of a Gaussian). This is
+    deterministic and, unlike the farthest point, does not push new centres to the data edge.
+    """
+    C, labels = km.centers, km.labels
+    c = C.shape[0]
+    diff = Z - C[labels]
+    sse = torch.zeros(c, dtype=Z.dtype, device=Z.device).index_add_(0, labels, (diff * diff).sum(1))
+    j = int(sse.argmax())
+    members = diff[labels == j]
+    if members.shape[0] < 2:
+        v = torch.zeros(Z.shape[1], dtype=Z.dtype, device=Z.device)
+        v[0] = 1.0
+        step = torch.zeros((), dtype=Z.dtype, device=Z.device)
+    else:
+        cov = members.T @ members / members.shape[0]
+        evals, evecs = torch.linalg.eigh(cov)
+        v = evecs[:, -1]
+        v = v * torch.sign(v[v.abs().argmax()])  # fix eigh's arbitrary sign
+        step = math.sqrt(2.0 / math.pi) * evals[-1].clamp(min=0).sqrt()
+    new = torch.cat([C, (C[j] - step * v).unsqueeze(0)], 0)
+    new[j] = C[j] + step * v
+    return new
+
+
+class SKFCM:
+    """SKFCM hybrid clustering: candidates → K-means → FCM, growing c by one (SPEC §3, Table 1).
+
+    1. :func:`satisfactory_candidates` gives ``c0`` deterministic candidate centres.
+    2. :func:`kmeans` refines them (removes the farthest-point "marginalisation", paper Fig. 1).
+    3. :func:`fcm` starts from the K-means centres (U computed, not drawn).
+    4. The rule count grows by one: K-means on ``c + 1`` clusters, initialised by splitting the
+       cluster of largest squared error along its principal direction (deterministic, not the
+       farthest point), then FCM again. Growth stops
+
+       - ``criterion="score"`` (default): when ``score(centers, widths)`` (lower is better, e.g.
+         the held-out one-step error of a model built with them) fails to improve on the best so
+         far by more than ``rel_tol`` (relative) ``patience`` times in a row; the best c is kept;
+       - ``criterion="objective"``: at the first c with ``H / N <= objective_threshold`` (H of
+         eq 16 per sample, so the threshold does not depend on N); that c is kept;
+       - at ``max_clusters`` (with a warning if the objective threshold was not met);
+       - when FCM collapses centres onto each other (a pair closer than ``collapse_tol`` × the
+         RMS radius of Z — FCM with m = 2 in dimension >= 5 does this). The collapsed fit is not
+         kept (unless it is the first one), nothing is merged, and ``collapse_`` reports it.
+
+    Args:
+        delta: candidate-search threshold (absolute, units of ``Z``), > 0.
+        alpha_w: weight decay of new candidates, in (0, 1).
+        criterion: ``"score"`` or ``"objective"`` (see :data:`CRITERIA`).
+        objective_threshold: threshold on ``H / N`` for ``criterion="objective"``.
+        m: FCM weighting exponent, > 1.
+        rel_tol: relative improvement of the score below which growth stops, >= 0.
+        patience: consecutive non-improving c before stopping, >= 1.
+        max_clusters: cap on c, >= 2.
+        collapse_tol: collapse distance relative to the RMS radius of Z, >= 0.
+        fcm_tol, fcm_max_iter: FCM stopping rule (see :func:`fcm`).
+        kmeans_tol, kmeans_max_iter: K-means stopping rule (see :func:`kmeans`).
+
+    Attributes (after ``fit``):
+        cluster_centers_ ``(c, d)``: FCM centres of the chosen c.
+        membership_ ``(N, c)``, n_clusters_, objective_ (FCM history of H at the chosen c),
+        n_iter_ (FCM iterations at the chosen c), widths_ ``(c,)`` (:func:`fuzzy_widths`),
+        kmeans_centers_ ``(c, d)``: the K-means centres FCM started from,
+        candidates_: :class:`CandidateResult`,
+        history_: one dict per c tried, with ``n_clusters``, ``objective`` (final H),
+        ``objective_per_sample``, ``score`` (or None), ``fcm_n_iter``, ``kmeans_n_iter``,
+        ``min_center_distance``, ``collapsed``,
+        collapse_: ``None`` or a dict ``{n_clusters, pairs, min_distance, threshold}`` for the
+        collapse that ended the growth,
+        stop_reason_: ``"no_improvement"``, ``"threshold"``, ``"max_clusters"``,
+        ``"collapse"`` or ``"n_samples"``.
+    """
+
+    def __init__(
+        self,
+        delta: float = 1.0,
+        alpha_w: float = 0.5,
+        *,
+        criterion: str = "score",
+        objective_threshold: float | None = None,
+        m: float = 2.0,
+        rel_tol: float = 1e-3,
+        patience: int = 1,
+        max_clusters: int = 30,
+        collapse_tol: float = 1e-2,
+        fcm_tol: float = 1e-6,
+        fcm_max_iter: int = 300,
+        kmeans_tol: float = 1e-4,
+        kmeans_max_iter: int = 300,
+    ) -> None:
+        self.delta = delta
+        self.alpha_w = alpha_w
+        self.criterion = criterion
+        self.objective_threshold = objective_threshold
+        self.m = m
+        self.rel_tol = rel_tol
+        self.patience = patience
+        self.max_clusters = max_clusters
+        self.collapse_tol = collapse_tol
+        self.fcm_tol = fcm_tol
+        self.fcm_max_iter = fcm_max_iter
+        self.kmeans_tol = kmeans_tol
+        self.kmeans_max_iter = kmeans_max_iter
+
+    def _validate(self, score: ScoreFn | None) -> tuple[str, float | None]:
+        criterion = check_option(self.criterion, CRITERIA, "criterion")
+        _check_m(self.m)
+        check_real(self.rel_tol, "rel_tol", low=0.0)
+        check_int(self.patience, "patience", 1)
+        check_int(self.max_clusters, "max_clusters", 2)
+        check_real(self.collapse_tol, "collapse_tol", low=0.0)
+        threshold = None
+        if criterion == "score":
+            if score is None or not callable(score):
+                raise ValueError(
+                    "criterion='score' needs fit(Z, score=...) with a callable "
+                    "score(centers, widths) -> float (lower is better); got "
+                    f"{type(score).__name__}. Pass one, or use criterion='objective' with "
+                    "objective_threshold."
+                )
+        else:
+            if self.objective_threshold is None:
+                raise ValueError(
+                    "criterion='objective' needs objective_threshold (a threshold on H/N, the "
+                    "FCM objective per sample); got None."
+                )
+            threshold = check_real(self.objective_threshold, "objective_threshold", low=0.0)
+        return criterion, threshold
+
+    def _one(self, Z: Tensor, init: Tensor) -> tuple[_Fit, KMeansResult]:
+        km = kmeans(Z, init, max_iter=self.kmeans_max_iter, tol=self.kmeans_tol)
+        res = fcm(Z, km.centers, m=float(self.m), tol=self.fcm_tol, max_iter=self.fcm_max_iter)
+        widths = fuzzy_widths(Z, res.centers, res.membership, float(self.m))
+        fit = _Fit(
+            km.centers.shape[0],
+            km.centers,
+            res.centers,
+            res.membership,
+            res.objective,
+            res.n_iter,
+            widths,
+        )
+        return fit, km
+
+    def fit(self, Z: Tensor, score: ScoreFn | None = None) -> SKFCM:
+        """Choose the centres, the number of rules and the initial widths.
+
+        Args:
+            Z: standardised antecedent samples ``(N, d)``.
+            score: ``score(centers (c, d), widths (c,)) -> float``, lower is better; required
+                for ``criterion="score"``, ignored otherwise. A non-finite score counts as no
+                improvement (with a warning).
+
+        Returns:
+            self.
+
+        Raises:
+            TypeError, ValueError: bad input or settings.
+        """
+        Z = _check_samples(Z, min_rows=2)
+        _check_spread(Z)
+        criterion, threshold = self._validate(score)
+        N = Z.shape[0]
+        max_clusters = min(int(self.max_clusters), N)
+        threshold_collapse = float(self.collapse_tol) * _data_scale(Z)
+
+        cand = satisfactory_candidates(
+            Z, delta=self.delta, alpha_w=self.alpha_w, max_centers=max_clusters
+        )
+        history: list[dict[str, Any]] = []
+        best: _Fit | None = None
+        best_score = math.inf
+        bad = 0
+        collapse = None
+        stop = "max_clusters"
+        init = cand.centers
+        while True:
+            fit, km = self._one(Z, init)
+            c = fit.n_clusters
+            H = float(fit.objective[-1])
+            found = _collapse(fit.centers, threshold_collapse)
+            rec: dict[str, Any] = {
+                "n_clusters": c,
+                "objective": H,
+                "objective_per_sample": H / N,
+                "score": None,
+                "fcm_n_iter": fit.n_iter,
+                "kmeans_n_iter": km.n_iter,
+                "min_center_distance": _min_pair_distance(fit.centers),
+                "collapsed": found is not None,
+            }
+            history.append(rec)
+            if found is not None:
+                collapse, stop = found, "collapse"
+                if best is None:
+                    best = fit
+                    warnings.warn(
+                        f"SKFCM: FCM collapsed centres {found['pairs']} at the first c={c} "
+                        f"(min distance {found['min_distance']:.3g} < {threshold_collapse:.3g}); "
+                        "the fit is kept, see collapse_. Try a larger delta or a smaller m.",
+                        stacklevel=2,
+                    )
+                break
+            if criterion == "score":
+                assert score is not None  # checked in _validate
+                s = float(score(fit.centers, fit.widths))
+                if not math.isfinite(s):
+                    warnings.warn(
+                        f"SKFCM: score is {s} at c={c}; counted as no improvement.", stacklevel=2
+                    )
+                    s = math.inf
+                rec["score"] = s
+                if best is None or s < best_score - float(self.rel_tol) * abs(best_score):
+                    best, best_score, bad = fit, s, 0
+                else:
+                    bad += 1
+                    if bad >= int(self.patience):
+                        stop = "no_improvement"
+                        break
+            else:
+                best = fit
+                if threshold is not None and H / N <= threshold:
+                    stop = "threshold"
+                    break
+            if c >= max_clusters:
+                stop = "max_clusters" if c < N else "n_samples"
+                if criterion == "objective":
+                    warnings.warn(
+                        f"SKFCM: H/N={H / N:.4g} still above objective_threshold={threshold} at "
+                        f"max_clusters={max_clusters}.",
+                        stacklevel=2,
+                    )
+                break
+            init = _split_init(Z, km)
+
+        assert best is not None  # the loop runs at least once and always sets it
+        self.candidates_ = cand
+        self.kmeans_centers_ = best.kmeans_centers
+        self.cluster_centers_ = best.centers
+        self.membership_ = best.membership
+        self.n_clusters_ = best.n_clusters
+        self.objective_ = best.objective
+        self.n_iter_ = best.n_iter
+        self.widths_ = best.widths
+        self.history_ = history
+        self.collapse_ = collapse
+        self.stop_reason_ = stop
+        return self

@@ -9,7 +9,22 @@ import warnings
 import pytest
 import torch
 
-from torchfuzzy.clustering import SKFCM, kmeans, satisfactory_candidates
+from torchfuzzy.clustering import (
+    CRITERIA,
+    SKFCM,
+    STOP_RULES,
+    StopRule,
+    kmeans,
+    satisfactory_candidates,
+)
+from torchfuzzy.clustering.skfcm import (
+    COLLAPSE,
+    MAX_CLUSTERS,
+    N_SAMPLES,
+    STOP_REASONS,
+    Decision,
+    GrowthStep,
+)
 
 from ._data import blobs, load_script, match_error, standardise
 
@@ -142,3 +157,90 @@ def test_clustering_study_smoke(tmp_path):
     assert metrics["skfcm"]["n_clusters_spread"] == 0
     assert metrics["skfcm"]["objective_spread"] == 0.0
     assert (out / "clustering_study.png").is_file()
+
+
+# ----------------------------------------------------------------------------- stop-rule contract
+
+
+class TestStopRuleContract:
+    """What every rule in STOP_RULES must do inside SKFCM (GPyTorch's base-test-case pattern,
+    parametrised over the registry, so a newly registered rule is covered without a new test).
+
+    Each rule gets every input a rule can use: a score, an objective threshold, a cap."""
+
+    MAX_CLUSTERS = 4
+
+    @pytest.fixture(params=sorted(STOP_RULES))
+    def name(self, request):
+        return request.param
+
+    @staticmethod
+    def score(centers, widths):
+        return float(widths.mean()) + 0.05 * centers.shape[0]
+
+    def make(self, name):
+        return SKFCM(
+            delta=3.0, criterion=name, objective_threshold=0.3, max_clusters=self.MAX_CLUSTERS
+        )
+
+    def fit(self, name, Z):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # e.g. a threshold not met at the cap
+            return self.make(name).fit(Z, score=self.score)
+
+    def test_rule_is_a_documented_stop_rule(self, name):
+        rule = STOP_RULES[name]
+        assert issubclass(rule, StopRule)
+        assert isinstance(CRITERIA[name], str) and CRITERIA[name] == rule.description
+        with pytest.raises(ValueError, match=repr(name)):
+            SKFCM(criterion=f"not-{name}").fit(standardise(blobs()[0]), score=self.score)
+
+    def test_fit_gives_consistent_fitted_attributes(self, name, dtype):
+        Z = standardise(blobs(dtype)[0])
+        est = self.make(name)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            assert est.fit(Z, score=self.score) is est
+        c, (N, d) = est.n_clusters_, Z.shape
+        assert est.stop_reason_ in STOP_REASONS
+        assert est.cluster_centers_.shape == est.kmeans_centers_.shape == (c, d)
+        assert est.cluster_centers_.dtype == est.widths_.dtype == dtype
+        assert est.membership_.shape == (N, c)
+        tol = 1e-5 if dtype == torch.float32 else 1e-12
+        assert torch.allclose(est.membership_.sum(1), torch.ones(N, dtype=dtype), atol=tol)
+        assert est.widths_.shape == (c,) and bool((est.widths_ > 0).all())
+
+    def test_history_grows_by_one_within_the_cap_and_holds_the_chosen_fit(self, name):
+        est = self.fit(name, standardise(blobs()[0]))
+        cs = [h["n_clusters"] for h in est.history_]
+        c0 = est.candidates_.centers.shape[0]
+        assert cs == list(range(c0, c0 + len(cs))) and cs[-1] <= self.MAX_CLUSTERS
+        chosen = [h for h in est.history_ if h["n_clusters"] == est.n_clusters_]
+        assert len(chosen) == 1 and not chosen[0]["collapsed"]
+        assert chosen[0]["objective"] == float(est.objective_[-1])
+        if est.stop_reason_ == MAX_CLUSTERS:
+            assert cs[-1] == self.MAX_CLUSTERS
+
+    def test_fit_is_deterministic(self, name):
+        Z = standardise(blobs()[0])
+        a, b = self.fit(name, Z), self.fit(name, Z.clone())
+        assert torch.equal(a.cluster_centers_, b.cluster_centers_)
+        assert torch.equal(a.widths_, b.widths_)
+        assert a.history_ == b.history_ and a.stop_reason_ == b.stop_reason_
+
+    def test_decide_answers_with_a_decision(self, name):
+        est = self.make(name)
+        rule = STOP_RULES[name].from_settings(est, self.score)
+        Z = standardise(blobs()[0])
+        for c in (2, 3, self.MAX_CLUSTERS):
+            centers = Z[:c].clone()
+            widths = torch.ones(c, dtype=Z.dtype)
+            step = GrowthStep(c, centers, widths, 1.0 / c, self.MAX_CLUSTERS)
+            verdict = rule.decide(step)
+            assert isinstance(verdict, Decision) and isinstance(verdict.keep, bool)
+            assert verdict.stop is None or verdict.stop in STOP_REASONS
+            assert verdict.stop not in (COLLAPSE, MAX_CLUSTERS, N_SAMPLES)  # the loop's
+            assert verdict.score is None or isinstance(verdict.score, float)
+            assert verdict.warning is None or isinstance(verdict.warning, str)
+            if verdict.stop is not None:
+                break

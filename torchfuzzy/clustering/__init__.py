@@ -29,16 +29,18 @@ Shape:
 from .candidates import CandidateResult, SatisfactoryFCM, satisfactory_candidates
 from .fcm import FCMResult, fcm, fcm_membership, fuzzy_widths
 from .kmeans import EMPTY_CLUSTER_STRATEGIES, KMeansResult, kmeans
-from .skfcm import CRITERIA, SKFCM
+from .skfcm import CRITERIA, SKFCM, STOP_RULES, StopRule
 
 __all__ = [
     "CRITERIA",
     "EMPTY_CLUSTER_STRATEGIES",
     "SKFCM",
+    "STOP_RULES",
     "CandidateResult",
     "FCMResult",
     "KMeansResult",
     "SatisfactoryFCM",
+    "StopRule",
     "fcm",
     "fcm_membership",
     "fuzzy_widths",

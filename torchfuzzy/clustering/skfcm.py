@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import math
 import warnings
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 from torch import Tensor
@@ -26,15 +27,182 @@ from .candidates import satisfactory_candidates
 from .fcm import fcm, fuzzy_widths
 from .kmeans import KMeansResult, kmeans
 
-__all__ = ["CRITERIA", "SKFCM"]
+__all__ = [
+    "COLLAPSE",
+    "CRITERIA",
+    "MAX_CLUSTERS",
+    "NO_IMPROVEMENT",
+    "N_SAMPLES",
+    "SKFCM",
+    "STOP_REASONS",
+    "STOP_RULES",
+    "THRESHOLD",
+    "Decision",
+    "GrowthStep",
+    "ObjectiveRule",
+    "ScoreRule",
+    "StopRule",
+]
 
 ScoreFn = Callable[[Tensor, Tensor], float]
 
-#: Ways to choose the number of rules in :class:`SKFCM` (SPEC §3 step 4).
-CRITERIA: dict[str, str] = {
-    "score": "grow c while a user score(centers, widths) (lower is better) improves",
-    "objective": "grow c until the FCM objective per sample H/N falls to objective_threshold",
+# Why the growth stopped (``SKFCM.stop_reason_``). A stop rule gives the first ones; the loop
+# itself stops on a collapse or at the cap, whatever the rule.
+NO_IMPROVEMENT = "no_improvement"  # the score did not improve ``patience`` times in a row
+THRESHOLD = "threshold"  # H/N reached objective_threshold
+COLLAPSE = "collapse"  # FCM put two centres on top of each other
+MAX_CLUSTERS = "max_clusters"  # c reached max_clusters
+N_SAMPLES = "n_samples"  # c reached N (max_clusters >= N)
+
+#: Every value ``SKFCM.stop_reason_`` can take.
+STOP_REASONS: tuple[str, ...] = (NO_IMPROVEMENT, THRESHOLD, COLLAPSE, MAX_CLUSTERS, N_SAMPLES)
+
+
+class GrowthStep(NamedTuple):
+    """What a stop rule sees after the fit at one c.
+
+    Attributes:
+        n_clusters: the c just fitted.
+        centers: ``(c, d)`` FCM centres.
+        widths: ``(c,)`` widths (:func:`fuzzy_widths`).
+        objective_per_sample: ``H / N``, the final FCM objective (eq 16) per sample.
+        max_clusters: the cap in force, ``min(max_clusters, N)``; at ``n_clusters ==
+            max_clusters`` the growth ends after this step whatever the rule says.
+    """
+
+    n_clusters: int
+    centers: Tensor
+    widths: Tensor
+    objective_per_sample: float
+    max_clusters: int
+
+
+class Decision(NamedTuple):
+    """A stop rule's verdict on one c.
+
+    Attributes:
+        keep: this fit is the best so far; SKFCM ends with the last fit kept (the first fit
+            until a rule keeps one).
+        stop: a stop reason to end the growth here, or ``None`` to grow on (up to the cap).
+        score: what ``history_`` records as this c's ``score`` (``None`` for rules without one).
+        warning: a message SKFCM warns with. Rules do not warn themselves, so that the warning
+            points at the caller of ``fit``.
+    """
+
+    keep: bool
+    stop: str | None = None
+    score: float | None = None
+    warning: str | None = None
+
+
+class StopRule(ABC):
+    """How SKFCM chooses the number of rules: after each c, keep the fit? grow on?
+
+    A rule is built once per ``fit`` by :meth:`from_settings`, which checks the settings it
+    needs, and then asked :meth:`decide` once per c, in increasing order; it may keep state
+    between calls (the best score so far). A collapse and the cap end the growth in the loop,
+    before or after the rule is asked, so no rule has to handle them. Register a new rule in
+    :data:`STOP_RULES` to make it a ``criterion``.
+    """
+
+    #: One line for :data:`CRITERIA`.
+    description: ClassVar[str]
+
+    @classmethod
+    @abstractmethod
+    def from_settings(cls, est: SKFCM, score: ScoreFn | None) -> StopRule:
+        """The rule for one fit of ``est``, given ``fit``'s ``score`` argument.
+
+        Raises:
+            TypeError, ValueError: a setting the rule needs is missing or bad.
+        """
+
+    @abstractmethod
+    def decide(self, step: GrowthStep) -> Decision:
+        """Whether to keep the fit at ``step.n_clusters`` and whether to stop growing."""
+
+
+class ScoreRule(StopRule):
+    """Grow while ``score(centers, widths)`` (lower is better, e.g. the held-out one-step error
+    of a model built with them) improves on the best so far by more than ``rel_tol``
+    (relative); stop after ``patience`` non-improving c in a row and keep the best c. A
+    non-finite score counts as no improvement, with a warning."""
+
+    description = "grow c while a user score(centers, widths) (lower is better) improves"
+
+    def __init__(self, score: ScoreFn, rel_tol: float, patience: int) -> None:
+        self.score = score
+        self.rel_tol = rel_tol
+        self.patience = patience
+        self.best = math.inf
+        self.bad = 0
+        self.first = True
+
+    @classmethod
+    def from_settings(cls, est: SKFCM, score: ScoreFn | None) -> ScoreRule:
+        if score is None or not callable(score):
+            raise ValueError(
+                "criterion='score' needs fit(Z, score=...) with a callable "
+                "score(centers, widths) -> float (lower is better); got "
+                f"{type(score).__name__}. Pass one, or use criterion='objective' with "
+                "objective_threshold."
+            )
+        return cls(score, float(est.rel_tol), int(est.patience))
+
+    def decide(self, step: GrowthStep) -> Decision:
+        s = float(self.score(step.centers, step.widths))
+        warning = None
+        if not math.isfinite(s):
+            warning = f"score is {s} at c={step.n_clusters}; counted as no improvement."
+            s = math.inf
+        if self.first or s < self.best - self.rel_tol * abs(self.best):
+            self.first, self.best, self.bad = False, s, 0
+            return Decision(keep=True, score=s, warning=warning)
+        self.bad += 1
+        stop = NO_IMPROVEMENT if self.bad >= self.patience else None
+        return Decision(keep=False, stop=stop, score=s, warning=warning)
+
+
+class ObjectiveRule(StopRule):
+    """Grow until ``H / N <= objective_threshold`` (H of eq 16 per sample, so the threshold does
+    not depend on N) and keep that c; warn if the cap comes first."""
+
+    description = "grow c until the FCM objective per sample H/N falls to objective_threshold"
+
+    def __init__(self, threshold: float) -> None:
+        self.threshold = threshold
+
+    @classmethod
+    def from_settings(cls, est: SKFCM, score: ScoreFn | None) -> ObjectiveRule:
+        if est.objective_threshold is None:
+            raise ValueError(
+                "criterion='objective' needs objective_threshold (a threshold on H/N, the "
+                "FCM objective per sample); got None."
+            )
+        return cls(check_real(est.objective_threshold, "objective_threshold", low=0.0))
+
+    def decide(self, step: GrowthStep) -> Decision:
+        h = step.objective_per_sample
+        if h <= self.threshold:
+            return Decision(keep=True, stop=THRESHOLD)
+        warning = None
+        if step.n_clusters >= step.max_clusters:
+            warning = (
+                f"H/N={h:.4g} still above objective_threshold={self.threshold} at "
+                f"max_clusters={step.max_clusters}."
+            )
+        return Decision(keep=True, warning=warning)
+
+
+#: The ways to choose the number of rules in :class:`SKFCM` (SPEC §3 step 4): ``criterion`` name
+#: → :class:`StopRule` class.
+STOP_RULES: dict[str, type[StopRule]] = {
+    "score": ScoreRule,
+    "objective": ObjectiveRule,
 }
+
+#: ``criterion`` name → what it does.
+CRITERIA: dict[str, str] = {name: rule.description for name, rule in STOP_RULES.items()}
 
 
 @dataclass
@@ -86,11 +254,13 @@ class SKFCM:
        cluster of largest squared error along its principal direction (deterministic, not the
        farthest point), then FCM again. Growth stops
 
-       - ``criterion="score"`` (default): when ``score(centers, widths)`` (lower is better, e.g.
-         the held-out one-step error of a model built with them) fails to improve on the best so
-         far by more than ``rel_tol`` (relative) ``patience`` times in a row; the best c is kept;
-       - ``criterion="objective"``: at the first c with ``H / N <= objective_threshold`` (H of
-         eq 16 per sample, so the threshold does not depend on N); that c is kept;
+       - when the stop rule named by ``criterion`` (see :data:`STOP_RULES`) says so:
+         ``"score"`` (default, :class:`ScoreRule`) when ``score(centers, widths)`` (lower is
+         better, e.g. the held-out one-step error of a model built with them) fails to improve on
+         the best so far by more than ``rel_tol`` (relative) ``patience`` times in a row; the
+         best c is kept; ``"objective"`` (:class:`ObjectiveRule`) at the first c with
+         ``H / N <= objective_threshold`` (H of eq 16 per sample, so the threshold does not
+         depend on N); that c is kept;
        - at ``max_clusters`` (with a warning if the objective threshold was not met);
        - when FCM collapses centres onto each other (a pair closer than ``collapse_tol`` × the
          RMS radius of Z — FCM with m = 2 in dimension >= 5 does this). The collapsed fit is not
@@ -99,7 +269,7 @@ class SKFCM:
     Args:
         delta: candidate-search threshold (absolute, units of ``Z``), > 0.
         alpha_w: weight decay of new candidates, in (0, 1).
-        criterion: ``"score"`` or ``"objective"`` (see :data:`CRITERIA`).
+        criterion: a name in :data:`STOP_RULES`: ``"score"`` or ``"objective"``.
         objective_threshold: threshold on ``H / N`` for ``criterion="objective"``.
         m: FCM weighting exponent, > 1.
         rel_tol: relative improvement of the score below which growth stops, >= 0.
@@ -120,8 +290,8 @@ class SKFCM:
         ``min_center_distance``, ``collapsed``,
         collapse_: ``None`` or a dict ``{n_clusters, pairs, min_distance, threshold}`` for the
         collapse that ended the growth,
-        stop_reason_: ``"no_improvement"``, ``"threshold"``, ``"max_clusters"``,
-        ``"collapse"`` or ``"n_samples"``.
+        stop_reason_: one of :data:`STOP_REASONS`: ``"no_improvement"``, ``"threshold"``,
+        ``"max_clusters"``, ``"collapse"`` or ``"n_samples"``.
     """
 
     def __init__(
@@ -155,43 +325,27 @@ class SKFCM:
         self.kmeans_tol = kmeans_tol
         self.kmeans_max_iter = kmeans_max_iter
 
-    def _validate(self, score: ScoreFn | None) -> tuple[str, float | None]:
-        criterion = check_option(self.criterion, CRITERIA, "criterion")
+    def _validate(self, score: ScoreFn | None) -> StopRule:
+        criterion = check_option(self.criterion, STOP_RULES, "criterion")
         _check_m(self.m)
         check_real(self.rel_tol, "rel_tol", low=0.0)
         check_int(self.patience, "patience", 1)
         check_int(self.max_clusters, "max_clusters", 2)
         check_real(self.collapse_tol, "collapse_tol", low=0.0)
-        threshold = None
-        if criterion == "score":
-            if score is None or not callable(score):
-                raise ValueError(
-                    "criterion='score' needs fit(Z, score=...) with a callable "
-                    "score(centers, widths) -> float (lower is better); got "
-                    f"{type(score).__name__}. Pass one, or use criterion='objective' with "
-                    "objective_threshold."
-                )
-        else:
-            if self.objective_threshold is None:
-                raise ValueError(
-                    "criterion='objective' needs objective_threshold (a threshold on H/N, the "
-                    "FCM objective per sample); got None."
-                )
-            threshold = check_real(self.objective_threshold, "objective_threshold", low=0.0)
-        return criterion, threshold
+        return STOP_RULES[criterion].from_settings(self, score)
 
     def _one(self, Z: Tensor, init: Tensor) -> tuple[_Fit, KMeansResult]:
         km = kmeans(Z, init, max_iter=self.kmeans_max_iter, tol=self.kmeans_tol)
         res = fcm(Z, km.centers, m=float(self.m), tol=self.fcm_tol, max_iter=self.fcm_max_iter)
         widths = fuzzy_widths(Z, res.centers, res.membership, float(self.m))
         fit = _Fit(
-            km.centers.shape[0],
-            km.centers,
-            res.centers,
-            res.membership,
-            res.objective,
-            res.n_iter,
-            widths,
+            n_clusters=km.centers.shape[0],
+            kmeans_centers=km.centers,
+            centers=res.centers,
+            membership=res.membership,
+            objective=res.objective,
+            n_iter=res.n_iter,
+            widths=widths,
         )
         return fit, km
 
@@ -212,7 +366,7 @@ class SKFCM:
         """
         Z = _check_samples(Z, min_rows=2)
         _check_spread(Z)
-        criterion, threshold = self._validate(score)
+        rule = self._validate(score)
         N = Z.shape[0]
         max_clusters = min(int(self.max_clusters), N)
         threshold_collapse = float(self.collapse_tol) * _data_scale(Z)
@@ -222,10 +376,7 @@ class SKFCM:
         )
         history: list[dict[str, Any]] = []
         best: _Fit | None = None
-        best_score = math.inf
-        bad = 0
         collapse = None
-        stop = "max_clusters"
         init = cand.centers
         while True:
             fit, km = self._one(Z, init)
@@ -244,7 +395,7 @@ class SKFCM:
             }
             history.append(rec)
             if found is not None:
-                collapse, stop = found, "collapse"
+                collapse, stop = found, COLLAPSE
                 if best is None:
                     best = fit
                     warnings.warn(
@@ -254,39 +405,20 @@ class SKFCM:
                         stacklevel=2,
                     )
                 break
-            if criterion == "score":
-                assert score is not None  # checked in _validate
-                s = float(score(fit.centers, fit.widths))
-                if not math.isfinite(s):
-                    warnings.warn(
-                        f"SKFCM: score is {s} at c={c}; counted as no improvement.", stacklevel=2
-                    )
-                    s = math.inf
-                rec["score"] = s
-                if best is None or s < best_score - float(self.rel_tol) * abs(best_score):
-                    best, best_score, bad = fit, s, 0
-                else:
-                    bad += 1
-                    if bad >= int(self.patience):
-                        stop = "no_improvement"
-                        break
-            else:
+            verdict = rule.decide(GrowthStep(c, fit.centers, fit.widths, H / N, max_clusters))
+            rec["score"] = verdict.score
+            if verdict.warning is not None:
+                warnings.warn(f"SKFCM: {verdict.warning}", stacklevel=2)
+            if verdict.keep or best is None:
                 best = fit
-                if threshold is not None and H / N <= threshold:
-                    stop = "threshold"
-                    break
+            if verdict.stop is not None:
+                stop = verdict.stop
+                break
             if c >= max_clusters:
-                stop = "max_clusters" if c < N else "n_samples"
-                if criterion == "objective":
-                    warnings.warn(
-                        f"SKFCM: H/N={H / N:.4g} still above objective_threshold={threshold} at "
-                        f"max_clusters={max_clusters}.",
-                        stacklevel=2,
-                    )
+                stop = MAX_CLUSTERS if c < N else N_SAMPLES
                 break
             init = _split_init(Z, km)
 
-        assert best is not None  # the loop runs at least once and always sets it
         self.candidates_ = cand
         self.kmeans_centers_ = best.kmeans_centers
         self.cluster_centers_ = best.centers

@@ -18,6 +18,7 @@ from torchfuzzy.clustering import (
     satisfactory_candidates,
 )
 from torchfuzzy.clustering.skfcm import (
+    CANDIDATES,
     COLLAPSE,
     MAX_CLUSTERS,
     N_SAMPLES,
@@ -121,6 +122,42 @@ def test_skfcm_works_on_float32_and_large_d():
     assert est.n_clusters_ >= 2 and torch.isfinite(est.membership_).all()
 
 
+def test_skfcm_works_with_its_defaults():
+    # Without a score or a threshold there is nothing to grow on: the satisfactory-FCM count
+    # (delta=1 gives the three blobs) is kept, refined by K-means and FCM.
+    Z, true = blobs()
+    Zs = standardise(Z)
+    est = SKFCM().fit(Zs)
+    assert est.criterion == "auto"
+    assert est.stop_reason_ == CANDIDATES
+    assert est.n_clusters_ == est.candidates_.centers.shape[0] == 3
+    assert [h["n_clusters"] for h in est.history_] == [3] and est.history_[0]["score"] is None
+    assert match_error(est.cluster_centers_, (true - Z.mean(0)) / Z.std(0)) < 0.1
+    # unit-variance blobs: s ≈ sqrt(2)·σ, σ the blob's spread in standardised units
+    sigma = Z.std(0).reciprocal().square().mean().sqrt()
+    assert torch.allclose(est.widths_, math.sqrt(2) * sigma.expand(3), rtol=0.1), est.widths_
+    assert torch.allclose(est.membership_.sum(1), torch.ones(450, dtype=torch.float64))
+
+
+def test_auto_criterion_is_the_rule_that_fit_is_given_the_means_for():
+    Zs = standardise(blobs()[0])
+
+    def score(centers, widths):
+        return float(widths.mean()) + 0.05 * centers.shape[0]
+
+    cases = [
+        (dict(), dict(score=score), "score"),
+        (dict(objective_threshold=0.3), dict(), "objective"),
+        (dict(objective_threshold=0.3), dict(score=score), "score"),
+        (dict(), dict(), "candidates"),
+    ]
+    for settings, fit_kw, rule in cases:
+        auto = SKFCM(delta=3.0, **settings).fit(Zs, **fit_kw)
+        named = SKFCM(delta=3.0, criterion=rule, **settings).fit(Zs, **fit_kw)
+        assert torch.equal(auto.cluster_centers_, named.cluster_centers_), rule
+        assert auto.history_ == named.history_ and auto.stop_reason_ == named.stop_reason_
+
+
 def test_init_stores_settings_only():
     est = SKFCM(criterion="nonsense", m=-1)  # nothing checked before fit
     assert est.criterion == "nonsense" and est.m == -1
@@ -131,7 +168,9 @@ def test_bad_inputs_skfcm(Z):
     with pytest.raises(ValueError, match="valid values are 'score', 'objective'"):
         SKFCM(criterion="bic").fit(Z)
     with pytest.raises(ValueError, match=r"needs fit\(Z, score=\.\.\.\)"):
-        SKFCM().fit(Z)
+        SKFCM(criterion="score").fit(Z)
+    with pytest.raises(ValueError, match=r"needs fit\(Z, score=\.\.\.\).*got int"):
+        SKFCM().fit(Z, score=3)  # "auto" takes any score as a request for the score rule
     with pytest.raises(ValueError, match="objective_threshold"):
         SKFCM(criterion="objective").fit(Z)
     with pytest.raises(ValueError, match="m must lie in"):

@@ -28,6 +28,8 @@ from .fcm import fcm, fuzzy_widths
 from .kmeans import KMeansResult, kmeans
 
 __all__ = [
+    "AUTO",
+    "CANDIDATES",
     "COLLAPSE",
     "CRITERIA",
     "MAX_CLUSTERS",
@@ -37,6 +39,7 @@ __all__ = [
     "STOP_REASONS",
     "STOP_RULES",
     "THRESHOLD",
+    "CandidatesRule",
     "Decision",
     "GrowthStep",
     "ObjectiveRule",
@@ -50,12 +53,20 @@ ScoreFn = Callable[[Tensor, Tensor], float]
 # itself stops on a collapse or at the cap, whatever the rule.
 NO_IMPROVEMENT = "no_improvement"  # the score did not improve ``patience`` times in a row
 THRESHOLD = "threshold"  # H/N reached objective_threshold
+CANDIDATES = "candidates"  # no growth: the candidates' count is kept
 COLLAPSE = "collapse"  # FCM put two centres on top of each other
 MAX_CLUSTERS = "max_clusters"  # c reached max_clusters
 N_SAMPLES = "n_samples"  # c reached N (max_clusters >= N)
 
 #: Every value ``SKFCM.stop_reason_`` can take.
-STOP_REASONS: tuple[str, ...] = (NO_IMPROVEMENT, THRESHOLD, COLLAPSE, MAX_CLUSTERS, N_SAMPLES)
+STOP_REASONS: tuple[str, ...] = (
+    NO_IMPROVEMENT,
+    THRESHOLD,
+    CANDIDATES,
+    COLLAPSE,
+    MAX_CLUSTERS,
+    N_SAMPLES,
+)
 
 
 class GrowthStep(NamedTuple):
@@ -194,15 +205,50 @@ class ObjectiveRule(StopRule):
         return Decision(keep=True, warning=warning)
 
 
+class CandidatesRule(StopRule):
+    """No growth: keep the count ``c0`` of the satisfactory-FCM candidates, refined by K-means
+    and FCM. The candidate search (``delta``, ``alpha_w``) is the satisfactory FCM's own choice
+    of the number of clusters; without a score or an objective threshold there is no accuracy
+    index to grow on (SPEC §3 step 4)."""
+
+    description = "no growth: keep the number of satisfactory-FCM candidates c0"
+
+    @classmethod
+    def from_settings(cls, est: SKFCM, score: ScoreFn | None) -> CandidatesRule:
+        return cls()
+
+    def decide(self, step: GrowthStep) -> Decision:
+        return Decision(keep=True, stop=CANDIDATES)
+
+
 #: The ways to choose the number of rules in :class:`SKFCM` (SPEC §3 step 4): ``criterion`` name
 #: → :class:`StopRule` class.
 STOP_RULES: dict[str, type[StopRule]] = {
     "score": ScoreRule,
     "objective": ObjectiveRule,
+    "candidates": CandidatesRule,
 }
 
+#: The default ``criterion``: not a rule, but a choice among them from what ``fit`` is given.
+AUTO = "auto"
+
 #: ``criterion`` name → what it does.
-CRITERIA: dict[str, str] = {name: rule.description for name, rule in STOP_RULES.items()}
+CRITERIA: dict[str, str] = {
+    **{name: rule.description for name, rule in STOP_RULES.items()},
+    AUTO: "'score' if fit gets a score, else 'objective' if objective_threshold is set, "
+    "else 'candidates'",
+}
+
+
+def _resolve_criterion(criterion: str, score: ScoreFn | None, threshold: float | None) -> str:
+    """The rule name ``criterion`` stands for (``AUTO`` picks one; any other name is itself)."""
+    if criterion != AUTO:
+        return criterion
+    if score is not None:
+        return "score"
+    if threshold is not None:
+        return "objective"
+    return "candidates"
 
 
 @dataclass
@@ -255,12 +301,15 @@ class SKFCM:
        farthest point), then FCM again. Growth stops
 
        - when the stop rule named by ``criterion`` (see :data:`STOP_RULES`) says so:
-         ``"score"`` (default, :class:`ScoreRule`) when ``score(centers, widths)`` (lower is
-         better, e.g. the held-out one-step error of a model built with them) fails to improve on
-         the best so far by more than ``rel_tol`` (relative) ``patience`` times in a row; the
-         best c is kept; ``"objective"`` (:class:`ObjectiveRule`) at the first c with
+         ``"score"`` (:class:`ScoreRule`) when ``score(centers, widths)`` (lower is better, e.g.
+         the held-out one-step error of a model built with them) fails to improve on the best so
+         far by more than ``rel_tol`` (relative) ``patience`` times in a row; the best c is
+         kept; ``"objective"`` (:class:`ObjectiveRule`) at the first c with
          ``H / N <= objective_threshold`` (H of eq 16 per sample, so the threshold does not
-         depend on N); that c is kept;
+         depend on N); that c is kept; ``"candidates"`` (:class:`CandidatesRule`) at once:
+         no growth, ``c0`` is kept. The default, ``"auto"``, is ``"score"`` when ``fit`` gets
+         a ``score``, else ``"objective"`` when ``objective_threshold`` is set, else
+         ``"candidates"``, so ``SKFCM().fit(Z)`` works with every default;
        - at ``max_clusters`` (with a warning if the objective threshold was not met);
        - when FCM collapses centres onto each other (a pair closer than ``collapse_tol`` × the
          RMS radius of Z — FCM with m = 2 in dimension >= 5 does this). The collapsed fit is not
@@ -269,8 +318,10 @@ class SKFCM:
     Args:
         delta: candidate-search threshold (absolute, units of ``Z``), > 0.
         alpha_w: weight decay of new candidates, in (0, 1).
-        criterion: a name in :data:`STOP_RULES`: ``"score"`` or ``"objective"``.
-        objective_threshold: threshold on ``H / N`` for ``criterion="objective"``.
+        criterion: ``"auto"`` (default) or a name in :data:`STOP_RULES`: ``"score"``,
+            ``"objective"`` or ``"candidates"`` (see :data:`CRITERIA`).
+        objective_threshold: threshold on ``H / N`` for ``criterion="objective"`` (and for
+            ``"auto"`` without a score).
         m: FCM weighting exponent, > 1.
         rel_tol: relative improvement of the score below which growth stops, >= 0.
         patience: consecutive non-improving c before stopping, >= 1.
@@ -291,7 +342,7 @@ class SKFCM:
         collapse_: ``None`` or a dict ``{n_clusters, pairs, min_distance, threshold}`` for the
         collapse that ended the growth,
         stop_reason_: one of :data:`STOP_REASONS`: ``"no_improvement"``, ``"threshold"``,
-        ``"max_clusters"``, ``"collapse"`` or ``"n_samples"``.
+        ``"candidates"``, ``"max_clusters"``, ``"collapse"`` or ``"n_samples"``.
     """
 
     def __init__(
@@ -299,7 +350,7 @@ class SKFCM:
         delta: float = 1.0,
         alpha_w: float = 0.5,
         *,
-        criterion: str = "score",
+        criterion: str = AUTO,
         objective_threshold: float | None = None,
         m: float = 2.0,
         rel_tol: float = 1e-3,
@@ -326,12 +377,13 @@ class SKFCM:
         self.kmeans_max_iter = kmeans_max_iter
 
     def _validate(self, score: ScoreFn | None) -> StopRule:
-        criterion = check_option(self.criterion, STOP_RULES, "criterion")
+        criterion = check_option(self.criterion, (*STOP_RULES, AUTO), "criterion")
         _check_m(self.m)
         check_real(self.rel_tol, "rel_tol", low=0.0)
         check_int(self.patience, "patience", 1)
         check_int(self.max_clusters, "max_clusters", 2)
         check_real(self.collapse_tol, "collapse_tol", low=0.0)
+        criterion = _resolve_criterion(criterion, score, self.objective_threshold)
         return STOP_RULES[criterion].from_settings(self, score)
 
     def _one(self, Z: Tensor, init: Tensor) -> tuple[_Fit, KMeansResult]:
@@ -355,8 +407,8 @@ class SKFCM:
         Args:
             Z: standardised antecedent samples ``(N, d)``.
             score: ``score(centers (c, d), widths (c,)) -> float``, lower is better; required
-                for ``criterion="score"``, ignored otherwise. A non-finite score counts as no
-                improvement (with a warning).
+                for ``criterion="score"`` (which ``"auto"`` picks when it is given), ignored by
+                the other rules. A non-finite score counts as no improvement (with a warning).
 
         Returns:
             self.

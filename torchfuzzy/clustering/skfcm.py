@@ -1,6 +1,10 @@
 """SKFCM: candidates → K-means → FCM, growing the rule count by one (paper section 3.1, Table 1
 steps 2–3; SPEC §3).
 
+How the growth of c stops is a :class:`StopRule`, looked up by ``criterion`` in the registry
+:data:`STOP_RULES` (torchdiffeq's ``SOLVERS`` pattern); a collapse of FCM's centres and the cap
+end it whatever the rule. ``stop_reason_`` is one of :data:`STOP_REASONS`.
+
 Shape:
     - ``Z``: ``(N, d)`` standardised antecedent samples.
     - after ``fit``: ``cluster_centers_`` and ``kmeans_centers_`` ``(c, d)``, ``membership_``
@@ -49,8 +53,8 @@ __all__ = [
 
 ScoreFn = Callable[[Tensor, Tensor], float]
 
-# Why the growth stopped (``SKFCM.stop_reason_``). A stop rule gives the first ones; the loop
-# itself stops on a collapse or at the cap, whatever the rule.
+# Why the growth stopped (``SKFCM.stop_reason_``). A stop rule gives the first three; the
+# loop itself stops on a collapse or at the cap, whatever the rule.
 NO_IMPROVEMENT = "no_improvement"  # the score did not improve ``patience`` times in a row
 THRESHOLD = "threshold"  # H/N reached objective_threshold
 CANDIDATES = "candidates"  # no growth: the candidates' count is kept

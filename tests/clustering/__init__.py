@@ -1,1 +1,1 @@
-
+"""Tests of torchfuzzy.clustering, one file per module."""

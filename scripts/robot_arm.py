@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from torchfuzzy import load_daisy
-from torchfuzzy.experiment import QUICK_SETTINGS, format_summary, run_experiment
+from torchfuzzy.experiment import PAPER_SETTINGS, QUICK_SETTINGS, format_summary, run_experiment
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "daisy" / (
     "robot_arm.txt")
@@ -36,7 +36,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     u, y = load_daisy(args.data)
     rules = args.rules if args.rules == "auto" else int(args.rules)
-    settings = {"na": args.na, "nb": args.nb, "rules": rules, "alpha0": args.alpha0,
+    settings = {**PAPER_SETTINGS, "na": args.na, "nb": args.nb, "rules": rules,
+                "alpha0": args.alpha0,
                 "bias": args.bias, **(QUICK_SETTINGS if args.quick else {})}
     result = run_experiment(u, y, args.out, name="robot_arm", settings=settings,
                             tensorboard=args.tensorboard, input_names=["torque"],

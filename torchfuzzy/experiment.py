@@ -100,9 +100,16 @@ def evaluate(model: FractionalTSModel, u: Tensor, y: Tensor, n_train: int) -> tu
 
 
 def _baselines(
-    u_tr: Tensor, y_tr: Tensor, u: Tensor, y: Tensor, n_train: int, settings: dict
+    model: FractionalTSModel,
+    u_tr: Tensor,
+    y_tr: Tensor,
+    u: Tensor,
+    y: Tensor,
+    n_train: int,
+    settings: dict,
 ) -> dict:
-    orders = {k: settings[k] for k in ("na", "nb", "nk") if k in settings}
+    """The integer-order ARX and the one-rule fractional ARX of the fitted model's orders."""
+    orders = {"na": model.na, "nb": model.nb, "nk": model.nk}
     out = {}
     # Integer-order ARX of the same orders: one rule at α = 0, where Δ^0 is the identity.
     arx, _ = identify(
@@ -121,7 +128,7 @@ def _baselines(
     keep = {
         k: v
         for k, v in settings.items()
-        if k not in ("rules", "logger", "progress", "checkpoint", "resume", "callback")
+        if k not in ("rules", "logger", "progress", "checkpoint", "resume", "callback", *orders)
     }
     farx, farx_hist = identify(u_tr, y_tr, **keep, rules=1, progress=False)
     for name, model in (("arx", arx), ("fractional_arx", farx)):
@@ -226,7 +233,7 @@ def run_experiment(
         **(extra or {}),
     }
     if baselines:
-        result["baselines"] = _baselines(u_tr, y_tr, u_t, y_t, n_train, settings)
+        result["baselines"] = _baselines(model, u_tr, y_tr, u_t, y_t, n_train, settings)
     if profile is not None:
         result["alpha_profile"] = alpha_profile(
             model,
@@ -331,8 +338,10 @@ def format_summary(result: dict) -> str:
     return "\n".join(lines)
 
 
-# The paper's academic example (section 4.1, SPEC §5.1): φ = [Δy(k-1..3), Δu(k-1..3)].
-ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, "nk": 1, "rules": "auto", "alpha0": 0.5}
+# The paper's academic example (section 4.1, SPEC §5.1): φ = [Δy(k-1..3), Δu(k-1..3)], α0 = 0.5,
+# and the rule count chosen by SKFCM on the one-step error, as the paper does.
+PAPER_SETTINGS: dict[str, Any] = {"nk": 1, "rules": "auto", "alpha0": 0.5, "rule_score": "one_step"}
+ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, **PAPER_SETTINGS}
 QUICK_SETTINGS: dict[str, Any] = {"max_iter": 2, "sim_max_iter": 1, "max_rules": 4}
 
 

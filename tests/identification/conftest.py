@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from ident_helpers import FULL, small_data
 
 from torchfuzzy import identify
+
+from .ident_helpers import FULL, small_data
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from torch import nn
 from torchfuzzy import academic_example
 
 # Small, fast settings shared by most fits: 200 training samples, φ of 4 columns.
-SMALL = {"na": 2, "nb": 2, "progress": False}
+SMALL = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rule_score": "one_step", "progress": False}
 
 
 def small_data() -> tuple[torch.Tensor, torch.Tensor]:

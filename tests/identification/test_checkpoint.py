@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import pytest
 import torch
-from ident_helpers import (
+
+from torchfuzzy import (
+    identify,
+)
+
+from .ident_helpers import (
     FULL,
     SMALL,
     Interrupt,
     assert_same_state,
     interrupt_at,
     trace,
-)
-
-from torchfuzzy import (
-    identify,
 )
 
 

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import pytest
-from ident_helpers import (
-    SMALL,
-)
 
 from torchfuzzy import (
     FractionalTSRegressor,
     NotFittedError,
+    Settings,
+)
+
+from .ident_helpers import (
+    SMALL,
 )
 
 
@@ -43,7 +45,7 @@ def test_regressor_wrapper(data):
 def test_regressor_params_follow_the_settings_declaration():
     reg = FractionalTSRegressor(na=4, rules=2)
     params = reg.get_params(deep=True)
-    assert params["na"] == 4 and params["rules"] == 2 and params["nb"] == 3
+    assert params["na"] == 4 and params["rules"] == 2 and params["nb"] == Settings().nb
     assert reg.set_params(nb=5, max_iter=0) is reg
     assert reg.get_params()["nb"] == 5
     with pytest.raises(ValueError, match=r"invalid parameter 'nbb'.*valid names are na, nb"):

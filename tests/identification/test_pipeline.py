@@ -10,13 +10,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from ident_helpers import (
-    FULL,
-    SMALL,
-    assert_same_state,
-    fractional_arx,
-    trace,
-)
 from torch import nn
 from torch.func import functional_call
 
@@ -28,6 +21,14 @@ from torchfuzzy import (
 )
 from torchfuzzy.identification.objective import FreeRunResidual
 from torchfuzzy.optim import residual_jacobian
+
+from .ident_helpers import (
+    FULL,
+    SMALL,
+    assert_same_state,
+    fractional_arx,
+    trace,
+)
 
 
 def test_lm_cost_never_increases_within_a_stage(full_fit):
@@ -57,7 +58,7 @@ def test_determinism_two_fits_are_bit_identical(data, full_fit):
 def test_recovers_alpha_and_theta_of_a_noise_free_fractional_arx(ridge):
     a, b, alpha = (-0.4, 0.1), (0.5, 0.25), 0.7
     u, y = fractional_arx(300, alpha, a, b)
-    model, history = identify(u, y, na=2, nb=2, rules=1, focus="prediction", alpha0=0.5,
+    model, history = identify(u, y, na=2, nb=2, nk=1, rules=1, focus="prediction", alpha0=0.5,
                               rel_tol=0.0, cost_tol=1e-30, max_iter=100, patience=1000,
                               ridge=ridge, progress=False)
     rules = model.rules()
@@ -152,7 +153,8 @@ def test_unstable_system_skips_the_free_run_stage_with_a_warning():
         y[k] = 1.01 * y[k - 1] + 0.5 * u[k - 1] + 0.3 * torch.tanh(y[k - 1]) * u[k - 1]
     y = y / y.abs().max() + 0.05 * torch.randn(n, generator=g, dtype=torch.float64)
     with pytest.warns(RuntimeWarning, match="diverges in free run"):
-        model, history = identify(u, y, **SMALL, rules=2, alpha0=1.2, max_iter=5, sim_max_iter=5)
+        model, history = identify(u, y, **{**SMALL, "alpha0": 1.2}, rules=2, max_iter=5,
+                                  sim_max_iter=5)
     assert history.stop_reasons["simulation"] == "diverged_at_start"
     assert all(math.isfinite(r["cost"]) for r in history.records)
     assert all(bool(torch.isfinite(v).all()) for v in model.state_dict().values())

@@ -7,7 +7,6 @@ import math
 
 import pytest
 import torch
-from ident_helpers import SMALL, Interrupt, assert_same_state, interrupt_at, trace
 
 from torchfuzzy import FOCUSES, SOLVERS, identify
 from torchfuzzy.identification import STAGES, objective
@@ -15,6 +14,8 @@ from torchfuzzy.identification.rules import SCORERS
 from torchfuzzy.identification.settings import FOCUSES as DECLARED_FOCUSES
 from torchfuzzy.identification.settings import SOLVER_NAMES, Settings
 from torchfuzzy.identification.solvers import Solver
+
+from .ident_helpers import SMALL, Interrupt, assert_same_state, interrupt_at, trace
 
 STOP_REASONS = {
     getattr(objective, name)

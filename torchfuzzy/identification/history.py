@@ -21,6 +21,8 @@ class FitHistory:
             :mod:`torchfuzzy.identification.objective`).
         collapse: SKFCM's collapse report, or ``None``.
         fit_seconds: wall time of the whole fit (all stages, across resumptions).
+        structure: how the ``"auto"`` orders, delays and α0 were chosen (the best candidate,
+            how many were tried, the held-out free-run profile over α), or ``None``.
     """
 
     records: list[dict] = field(default_factory=list)
@@ -29,6 +31,7 @@ class FitHistory:
     stop_reasons: dict[str, str] = field(default_factory=dict)
     collapse: dict | None = None
     fit_seconds: float = 0.0
+    structure: dict | None = None
 
     def alpha_trace(self) -> list[float]:
         """α after each iteration, all stages in order."""

@@ -21,6 +21,7 @@ from .rules import initialise
 from .run import Run, TrainingData
 from .settings import Settings, settings_doc
 from .simulation import simulation_stage
+from .structure import Structure, choose_structure
 
 __all__ = ["STAGES", "Stage", "identify"]
 
@@ -110,15 +111,24 @@ def identify(
     ckpt = None if resume is None else load_checkpoint(resume)
     s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
 
-    model = _build(s, u_t.shape[-1]).to(device=device, dtype=dtype)
+    n_inputs = u_t.shape[-1]
+    if ckpt is None:
+        t0 = _holdout_start(s, u_t.shape[1])
+        u_c, y_c = _centred(u_t, y_t, t0)
+        structure = choose_structure(s, u_c, y_c, t0)
+    else:
+        ms = ckpt["model_settings"]
+        structure = Structure(ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"])
+    model = _build(s, structure, n_inputs).to(device=device, dtype=dtype)
     data = TrainingData(u_t, y_t, _n_fit(s, u_t.shape[1], model.max_lag))
     resolved = s.resolve(u_t.shape[0] * data.n_fit, model.n_regressors)
     torch.manual_seed(s.seed)
     if ckpt is None:
         history = initialise(model, data, s, resolved)
+        history.structure = structure.report
         stage, stage_state = next(iter(STAGES)), None
     else:
-        history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
+        history, stage, stage_state = restore(model, ckpt, n_inputs, resume)
     history.n_rules = int(model.n_rules)
 
     run = Run(
@@ -149,19 +159,31 @@ def identify(
     return model, history
 
 
-def _build(s: Settings, n_inputs: int) -> FractionalTSModel:
+def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSModel:
+    lo, hi = s.alpha_bounds
     return FractionalTSModel(
         n_inputs,
-        s.na,
-        s.nb,
-        s.nk,
-        alpha=s.alpha0,
+        structure.na,
+        structure.nb,
+        structure.nk,
+        # A resumed α may sit on a saturated sigmoid's bound; the state is loaded over it.
+        alpha=min(max(structure.alpha0, lo + 1e-9 * (hi - lo)), hi - 1e-9 * (hi - lo)),
         alpha_bounds=s.alpha_bounds,
         bias=s.bias,
         antecedent=s.antecedent,
         per_dimension_width=s.per_dimension_width,
         learn_centers=s.learn_centers,
     )
+
+
+def _holdout_start(s: Settings, n_samples: int) -> int:
+    """First sample of the held-out tail for choices made before the model exists."""
+    return min(n_samples - 1, max(1, round(n_samples * (1.0 - s.holdout))))
+
+
+def _centred(u: Tensor, y: Tensor, t0: int) -> tuple[Tensor, Tensor]:
+    """The signals minus their means over the fitted part (the operating point)."""
+    return u - u[:, :t0].mean((0, 1)), y - y[:, :t0].mean((0, 1))
 
 
 def _n_fit(s: Settings, n_samples: int, max_lag: int) -> int:

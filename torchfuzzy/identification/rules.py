@@ -1,14 +1,17 @@
 """The rule base before the nonlinear stages: centres, widths, the rule count, and θ.
 
 With ``rules="auto"`` SKFCM grows the rule count on the fitted rows and scores each count by a
-scorer from ``SCORERS`` on the held-out rows; a fixed count goes straight through
-satisfactory-FCM candidates → K-means → FCM; one rule is the fractional ARX (one centre at the
-mean, unit width, so every membership is 1).
+scorer from ``SCORERS`` on the held-out rows (``rule_score``): ``"free_run"`` (the default) also
+weighs SKFCM's rule base against the one-rule model and keeps it only if it lowers the held-out
+free-run error by ``GROWTH_MARGIN``, so the count can end at 1; ``"one_step"`` is the paper's
+criterion. A fixed count goes straight through satisfactory-FCM candidates → K-means → FCM; one
+rule is the fractional ARX (one centre at the mean, unit width, so every membership is 1).
 """
 
 from __future__ import annotations
 
 import copy
+import math
 import warnings
 from collections.abc import Callable
 
@@ -17,46 +20,83 @@ from torch import Tensor
 
 from ..clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
 from ..consequent import _solve_consequents
-from ..model import FractionalTSModel
+from ..model import FractionalTSModel, SimulationDivergedError
 from .history import FitHistory
 from .run import TrainingData
 from .settings import Resolved, Settings
 
 __all__ = ["SCORERS", "choose_rules", "initialise"]
 
-# A scorer gets (model, φ, target, n_head, ridge) and returns score(centers, widths) -> float.
-Scorer = Callable[
-    [FractionalTSModel, Tensor, Tensor, int, float], Callable[[Tensor, Tensor], float]
-]
+# A scorer gets (model, data, ridge) and returns score(centers, widths) -> float, lower is better:
+# the held-out cost of that rule base with θ solved by least squares on the fitted rows.
+ScoreFn = Callable[[Tensor, Tensor], float]
+Scorer = Callable[[FractionalTSModel, TrainingData, float], ScoreFn]
 
 
-def one_step_scorer(
-    model: FractionalTSModel, phi: Tensor, target: Tensor, n_head: int, ridge: float
-) -> Callable[[Tensor, Tensor], float]:
-    """Held-out one-step MSE of the rule base (centres, widths) with θ solved on the head."""
+def _scratch_solver(
+    model: FractionalTSModel, data: TrainingData, ridge: float
+) -> tuple[FractionalTSModel, Callable[[Tensor, Tensor], Tensor]]:
+    """A copy of the model and a function that installs a rule base in it, solves θ on the
+    fitted rows and returns the memberships of every row."""
     scratch = copy.deepcopy(model)
+    n_head = data.n_fit
     with torch.no_grad():
+        phi = scratch._regressors(data.u, data.y)
         Z_all = scratch._standardise(phi)
+    target = data.y[:, model.max_lag :]
 
-    def score(centers: Tensor, widths: Tensor) -> float:
+    def install(centers: Tensor, widths: Tensor) -> Tensor:
         scratch.set_rules(centers, widths)
-        with torch.no_grad():
-            mu = scratch.scheduler(Z_all)
-            theta = _solve_consequents(
-                phi[:, :n_head],
-                mu[:, :n_head],
-                target[:, :n_head, 0],
-                ridge=ridge,
-                bias=scratch.bias,
-            )
-            scratch.consequent.load_solution(theta)
-            y_hat = scratch.consequent(phi[:, n_head:], mu[:, n_head:])
-            return float((target[:, n_head:] - y_hat).square().mean())
+        mu = scratch.scheduler(Z_all)
+        theta = _solve_consequents(
+            phi[:, :n_head], mu[:, :n_head], target[:, :n_head, 0], ridge=ridge, bias=scratch.bias
+        )
+        scratch.consequent.load_solution(theta)
+        return mu
+
+    return scratch, install
+
+
+def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
+    """Held-out one-step MSE (the paper's criterion)."""
+    scratch, install = _scratch_solver(model, data, ridge)
+    n_head = data.n_fit
+    with torch.no_grad():
+        phi = scratch._regressors(data.u, data.y)
+    target = data.y[:, model.max_lag :]
+
+    @torch.no_grad()
+    def score(centers: Tensor, widths: Tensor) -> float:
+        mu = install(centers, widths)
+        y_hat = scratch.consequent(phi[:, n_head:], mu[:, n_head:])
+        return float((target[:, n_head:] - y_hat).square().mean())
 
     return score
 
 
-SCORERS: dict[str, Scorer] = {"one_step": one_step_scorer}
+def free_run_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
+    """Held-out free-run MSE: the tail simulated after its measured past; a run that diverges
+    scores ``inf`` (what a plant model must do, SPEC §5.3)."""
+    scratch, install = _scratch_solver(model, data, ridge)
+    t0 = model.max_lag + data.n_fit
+    u, y = data.u, data.y
+
+    @torch.no_grad()
+    def score(centers: Tensor, widths: Tensor) -> float:
+        install(centers, widths)
+        try:
+            y_sim = scratch.simulate(u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
+        except SimulationDivergedError:
+            return math.inf
+        return float((y[:, t0:] - y_sim).square().mean())
+
+    return score
+
+
+SCORERS: dict[str, Scorer] = {"one_step": one_step_scorer, "free_run": free_run_scorer}
+
+# A larger rule base must lower the held-out cost of the one-rule model by this fraction.
+GROWTH_MARGIN = 0.02
 
 
 def choose_rules(
@@ -68,11 +108,9 @@ def choose_rules(
         ``(centers, widths, rule_search, collapse)``: SKFCM's history and collapse report for an
         automatic count (empty and ``None`` otherwise).
     """
-    n_head = data.n_fit
     with torch.no_grad():
-        phi = model._regressors(data.u, data.y)
-        Z_all = model._standardise(phi)
-    Z_head = Z_all[:, :n_head].reshape(-1, Z_all.shape[-1])
+        Z_all = model._standardise(model._regressors(data.u, data.y))
+    Z_head = Z_all[:, : data.n_fit].reshape(-1, Z_all.shape[-1])
     if s.rules == 1:
         return Z_head.mean(0, keepdim=True), Z_head.new_ones(1), [], None
     if s.rules != "auto":
@@ -86,12 +124,21 @@ def choose_rules(
         res = fcm(Z_head, km.centers)
         return res.centers, fuzzy_widths(Z_head, res.centers, res.membership), [], None
 
-    score = SCORERS["one_step"](model, phi, data.y[:, model.max_lag :], n_head, s.ridge)
+    score = SCORERS[s.rule_score](model, data, s.ridge)
     sk = SKFCM(delta=s.delta, alpha_w=s.alpha_w, max_clusters=resolved.max_rules)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=UserWarning)  # reported in the history instead
         sk.fit(Z_head, score=score)
-    return sk.cluster_centers_, sk.widths_, sk.history_, sk.collapse_
+    if s.rule_score == "one_step":  # the paper: SKFCM's count stands
+        return sk.cluster_centers_, sk.widths_, sk.history_, sk.collapse_
+    # Grown from one: SKFCM's rule base is kept only if it beats the one-rule model clearly.
+    one = (Z_head.mean(0, keepdim=True), Z_head.new_ones(1))
+    single = score(*one)
+    search = [{"n_clusters": 1, "score": single}, *sk.history_]
+    best = min((r["score"] for r in sk.history_ if r.get("score") is not None), default=math.inf)
+    if not best < single * (1.0 - GROWTH_MARGIN):
+        return *one, search, sk.collapse_
+    return sk.cluster_centers_, sk.widths_, search, sk.collapse_
 
 
 def initialise(

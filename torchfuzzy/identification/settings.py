@@ -20,12 +20,13 @@ from typing import Any
 
 from .._checks import check_int, check_option, check_real
 
-__all__ = ["FOCUSES", "GROUPS", "SOLVER_NAMES", "Resolved", "Settings", "setting_fields"]
+__all__ = ["AUTO", "FOCUSES", "GROUPS", "SOLVER_NAMES", "Resolved", "Settings", "setting_fields"]
 
 # Names only: the implementations live in `solvers.SOLVERS` and `pipeline.STAGES`; a test keeps
 # these and the registries equal.
 SOLVER_NAMES = ("lm", "adam", "lbfgs")
 FOCUSES = ("prediction", "simulation")
+RULE_SCORES = ("free_run", "one_step")
 GROUPS = {
     "structure": "model structure",
     "rules": "rules (SKFCM)",
@@ -57,26 +58,36 @@ class _Kind:
             raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
 
 
+AUTO = "auto"
+
+
 @dataclass(frozen=True)
 class Int(_Kind):
     minimum: int = 0
     optional: bool = False
+    auto: bool = False
 
     @property
     def metavar(self) -> str:  # type: ignore[override]
-        return "N|none" if self.optional else "N"
+        return "N|none" if self.optional else "auto|N" if self.auto else "N"
 
     def check(self, name: str, value: Any) -> Any:
+        if self.auto and value == AUTO:
+            return value
+        if self.auto and isinstance(value, str):
+            raise ValueError(f"{name} must be 'auto' or an int >= {self.minimum}, got {value!r}")
         return check_int(value, name, self.minimum, allow_none=self.optional)
 
     def parse(self, text: str) -> Any:
         if self.optional and text.lower() == "none":
             return None
+        if self.auto and text == AUTO:
+            return text
         return self._parsed(text, int, self.describe())
 
     def describe(self) -> str:
         base = f"an integer >= {self.minimum}"
-        return f"'none' or {base}" if self.optional else base
+        return f"'none' or {base}" if self.optional else f"'auto' or {base}" if self.auto else base
 
 
 @dataclass(frozen=True)
@@ -85,9 +96,14 @@ class Real(_Kind):
     high: float = math.inf
     low_open: bool = False
     high_open: bool = True
+    auto: bool = False
     metavar: str = "X"
 
-    def check(self, name: str, value: Any) -> float:
+    def check(self, name: str, value: Any) -> Any:
+        if self.auto and value == AUTO:
+            return value
+        if self.auto and isinstance(value, str):
+            raise ValueError(f"{name} must be 'auto' or a real number, got {value!r}")
         return check_real(
             value,
             name,
@@ -97,7 +113,9 @@ class Real(_Kind):
             high_open=self.high_open,
         )
 
-    def parse(self, text: str) -> float:
+    def parse(self, text: str) -> Any:
+        if self.auto and text == AUTO:
+            return text
         return self._parsed(text, float, self.describe())
 
     def describe(self) -> str:
@@ -130,16 +148,22 @@ class PerInput(_Kind):
     """An int shared by every input, or one int per input (checked against the data later)."""
 
     minimum: int = 0
-    metavar: str = "N[,N…]"
+    auto: bool = True
+    metavar: str = "auto|N[,N…]"
 
-    def check(self, name: str, value: Any) -> int | tuple[int, ...]:
+    def check(self, name: str, value: Any) -> int | str | tuple[int, ...]:
+        if self.auto and value == AUTO:
+            return value
         if isinstance(value, int) and not isinstance(value, bool):
             return check_int(value, name, self.minimum)
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
             raise TypeError(f"{name} must be an int or a sequence of ints, got {value!r}")
         return tuple(check_int(v, f"{name} entries", self.minimum) for v in value)
 
-    def parse(self, text: str) -> int | tuple[int, ...]:
+    def parse(self, text: str) -> int | str | tuple[int, ...]:
+        if self.auto and text == AUTO:
+            return text
+
         def convert(t: str) -> int | tuple[int, ...]:
             values = [int(c) for c in t.split(",")]
             return values[0] if len(values) == 1 else tuple(values)
@@ -217,15 +241,29 @@ class Settings:
     """
 
     # model structure
-    na: int = _setting(3, Int(0), "structure", "output lags Δ^α y(k-1..k-na)")
-    nb: int | tuple[int, ...] = _setting(
-        3, PerInput(0), "structure", "input lags: one value, or one per input"
+    na: int | str = _setting(
+        AUTO,
+        Int(0, auto=True),
+        "structure",
+        "output lags Δ^α y(k-1..k-na); 'auto' searches 1..max_order on the held-out free run",
     )
-    nk: int | tuple[int, ...] = _setting(
-        1, PerInput(0), "structure", "input delay: one value, or one per input; 0 is feed-through"
+    nb: int | str | tuple[int, ...] = _setting(
+        AUTO, PerInput(0), "structure", "input lags: 'auto', one value, or one per input"
     )
-    alpha0: float = _setting(
-        0.5, Real(), "structure", "initial fractional order, strictly inside alpha_bounds"
+    nk: int | str | tuple[int, ...] = _setting(
+        AUTO,
+        PerInput(0),
+        "structure",
+        "input delay: 'auto' (0..max_delay), one value, or one per input; 0 is feed-through",
+    )
+    max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
+    max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")
+    alpha0: float | str = _setting(
+        AUTO,
+        Real(auto=True),
+        "structure",
+        "initial fractional order, strictly inside alpha_bounds; 'auto' takes the best point "
+        "of the held-out free-run profile of the one-rule model",
     )
     alpha_bounds: tuple[float, float] = _setting(
         (0.0, 1.5), Bounds(), "structure", "the open interval α lives in"
@@ -245,6 +283,13 @@ class Settings:
         "auto", RuleCount(), "rules", "number of rules, or 'auto' (SKFCM scored on held-out data)"
     )
     max_rules: int = _setting(20, Int(1), "rules", "cap of the automatic rule count")
+    rule_score: str = _setting(
+        "free_run",
+        Choice(RULE_SCORES),
+        "rules",
+        "what an automatic rule count is scored by on the held-out rows: 'free_run' (grown "
+        "from one rule, kept only if the free run improves) or 'one_step' (the paper)",
+    )
     delta: float = _setting(
         1.0, Real(0.0, low_open=True), "rules", "candidate-centre distance threshold (std units)"
     )
@@ -304,7 +349,7 @@ class Settings:
         for f in fields(self):
             setattr(self, f.name, f.metadata["kind"].check(f.name, getattr(self, f.name)))
         lo, hi = self.alpha_bounds
-        if not (lo < self.alpha0 < hi):
+        if self.alpha0 != AUTO and not (lo < self.alpha0 < hi):
             raise ValueError(
                 f"alpha0={self.alpha0} must lie strictly inside alpha_bounds=({lo}, {hi}); "
                 "choose another alpha0 or widen the bounds"

@@ -1,0 +1,1 @@
+"""Tests of torchfuzzy.identification, one file per stage or concern."""

@@ -1,0 +1,313 @@
+"""Structure selection: orders, delays and a starting α, scored on the free-run error.
+
+Like MATLAB's ``arxstruc``/``selstruc``, but every candidate is judged by what a plant model
+must do — run free — and not by its one-step error: for each (na, nb, nk, α) the one-rule
+fractional ARX is fitted by least squares on the first part of the training rows and then
+simulated over the held-out tail, warmed up by the measured past. The lowest held-out RMSE wins.
+
+The one-rule model is linear, so its free run is a linear recursion: with
+g(d) = Σ_i θ_yi w_{d-i}(α) it reads ŷ(k) - Σ_{d≥1} g(d) ŷ(k-d) = c(k) + (the measured past's
+share), a lower-triangular Toeplitz system that one ``solve_triangular`` answers exactly — no
+per-step Python loop, so thousands of candidates cost a few seconds.
+
+Shape:
+    ``u`` ``(batch, time, n_inputs)``, ``y`` ``(batch, time, 1)``, already centred on the
+    operating point.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..consequent import _solve_consequents
+from ..functional import _alpha_tensor, _gl_difference, gl_weights
+from ..regressors import _k0, lag_regressor
+
+# Golden-section steps of the α refinement: the bracket shrinks to 0.618^10 ≈ 1 % of two grid
+# steps, finer than the later free-run stage needs to start from.
+ALPHA_STEPS = 10
+
+__all__ = [
+    "Candidate",
+    "LinearFreeRun",
+    "Structure",
+    "alpha_grid",
+    "choose_structure",
+    "search_structure",
+]
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A structure and its held-out free-run RMSE (``inf`` when it diverges)."""
+
+    na: int
+    nb: tuple[int, ...]
+    nk: tuple[int, ...]
+    alpha: float
+    rmse: float
+
+    def to_dict(self) -> dict:
+        return {
+            "na": self.na,
+            "nb": list(self.nb),
+            "nk": list(self.nk),
+            "alpha": self.alpha,
+            "rmse": None if not math.isfinite(self.rmse) else self.rmse,
+        }
+
+
+class LinearFreeRun:
+    """Held-out free-run error of one-rule fractional ARX models at one α.
+
+    Args:
+        u, y: training signals (centred).
+        alpha: the order.
+        t0: first sample of the held-out tail (the fit uses rows k < t0).
+        ridge: relative ridge of the LS solve.
+        divergence_factor: a run leaving centre ± factor · half-range of the training output
+            counts as diverged (SPEC §5.3).
+    """
+
+    def __init__(
+        self,
+        u: Tensor,
+        y: Tensor,
+        alpha: float,
+        t0: int,
+        *,
+        ridge: float = 1e-8,
+        divergence_factor: float = 100.0,
+    ) -> None:
+        self.u, self.y, self.t0, self.ridge = u, y, t0, ridge
+        T = y.shape[1]
+        a = _alpha_tensor(alpha, dtype=y.dtype, device=y.device)
+        d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
+        self.dy, self.du = d[..., :1], d[..., 1:]
+        self.w = gl_weights(a, T)
+        lo, hi = y[:, :t0].amin(), y[:, :t0].amax()
+        self.centre = 0.5 * (lo + hi)
+        self.bound = divergence_factor * torch.clamp(0.5 * (hi - lo), min=1e-300)
+        # (i - j) for the tail × everything, and its valid part (strict past)
+        idx = torch.arange(T, device=y.device)
+        self.lag = idx[t0:, None] - idx[None, :]  # (T - t0, T)
+
+    def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> float:
+        """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
+        y, t0 = self.y, self.t0
+        k0 = _k0(na, nb, nk)
+        if t0 - k0 < na + sum(nb) + 1:
+            return math.inf
+        phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
+        target = y[:, k0:, 0]
+        n_fit = t0 - k0
+        ones = phi.new_ones(*phi.shape[:-1], 1)
+        theta = _solve_consequents(
+            phi[:, :n_fit], ones[:, :n_fit], target[:, :n_fit], ridge=self.ridge, bias=False
+        )[0]
+        c = phi[:, n_fit:, na:] @ theta[na:]  # (B, L): the input part over the tail
+        # g(d) = Σ_i θ_yi w_{d-i}: ŷ(k) depends on y(k-d) through Δ^α y(k-i).
+        T = y.shape[1]
+        g = y.new_zeros(T + 1)
+        for i in range(1, na + 1):
+            g[i:] = g[i:] + theta[i - 1] * self.w[: T + 1 - i]
+        G = torch.where(self.lag > 0, g[self.lag.clamp(0, T)], g.new_zeros(()))  # (L, T)
+        past = y[:, :t0, 0] @ G[:, :t0].T  # (B, L): what the measured past contributes
+        L = torch.eye(T - t0, dtype=y.dtype, device=y.device) - G[:, t0:]
+        rhs = (c + past).T  # (L, B)
+        with torch.no_grad():
+            y_sim = torch.linalg.solve_triangular(L, rhs, upper=False).T
+        if not bool(torch.isfinite(y_sim).all()) or bool(
+            ((y_sim - self.centre).abs() > self.bound).any()
+        ):
+            return math.inf
+        return float((y[:, t0:, 0] - y_sim).square().mean().sqrt())
+
+
+def _per_input(values: Iterable[int], n_inputs: int) -> list[tuple[int, ...]]:
+    return [(v,) * n_inputs for v in values]
+
+
+def search_structure(
+    u: Tensor,
+    y: Tensor,
+    t0: int,
+    *,
+    na: int | None,
+    nb: Sequence[int] | None,
+    nk: Sequence[int] | None,
+    alphas: Sequence[float],
+    max_order: int = 10,
+    max_delay: int = 3,
+    ridge: float = 1e-8,
+    refine: int = 10,
+) -> tuple[Candidate, list[Candidate]]:
+    """The structure with the lowest held-out free-run RMSE; ``None`` entries are searched.
+
+    Orders are searched first (na, nb ∈ 1..max_order, one nb shared by the inputs, the delay
+    fixed at 1 or as given), then the delays (nk ∈ 0..max_delay, shared) at the best orders,
+    each at every α of ``alphas``; then α is refined by golden section between its grid
+    neighbours for the ``refine`` best structures. Fixed entries stay as given. Of the
+    candidates within ``PARSIMONY`` of the lowest RMSE, the one with the fewest parameters wins.
+
+    Returns:
+        ``(best, tried)``: the winner and every candidate evaluated, in order.
+    """
+    m = u.shape[-1]
+    na_grid = [na] if na is not None else list(range(1, max_order + 1))
+    nb_grid = [tuple(nb)] if nb is not None else _per_input(range(1, max_order + 1), m)
+    nk_first = [tuple(nk)] if nk is not None else _per_input([1], m)
+    tried: list[Candidate] = []
+    runs = {a: LinearFreeRun(u, y, a, t0, ridge=ridge) for a in alphas}
+
+    def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
+        for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):
+            tried.append(Candidate(na_, nb_, nk_, float(a), runs[a].rmse(na_, nb_, nk_)))
+
+    evaluate(itertools.product(na_grid, nb_grid, nk_first))
+    best = min(tried, key=lambda c: c.rmse)
+    if nk is None:
+        delays = [d for d in _per_input(range(0, max_delay + 1), m) if d != best.nk]
+        evaluate((best.na, best.nb, d) for d in delays)
+        best = min(tried, key=lambda c: c.rmse)
+    if len(alphas) > 1 and refine and math.isfinite(best.rmse):
+        # The grid is coarse: refine α for the few best structures before choosing one, so
+        # that a structure is not preferred only because its α fell nearer a grid point.
+        tops: list[Candidate] = []
+        for c in sorted(tried, key=lambda c: c.rmse):
+            if math.isfinite(c.rmse) and all(
+                (c.na, c.nb, c.nk) != (t.na, t.nb, t.nk) for t in tops
+            ):
+                tops.append(c)
+            if len(tops) == refine:
+                break
+        for c in tops:
+            tried.extend(_refine_alpha(u, y, t0, c, sorted(alphas), ridge))
+    return _parsimonious(tried), tried
+
+
+# Candidates whose held-out RMSE is within this fraction of the best count as equally good; the
+# one with the fewest consequent parameters among them is chosen.
+PARSIMONY = 0.01
+
+
+def _parsimonious(tried: list[Candidate]) -> Candidate:
+    best = min(tried, key=lambda c: c.rmse)
+    if not math.isfinite(best.rmse):
+        return best
+    near = [c for c in tried if c.rmse <= best.rmse * (1.0 + PARSIMONY)]
+    return min(near, key=lambda c: (c.na + sum(c.nb), c.rmse))
+
+
+def _refine_alpha(
+    u: Tensor, y: Tensor, t0: int, start: Candidate, grid: list[float], ridge: float
+) -> list[Candidate]:
+    """Golden-section search of α between the grid neighbours of ``start``'s α."""
+    i = grid.index(start.alpha)
+    lo = grid[i - 1] if i > 0 else grid[0]
+    hi = grid[i + 1] if i + 1 < len(grid) else grid[-1]
+    out: list[Candidate] = []
+
+    def cost(a: float) -> float:
+        c = Candidate(
+            start.na,
+            start.nb,
+            start.nk,
+            a,
+            LinearFreeRun(u, y, a, t0, ridge=ridge).rmse(start.na, start.nb, start.nk),
+        )
+        out.append(c)
+        return c.rmse
+
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
+    f1, f2 = cost(x1), cost(x2)
+    for _ in range(ALPHA_STEPS):
+        if f1 <= f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - ratio * (b - a)
+            f1 = cost(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + ratio * (b - a)
+            f2 = cost(x2)
+    return out
+
+
+def alpha_grid(bounds: tuple[float, float]) -> list[float]:
+    """Eight orders spread over the open interval, the first close to its lower end (near
+    α = 0 the model is an integer-order ARX, which must stay a candidate)."""
+    lo, hi = bounds
+    return [lo + f * (hi - lo) for f in (0.2 / 15, *(i / 7.5 for i in range(1, 8)))]
+
+
+@dataclass(frozen=True)
+class Structure:
+    """Orders, delays and the starting α of a fit, with how they were chosen."""
+
+    na: int
+    nb: tuple[int, ...]
+    nk: tuple[int, ...]
+    alpha0: float
+    report: dict | None = None
+
+
+def choose_structure(s, u: Tensor, y: Tensor, t0: int) -> Structure:
+    """Resolve the ``"auto"`` entries of ``s`` (na, nb, nk, alpha0) on the held-out free run.
+
+    Args:
+        s: the :class:`~torchfuzzy.identification.settings.Settings`.
+        u, y: training signals, centred on the operating point.
+        t0: first sample of the held-out tail.
+    """
+    m = u.shape[-1]
+
+    def fixed(v):
+        return None if v == "auto" else (v,) * m if isinstance(v, int) else tuple(v)
+
+    na = None if s.na == "auto" else s.na
+    nb, nk = fixed(s.nb), fixed(s.nk)
+    if na is not None and nb is not None and nk is not None and s.alpha0 != "auto":
+        return Structure(na, nb, nk, float(s.alpha0))
+    alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
+    best, tried = search_structure(
+        u,
+        y,
+        t0,
+        na=na,
+        nb=nb,
+        nk=nk,
+        alphas=alphas,
+        max_order=s.max_order,
+        max_delay=s.max_delay,
+        ridge=s.ridge,
+    )
+    if not math.isfinite(best.rmse):
+        raise ValueError(
+            f"every one of the {len(tried)} candidate structures diverges in free run over the "
+            "held-out tail of the training data; check the data (units, an input that drives "
+            "the output?), give the orders (na, nb, nk) yourself, or use more training data"
+        )
+    step = alphas[1] - alphas[0] if len(alphas) > 1 else 0.0
+    at_bound = s.alpha0 == "auto" and min(
+        abs(best.alpha - alphas[0]), abs(best.alpha - alphas[-1])
+    ) <= 0.05 * step
+    profile = sorted(
+        (c.to_dict() for c in tried if (c.na, c.nb, c.nk) == (best.na, best.nb, best.nk)),
+        key=lambda c: c["alpha"],
+    )
+    report = {
+        "best": best.to_dict(),
+        "candidates": len(tried),
+        "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
+        "alpha_at_grid_end": at_bound,
+        "holdout_start": t0,
+    }
+    return Structure(best.na, best.nb, best.nk, best.alpha, report)

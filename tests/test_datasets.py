@@ -1,13 +1,19 @@
-"""The academic example generator, the file loaders and the time split."""
+"""The data generators (academic example, known-truth fractional systems), loaders, time split."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 import torch
 
 from torchfuzzy import (
+    EXCITATIONS,
+    NONLINEARITIES,
     academic_example,
+    fractional_hammerstein,
+    fractional_narx,
     gl_difference,
     load_daisy,
     load_io,
@@ -70,6 +76,129 @@ def test_academic_example_bad_arguments():
         academic_example(2)
     with pytest.raises(ValueError, match="noise_var"):
         academic_example(10, noise_var=-1.0)
+
+
+
+GENERATORS = {
+    "hammerstein": lambda n, **kw: fractional_hammerstein(n, alpha=kw.pop("alpha", 0.3), **kw),
+    "narx": fractional_narx,
+}
+
+
+def _shift(z: torch.Tensor, lag: int) -> torch.Tensor:
+    return torch.cat([z.new_zeros(lag), z[:-lag]])
+
+
+@pytest.mark.parametrize("name", sorted(GENERATORS))
+@pytest.mark.parametrize("excitation", EXCITATIONS)
+def test_generators_seeded_shapes(name, excitation):
+    make = GENERATORS[name]
+    a, b, c = (make(300, excitation=excitation, seed=s) for s in (4, 4, 5))
+    for t in a:
+        assert t.shape == (300,) and t.dtype == torch.float64 and bool(torch.isfinite(t).all())
+    assert all(torch.equal(p, q) for p, q in zip(a, b))
+    assert not torch.equal(a[0], c[0]) and not torch.equal(a[1], c[1])
+    assert a[2][0].item() == 0.0  # zero initial history: y0(0) has no past to respond to
+
+
+@pytest.mark.parametrize("name", sorted(GENERATORS))
+@pytest.mark.parametrize("noise", [0.01, 0.05])
+def test_generators_noise_is_the_stated_fraction_of_output_variance(name, noise):
+    _u, y, y0 = GENERATORS[name](20000, noise=noise, seed=2)
+    # The sample variance of 2e4 Gaussian draws is within ±5 % of its mean with ~1e-6 failure
+    # odds (its relative std is sqrt(2/2e4) = 1 %).
+    ratio = (y - y0).var().item() / y0.var().item()
+    assert ratio == pytest.approx(noise, rel=0.05)
+    assert abs((y - y0).mean().item()) < 5 * (noise * y0.var().item() / 20000) ** 0.5
+    _, y_clean, y0_clean = GENERATORS[name](500, noise=0.0, seed=2)
+    assert torch.equal(y_clean, y0_clean)
+
+
+@pytest.mark.parametrize("nonlinearity", ["identity", "tanh"])
+def test_hammerstein_equals_fractional_arx_solved_as_one_linear_system(nonlinearity):
+    # Oracle: y0 = -a1 S1 W y0 - a2 S2 W y0 + (b1 S1 W + b2 S2 W) f(u), with W the dense GL matrix
+    # from gl_difference and S_i the delay by i, solved at once instead of step by step.
+    n, alpha = 300, 0.7
+    u, _, y0 = fractional_hammerstein(
+        n, alpha=alpha, nonlinearity=nonlinearity, excitation="white", noise=0.0, seed=3
+    )
+    W = gl_difference(torch.eye(n, dtype=torch.float64), alpha, dim=0)
+    S1, S2 = (torch.diag(torch.ones(n - i, dtype=torch.float64), -i) for i in (1, 2))
+    a1, a2, b1, b2 = -0.35, 0.1, 1.0, 0.5
+    A = torch.eye(n, dtype=torch.float64) + (a1 * S1 + a2 * S2) @ W
+    v = u if nonlinearity == "identity" else torch.tanh(2 * u)
+    rhs = (b1 * S1 + b2 * S2) @ W @ v
+    expected = torch.linalg.solve_triangular(A, rhs[:, None], upper=False)[:, 0]
+    torch.testing.assert_close(y0, expected, rtol=0, atol=1e-11)
+
+
+def test_hammerstein_nonlinearities_and_long_recursion():
+    # Past one block of the blockwise GL sum (4096 samples) the equation still holds exactly.
+    n, alpha = 4500, 0.3
+    k = torch.arange(2, n)
+    for name, f in NONLINEARITIES.items():
+        u, _, y0 = fractional_hammerstein(n, alpha=alpha, nonlinearity=name, noise=0.0, seed=1)
+        dy = gl_difference(y0, alpha)
+        dv = gl_difference(torch.from_numpy(f(u.numpy())), alpha)
+        rhs = 0.35 * dy[k - 1] - 0.1 * dy[k - 2] + dv[k - 1] + 0.5 * dv[k - 2]
+        torch.testing.assert_close(y0[k], rhs, rtol=0, atol=1e-10)
+
+
+def test_narx_is_the_specified_system():
+    n, alpha = 4500, 0.5
+    u, _, y0 = fractional_narx(n, alpha=alpha, excitation="steps", noise=0.0, seed=7)
+    dy, du = gl_difference(y0, alpha), gl_difference(u, alpha)
+    k = torch.arange(2, n)
+    s1 = torch.tanh(dy[k - 1])
+    rhs = 0.5 * s1 - 0.2 * dy[k - 2] + 0.6 * du[k - 1] + 0.3 * du[k - 2] - 0.4 * s1 * du[k - 1]
+    torch.testing.assert_close(y0[k], rhs, rtol=0, atol=1e-10)
+    assert y0[1].item() == pytest.approx(0.6 * du[0].item() - 0.4 * math.tanh(0) * du[0].item())
+
+
+def test_generators_bounded_at_1e5_samples():
+    # The docstrings' bounds, from |Δ^α x| <= 2 max|x| (0 < α <= 1) and the contraction.
+    u, y, y0 = fractional_hammerstein(
+        100_000, alpha=0.8, nonlinearity="quadratic", excitation="filtered_noise", seed=11
+    )
+    v = u + 0.5 * u * u
+    assert bool(torch.isfinite(y).all())
+    assert y0.abs().max().item() <= 2 * 1.5 * v.abs().max().item() / 0.1
+    u, y, y0 = fractional_narx(100_000, alpha=0.9, excitation="white", seed=11)
+    assert bool(torch.isfinite(y).all())
+    assert y0.abs().max().item() <= (0.5 + 2.6 * u.abs().max().item()) / 0.6
+    # Stationary, not drifting: the last tenth has the spread of the first.
+    head, tail = y0[:10_000].std().item(), y0[-10_000:].std().item()
+    assert 0.8 < tail / head < 1.25
+
+
+def test_excitations():
+    u, _, _ = fractional_hammerstein(2000, alpha=0.5, excitation="steps", seed=1)
+    change = torch.nonzero(u[1:] != u[:-1])[:, 0] + 1
+    holds = torch.diff(torch.cat([torch.tensor([0]), change]))
+    assert holds.min().item() >= 10 and holds.max().item() <= 40
+    assert u.abs().max().item() <= 1.0 and len(torch.unique(u)) > 40
+    u, _, _ = fractional_narx(20000, excitation="filtered_noise", seed=1)
+    assert u.var().item() == pytest.approx(1.0, abs=0.1)
+    lag1 = torch.corrcoef(torch.stack([u[1:], u[:-1]]))[0, 1].item()
+    assert lag1 == pytest.approx(0.8, abs=0.03)
+
+
+def test_generators_bad_arguments():
+    for alpha in (0.0, -0.5, 1.2, math.nan):
+        with pytest.raises(ValueError, match=r"alpha must lie in \(0, 1\]"):
+            fractional_hammerstein(10, alpha=alpha)
+        with pytest.raises(ValueError, match=r"alpha must lie in \(0, 1\]"):
+            fractional_narx(10, alpha=alpha)
+    with pytest.raises(ValueError, match=r"unknown nonlinearity 'cubic'; valid .*'tanh'"):
+        fractional_hammerstein(10, alpha=0.5, nonlinearity="cubic")
+    with pytest.raises(ValueError, match=r"unknown excitation 'sine'; valid values are .*'steps'"):
+        fractional_narx(10, excitation="sine")
+    with pytest.raises(ValueError, match=r"noise .* fraction of the output variance"):
+        fractional_narx(10, noise=-0.1)
+    with pytest.raises(ValueError, match="n must be"):
+        fractional_hammerstein(2, alpha=0.5)
+    with pytest.raises(TypeError):
+        fractional_hammerstein(10)  # the order of a known-truth system is always stated
 
 
 def test_text_formats(tmp_path):

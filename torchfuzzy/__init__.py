@@ -14,7 +14,18 @@ from .clustering import (
 )
 from .consequent import IllConditionedWarning, TSConsequent, solve_consequents
 from .constraints import Interval, Positive
-from .datasets import Table, academic_example, load_daisy, load_io, load_table, time_split
+from .datasets import (
+    EXCITATIONS,
+    NONLINEARITIES,
+    Table,
+    academic_example,
+    fractional_hammerstein,
+    fractional_narx,
+    load_daisy,
+    load_io,
+    load_table,
+    time_split,
+)
 from .experiment import evaluate, format_summary, run_academic, run_experiment
 from .fractional import GLDifference
 from .functional import gl_difference, gl_weights
@@ -41,7 +52,9 @@ def __getattr__(name: str) -> object:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
+    "EXCITATIONS",
     "FOCUSES",
+    "NONLINEARITIES",
     "SKFCM",
     "SOLVERS",
     "FitHistory",
@@ -69,6 +82,8 @@ __all__ = [
     "fcm_membership",
     "fit_percent",
     "format_summary",
+    "fractional_hammerstein",
+    "fractional_narx",
     "fractional_regressor",
     "fuzzy_widths",
     "gl_difference",

@@ -1,12 +1,13 @@
-"""Data: the paper's academic example, file loaders and the time split.
+"""Data: the paper's academic example, known-truth fractional systems, file loaders, time split.
 
-The generator is seeded and self-contained; files are read from a path the caller gives (nothing
+The generators are seeded and self-contained; files are read from a path the caller gives (nothing
 is downloaded, nothing is shipped).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,12 +15,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .functional import _gl_difference, gl_weights
+from ._validation import check_option
+from .functional import _gl_difference, _next_fast_len, gl_weights
 
 __all__ = [
     "DAISY_ROBOT_ARM_HINT",
+    "EXCITATIONS",
+    "NONLINEARITIES",
     "Table",
     "academic_example",
+    "fractional_hammerstein",
+    "fractional_narx",
     "load_daisy",
     "load_io",
     "load_table",
@@ -61,8 +67,7 @@ def academic_example(
     Raises:
         ValueError: n < 3, a negative or non-finite noise variance, or α <= 0.
     """
-    if isinstance(n, bool) or not isinstance(n, int) or n < 3:
-        raise ValueError(f"n must be an int >= 3, got {n!r}")
+    _check_length(n)
     if not (math.isfinite(noise_var) and noise_var >= 0):
         raise ValueError(f"noise_var must be finite and >= 0, got {noise_var!r}")
     if not (math.isfinite(alpha) and alpha > 0):
@@ -72,15 +77,9 @@ def academic_example(
     u = rng.standard_normal(n)
     v = rng.standard_normal(n) * math.sqrt(noise_var)
 
-    alpha_t = torch.tensor(alpha, dtype=torch.float64)
-    inputs = torch.from_numpy(np.stack([u, u**2]))
-    du, du2 = _gl_difference(inputs, alpha_t).numpy()
-    w = gl_weights(alpha, n).numpy()
+    du, du2 = _gl_difference(torch.from_numpy(np.stack([u, u**2])), _alpha(alpha)).numpy()
 
-    # The output recursion feeds Δ^α y0 back, so it is a plain loop over the long-memory sum.
-    y0 = np.zeros(n)
-    dy0 = np.zeros(n)
-    for k in range(n):
+    def step(k: int, dy0: np.ndarray) -> float:
         d1 = dy0[k - 1] if k >= 1 else 0.0
         d2 = dy0[k - 2] if k >= 2 else 0.0
         value = a1 * d1 + a2 * d2 * d1
@@ -88,10 +87,229 @@ def academic_example(
             value += b1 * du[k - 1] + p2 * b1 * du2[k - 1]
         if k >= 2:
             value += b2 * du[k - 2] + p2 * b2 * du2[k - 2]
-        y0[k] = value
-        dy0[k] = np.dot(w[: k + 1], y0[k::-1])
+        return value
+
+    y0, _ = _gl_feedback(n, alpha, step)
     y = y0 + v
     return torch.from_numpy(u), torch.from_numpy(y), torch.from_numpy(y0)
+
+
+
+# Static nonlinearities of the Hammerstein generator, applied to the input before the dynamics.
+NONLINEARITIES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "identity": lambda u: u,
+    "tanh": lambda u: np.tanh(2.0 * u),
+    "saturation": lambda u: np.clip(u, -0.5, 1.0),  # asymmetric, with kinks
+    "quadratic": lambda u: u + 0.5 * u * u,
+}
+EXCITATIONS = ("steps", "filtered_noise", "white")
+# Levels of "steps" are held for a random 10..40 samples; "filtered_noise" is a unit-variance
+# first-order low-pass of white noise with this pole.
+_STEP_HOLD = (10, 40)
+_NOISE_POLE = 0.8
+
+
+def fractional_hammerstein(
+    n: int = 1000,
+    *,
+    alpha: float,
+    nonlinearity: str = "tanh",
+    excitation: str = "steps",
+    noise: float = 0.01,
+    seed: int = 1,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """A fractional Hammerstein system with a known order α: a static nonlinearity, then linear
+    fractional dynamics in the model's own regressor form (SPEC §2, eq 9):
+
+        v(k) = f(u(k)),
+        y0(k) = -a1 Δ^α y0(k-1) - a2 Δ^α y0(k-2) + b1 Δ^α v(k-1) + b2 Δ^α v(k-2),
+        y(k) = y0(k) + e(k)
+
+    with a = (-0.35, 0.1), b = (1, 0.5) and zero initial history. For 0 < α <= 1 the weights
+    satisfy Σ_i |w_i| <= 2, so |Δ^α x(k)| <= 2 max|x| and the recursion is a contraction
+    (2 (|a1| + |a2|) = 0.9): |y0| <= 2 (|b1| + |b2|) max|v| / (1 - 0.9) for every seed and length.
+    With ``nonlinearity="identity"`` it is a linear fractional ARX.
+
+    Args:
+        n: number of samples.
+        alpha: the true fractional order, 0 < α <= 1.
+        nonlinearity: f, one of :data:`NONLINEARITIES`: ``"tanh"`` (tanh 2u), ``"saturation"``
+            (u clipped to [-0.5, 1]), ``"quadratic"`` (u + u²/2) or ``"identity"``.
+        excitation: u, one of :data:`EXCITATIONS`: ``"steps"`` (levels uniform in [-1, 1], each
+            held 10..40 samples), ``"filtered_noise"`` (white noise through a unit-variance
+            first-order low-pass, pole 0.8) or ``"white"`` (N(0, 1)).
+        noise: variance of the white Gaussian output noise e as a fraction of the variance of y0
+            (0 gives y = y0).
+        seed: seed of the generator (``numpy.random.default_rng``): u is drawn first, then e.
+
+    Returns:
+        ``(u, y, y0)``: input, measured output and noise-free output.
+
+    Shape:
+        each 1-D float64 of length ``n``.
+
+    Raises:
+        ValueError: n < 3, α outside (0, 1], an unknown nonlinearity or excitation (the valid
+            names are listed), or a negative or non-finite noise fraction.
+    """
+    _check_length(n)
+    _check_order(alpha)
+    check_option(nonlinearity, NONLINEARITIES, "nonlinearity")
+    _check_noise(noise)
+    rng = np.random.default_rng(seed)
+    u = _excitation(excitation, n, rng)
+    a1, a2, b1, b2 = -0.35, 0.1, 1.0, 0.5
+    dv = _gl_difference(torch.from_numpy(NONLINEARITIES[nonlinearity](u)), _alpha(alpha)).numpy()
+
+    def step(k: int, dy0: np.ndarray) -> float:
+        value = 0.0
+        if k >= 1:
+            value += -a1 * dy0[k - 1] + b1 * dv[k - 1]
+        if k >= 2:
+            value += -a2 * dy0[k - 2] + b2 * dv[k - 2]
+        return value
+
+    y0, _ = _gl_feedback(n, alpha, step)
+    return _measured(u, y0, noise, rng)
+
+
+def fractional_narx(
+    n: int = 1000,
+    *,
+    alpha: float = 0.5,
+    excitation: str = "filtered_noise",
+    noise: float = 0.01,
+    seed: int = 1,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """A fractional NARX system with a known order α, nonlinear in Δ^α y0 (like the academic
+    example, but bounded for every input):
+
+        y0(k) = 0.5 tanh(Δ^α y0(k-1)) - 0.2 Δ^α y0(k-2) + 0.6 Δ^α u(k-1) + 0.3 Δ^α u(k-2)
+                - 0.4 tanh(Δ^α y0(k-1)) Δ^α u(k-1),        y(k) = y0(k) + e(k)
+
+    with zero initial history. The tanh terms are bounded and the only linear feedback is
+    contractive (2 · 0.2 < 1, since |Δ^α x| <= 2 max|x| for 0 < α <= 1), so
+    |y0| <= (0.5 + 2.6 max|u|) / 0.6 for every seed and length.
+
+    Args:
+        n: number of samples.
+        alpha: the true fractional order, 0 < α <= 1.
+        excitation: u, one of :data:`EXCITATIONS` (see :func:`fractional_hammerstein`).
+        noise: variance of the white Gaussian output noise e as a fraction of the variance of y0.
+        seed: seed of the generator (``numpy.random.default_rng``): u is drawn first, then e.
+
+    Returns:
+        ``(u, y, y0)``: input, measured output and noise-free output.
+
+    Shape:
+        each 1-D float64 of length ``n``.
+
+    Raises:
+        ValueError: n < 3, α outside (0, 1], an unknown excitation, or a negative or non-finite
+            noise fraction.
+    """
+    _check_length(n)
+    _check_order(alpha)
+    _check_noise(noise)
+    rng = np.random.default_rng(seed)
+    u = _excitation(excitation, n, rng)
+    du = _gl_difference(torch.from_numpy(u), _alpha(alpha)).numpy()
+
+    def step(k: int, dy0: np.ndarray) -> float:
+        if k == 0:
+            return 0.0
+        s1 = math.tanh(dy0[k - 1])
+        value = 0.5 * s1 + 0.6 * du[k - 1] - 0.4 * s1 * du[k - 1]
+        if k >= 2:
+            value += -0.2 * dy0[k - 2] + 0.3 * du[k - 2]
+        return value
+
+    y0, _ = _gl_feedback(n, alpha, step)
+    return _measured(u, y0, noise, rng)
+
+
+# Within a block the running GL sum is a plain dot product; the far past's share of a whole block
+# is one FFT product. A sequence of at most one block is summed exactly as the plain loop sums it.
+_FEEDBACK_BLOCK = 4096
+
+
+def _gl_feedback(
+    n: int, alpha: float, step: Callable[[int, np.ndarray], float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run a recursion that feeds its own GL difference back: y(k) = step(k, dy) for k = 0..n-1,
+    where ``dy[j] = Δ^α y(j)`` (zero initial history) is filled in for every j < k.
+
+    The long-memory sum over the whole past makes a plain loop O(n²) with a large constant (four
+    minutes at n = 1e5); blockwise it is O(n·B + (n/B)·n log n), seconds at n = 1e5.
+
+    Returns:
+        ``(y, dy)``, float64 arrays of length ``n``.
+    """
+    w = gl_weights(alpha, n).numpy()
+    # numpy's single-threaded FFT: torch's threads contend on a busy machine, and this runs in
+    # the data generator, not in a fit. 2n points make the product a linear convolution.
+    nfft = _next_fast_len(2 * n)
+    w_hat = np.fft.rfft(w, nfft) if n > _FEEDBACK_BLOCK else None
+    y = np.zeros(n)
+    dy = np.zeros(n)
+    for start in range(0, n, _FEEDBACK_BLOCK):
+        stop = min(start + _FEEDBACK_BLOCK, n)
+        block = y[start:stop]
+        far = None
+        if start:  # Σ_{j<start} w_{k-j} y(j) for every k of the block
+            far = np.fft.irfft(np.fft.rfft(y[:start], nfft) * w_hat, nfft)[start:stop]
+        for t in range(stop - start):
+            k = start + t
+            y[k] = step(k, dy)
+            near = np.dot(w[: t + 1], block[t::-1])
+            dy[k] = near if far is None else near + far[t]
+    return y, dy
+
+
+def _excitation(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
+    check_option(kind, EXCITATIONS, "excitation")
+    if kind == "white":
+        return rng.standard_normal(n)
+    if kind == "steps":
+        holds = rng.integers(_STEP_HOLD[0], _STEP_HOLD[1] + 1, size=n // _STEP_HOLD[0] + 1)
+        levels = rng.uniform(-1.0, 1.0, size=holds.size)
+        return np.repeat(levels, holds)[:n]
+    e = rng.standard_normal(n)
+    u = np.empty(n)
+    u[0] = e[0]  # the stationary distribution, so the record has no start-up transient
+    gain = math.sqrt(1.0 - _NOISE_POLE**2)
+    for k in range(1, n):
+        u[k] = _NOISE_POLE * u[k - 1] + gain * e[k]
+    return u
+
+
+def _measured(
+    u: np.ndarray, y0: np.ndarray, noise: float, rng: np.random.Generator
+) -> tuple[Tensor, Tensor, Tensor]:
+    y = y0 + rng.standard_normal(y0.size) * math.sqrt(noise * float(np.var(y0)))
+    return torch.from_numpy(u), torch.from_numpy(y), torch.from_numpy(y0)
+
+
+def _alpha(alpha: float) -> Tensor:
+    return torch.tensor(alpha, dtype=torch.float64)
+
+
+def _check_length(n: object) -> None:
+    if isinstance(n, bool) or not isinstance(n, int) or n < 3:
+        raise ValueError(f"n must be an int >= 3, got {n!r}")
+
+
+def _check_order(alpha: object) -> None:
+    # The boundedness argument of the generators needs Σ|w_i| <= 2, which holds for 0 < α <= 1.
+    if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+        raise ValueError(f"alpha must lie in (0, 1], got {alpha!r}")
+
+
+def _check_noise(noise: object) -> None:
+    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
+        raise ValueError(
+            f"noise (a fraction of the output variance) must be finite and >= 0, got {noise!r}"
+        )
 
 
 @dataclass

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -89,3 +90,97 @@ def test_bench_gl_tiny(tmp_path):
     assert [r["T"] for r in rows] == [1000]
     assert rows[0]["forward_s"] > 0 and rows[0]["max_rel_err_vs_loop"] < 1e-12
     assert "answers agree to 1e-12: True" in (out / "results.txt").read_text()
+
+
+QUICK_CASE = "hammerstein_tanh_a0.3_steps_s1"
+
+
+def _run_bench_accuracy(tmp_path: Path, methods: list[str]) -> tuple[dict, str]:
+    bench = load_script("bench_accuracy")
+    out = tmp_path / "accuracy"
+    returned = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--methods", *methods,
+                           "--data", str(tmp_path / "no_recordings"), "--out", str(out)])
+
+    def reject(name: str) -> None:
+        raise AssertionError(f"results.json is not strict JSON: {name}")
+
+    on_disk = json.loads((out / "results.json").read_text(), parse_constant=reject)
+    assert on_disk == returned
+    assert (out / "results.md").read_text().startswith("| case | method | test fit % |")
+    return on_disk, (out / "results.md").read_text()
+
+
+def test_bench_accuracy_quick_numpy_and_fuzzy(tmp_path, capsys):
+    # No peer packages needed: the ARX search is numpy, the fuzzy rows are torchfuzzy.
+    doc, table = _run_bench_accuracy(tmp_path, ["arx", "fuzzy", "fuzzy_1rule"])
+    (case,) = doc["cases"]
+    assert case["name"] == QUICK_CASE and case["kind"] == "synthetic"
+    assert case["true_alpha"] == 0.3 and case["n_train"] == case["n_test"] == 120
+    rows = {r["method"]: r for r in case["methods"]}
+    assert list(rows) == ["arx", "fuzzy", "fuzzy_1rule"]
+    arx = rows["arx"]
+    # A linear model of a saturating fractional system: good, not perfect.
+    assert arx["status"] == "ok" and 0.0 < arx["fit"] < 100.0 and arx["rmse"] > 0.0
+    assert arx["candidates"] == 18 and set(arx["choice"]) == {"na", "nb", "constant"}
+    assert arx["holdout_rmse"] > 0.0 and arx["fit_seconds"] > 0.0
+    for name in ("fuzzy", "fuzzy_1rule"):
+        row = rows[name]
+        assert row["status"] in ("ok", "diverged"), row
+        assert 0.0 < row["alpha"] < 1.5 and row["fit_seconds"] > 0.0
+        if row["status"] == "ok":
+            assert row["fit"] <= 100.0 and row["rmse"] > 0.0 and row["diverged"] is False
+        else:
+            assert row["fit"] is None and row["diverged"] is True
+    assert rows["fuzzy_1rule"]["rules"] == 1 and rows["fuzzy"]["rules"] >= 1
+    summary = case["summary"]
+    assert summary["best_peer"] == "arx" and summary["best_peer_fit"] == arx["fit"]
+    assert summary["fuzzy_beats_best_peer"] in ("yes", "no", "no (diverged)")
+    meta = doc["meta"]
+    assert "--quick" in meta["command"] and meta["date_utc"].endswith("Z")
+    assert meta["versions"]["torch"] and meta["cpu_count"] >= 1
+    printed = capsys.readouterr().out
+    assert printed.strip() == table.strip()
+    assert f"| {QUICK_CASE} | arx | {arx['fit']:.1f} | {arx['rmse']:.4g} | no |" in printed
+
+
+def test_bench_accuracy_peers_skip_when_not_installed(monkeypatch):
+    bench = load_script("bench_accuracy")
+    monkeypatch.setattr(bench, "_installed", lambda package: False)
+    case = bench.synthetic_cases([1], 240)[1]
+    for method, package in bench.PEER_PACKAGES.items():
+        row = bench.run_method(method, case, bench.QUICK)
+        assert row["status"] == "skipped" and package in row["reason"]
+        assert "[bench]" in row["reason"]  # says how to get it
+
+
+def test_bench_accuracy_quick_peers(tmp_path):
+    pytest.importorskip("sysidentpy")
+    pytest.importorskip("nfoursid")
+    doc, _ = _run_bench_accuracy(tmp_path, ["frols_deg1", "frols_deg2", "n4sid"])
+    rows = {r["method"]: r for r in doc["cases"][0]["methods"]}
+    for name, row in rows.items():
+        assert row["status"] in ("ok", "diverged"), row  # an "error" here is a bug in the runner
+        assert row["candidates"] == (4 if name.startswith("frols") else 3)
+    assert set(rows["n4sid"]["choice"]) == {"block_rows", "order"}
+
+
+def test_bench_accuracy_protocol_pieces():
+    bench = load_script("bench_accuracy")
+    assert bench.split_half(801) == 400 and bench.split_half(1024) == 512  # middle row to test
+    y_train = np.array([1.0, 3.0])  # centre 2, half-width 1: the bound is |ŷ - 2| <= 100
+    assert not bench.diverged(np.array([102.0, -98.0]), y_train)
+    assert bench.diverged(np.array([0.0, 102.5]), y_train)
+    assert bench.diverged(np.array([0.0, np.nan]), y_train)
+    bad = bench.out_of_bounds(np.array([0.0, 1.0, np.inf, -99.0]), y_train)
+    assert bad.tolist() == [False, False, True, True]
+    # The ARX free run of a noise-free ARX system is the system itself.
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((400, 2))
+    y = np.zeros(400)
+    for k in range(2, 400):
+        y[k] = 1.2 * y[k - 1] - 0.5 * y[k - 2] + 0.7 * u[k - 1, 0] - 0.3 * u[k - 1, 1] + 0.1
+    simulate = bench.arx_fit(u[:300], y[:300], {"na": 2, "nb": 1, "constant": True})
+    np.testing.assert_allclose(simulate(u[:300], y[:300], u[300:]), y[300:], atol=1e-9)
+    simulate, info = bench.select_and_fit(u[:300], y[:300], bench.arx_candidates(range(1, 3)),
+                                          bench.arx_fit)
+    assert info["choice"]["constant"] is True and info["holdout_rmse"] < 1e-9

@@ -184,3 +184,20 @@ def test_bench_accuracy_protocol_pieces():
     simulate, info = bench.select_and_fit(u[:300], y[:300], bench.arx_candidates(range(1, 3)),
                                           bench.arx_fit)
     assert info["choice"]["constant"] is True and info["holdout_rmse"] < 1e-9
+
+
+def test_bench_accuracy_failures_are_rows(monkeypatch):
+    bench = load_script("bench_accuracy")
+    case = bench.synthetic_cases([1], 240)[1]
+
+    def broken(*args, **kwargs):
+        raise np.linalg.LinAlgError("singular")
+
+    monkeypatch.setattr(bench, "arx_fit", broken)
+    monkeypatch.setattr(bench.torchfuzzy, "identify", broken)
+    arx = bench.run_method("arx", case, bench.QUICK)
+    assert arx["status"] == "error" and "no candidate ran" in arx["reason"]
+    assert "LinAlgError: singular" in arx["reason"]
+    fuzzy = bench.run_method("fuzzy", case, bench.QUICK)
+    assert fuzzy["status"] == "error" and fuzzy["reason"] == "LinAlgError: singular"
+    assert bench.summarise([arx, fuzzy])["fuzzy_beats_best_peer"] == "n/a"

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._validation import check_option
+from ._checks import check_option
 from .functional import _gl_difference, _next_fast_len, gl_weights
 
 __all__ = [

@@ -1,80 +1,19 @@
-"""Tests of torchfuzzy.model.FractionalTSModel: prediction, simulation, rules, persistence."""
+"""Tests of torchfuzzy.model.FractionalTSModel: prediction, rules, persistence, the simulate door
+(the free run itself: test_simulate.py)."""
 
 from __future__ import annotations
 
 import io
-import math
 
 import numpy as np
 import pytest
 import torch
+from arx import F64, arx_model, signals
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchfuzzy.model import (
-    FractionalTSModel,
-    NotFittedError,
-    SimulationDivergedError,
-)
+from torchfuzzy.model import FractionalTSModel, NotFittedError
 from torchfuzzy.regressors import fractional_regressor
-
-F64 = torch.float64
-
-
-# -- an independent reference: plain Python loops over the GL sums -----------------------------
-def _gl_w(alpha: float, n: int) -> list[float]:
-    w = [1.0]
-    for i in range(1, n):
-        w.append(w[-1] * (i - 1 - alpha) / i)
-    return w
-
-
-def _reference_simulation(a, b, alpha, u, y_init, nk, memory=None):
-    """Free run of y(k) = -Σ a_i Δy(k-i) + Σ_j Σ_l b_jl Δu_j(k-nk_j-l); u includes the warm-up.
-
-    a: (na,), b: list per input of (nb_j,), u: (N, m) numpy, y_init: (T0,) numpy.
-    """
-    N, m = u.shape
-    w = _gl_w(alpha, N)
-    if memory is not None:
-        w = [wi if i < memory else 0.0 for i, wi in enumerate(w)]
-    du = np.array([[sum(w[i] * u[k - i, j] for i in range(k + 1)) for j in range(m)]
-                   for k in range(N)])
-    y = list(y_init)
-    dy = [sum(w[i] * y[k - i] for i in range(k + 1)) for k in range(len(y))]
-    for k in range(len(y_init), N):
-        v = 0.0
-        for i, ai in enumerate(a, start=1):
-            v -= ai * (dy[k - i] if k - i >= 0 else 0.0)
-        for j in range(m):
-            for lag, bj in enumerate(b[j]):
-                idx = k - nk[j] - lag
-                v += bj * (du[idx, j] if idx >= 0 else 0.0)
-        y.append(v)
-        dy.append(sum(w[i] * y[k - i] for i in range(k + 1)))
-    return np.array(y[len(y_init):])
-
-
-def _arx_model(n_rules: int, a, b, *, n_inputs=1, nk=1, alpha=0.6, seed=0, bias=False,
-               memory=None):
-    g = torch.Generator().manual_seed(seed)
-    nb = [len(bj) for bj in b]
-    model = FractionalTSModel(n_inputs, len(a), nb, nk, alpha=alpha, bias=bias, memory=memory)
-    d = model.n_antecedents
-    model.set_rules(torch.randn(n_rules, d, generator=g, dtype=F64),
-                    torch.rand(n_rules, generator=g, dtype=F64) + 0.5)
-    row = torch.tensor([-x for x in a] + [x for bj in b for x in bj], dtype=F64)
-    if bias:
-        row = torch.cat([row, torch.zeros(1, dtype=F64)])
-    model.consequent.load_solution(row.expand(n_rules, -1).clone())
-    return model
-
-
-def _signals(batch, time, n_inputs, seed=0, dtype=F64):
-    g = torch.Generator().manual_seed(seed)
-    u = torch.randn(batch, time, n_inputs, generator=g, dtype=dtype)
-    y = torch.randn(batch, time, 1, generator=g, dtype=dtype)
-    return u, y
 
 
 # -- shapes ------------------------------------------------------------------------------------
@@ -87,7 +26,7 @@ def test_shapes(batch, time, n_inputs, na, nb, nk, n_rules) -> None:
     model.set_rules(torch.randn(n_rules, model.n_antecedents, generator=g, dtype=F64), 1.5)
     with torch.no_grad():
         model.consequent.theta.normal_(0.0, 0.1)
-    u, y = _signals(batch, time, n_inputs)
+    u, y = signals(batch, time, n_inputs)
     model.fit_standardization(u, y)
     out = model(u, y)
     assert out.shape == (batch, time - model.max_lag, 1)
@@ -99,7 +38,7 @@ def test_shapes(batch, time, n_inputs, na, nb, nk, n_rules) -> None:
 
 
 def test_one_dimensional_inputs_are_promoted() -> None:
-    model = _arx_model(2, [0.2], [[0.5, 0.1]])
+    model = arx_model(2, [0.2], [[0.5, 0.1]])
     u, y = torch.randn(20, dtype=F64), torch.randn(20, dtype=F64)
     assert model(u, y).shape == (1, 20 - model.max_lag, 1)
     assert model.simulate(u).shape == (1, 20, 1)
@@ -108,8 +47,8 @@ def test_one_dimensional_inputs_are_promoted() -> None:
 # -- one rule is a fractional ARX --------------------------------------------------------------
 def test_one_rule_is_a_fractional_arx() -> None:
     a, b = [0.3, -0.1, 0.05], [[0.4, 0.2, -0.1]]
-    model = _arx_model(1, a, b)
-    u, y = _signals(2, 40, 1, seed=1)
+    model = arx_model(1, a, b)
+    u, y = signals(2, 40, 1, seed=1)
     phi, _ = fractional_regressor(u, y, 0.6, 3, 3, 1)
     theta = torch.tensor([-0.3, 0.1, -0.05, 0.4, 0.2, -0.1], dtype=F64)
     torch.testing.assert_close(model(u, y), phi @ theta[:, None], rtol=1e-12, atol=1e-12)
@@ -118,7 +57,7 @@ def test_one_rule_is_a_fractional_arx() -> None:
 def test_fit_consequents_one_rule_matches_numpy_lstsq() -> None:
     model = FractionalTSModel(1, 2, 2, alpha=0.6)
     model.set_rules(torch.zeros(1, 4, dtype=F64))
-    u, y = _signals(1, 80, 1, seed=2)
+    u, y = signals(1, 80, 1, seed=2)
     model.fit_standardization(u, y).fit_consequents(u, y, ridge=0.0)
     phi, target = fractional_regressor(u, y, 0.6, 2, 2, 1)
     ref = np.linalg.lstsq(phi[0].numpy(), target[0, :, 0].numpy(), rcond=None)[0]
@@ -127,7 +66,7 @@ def test_fit_consequents_one_rule_matches_numpy_lstsq() -> None:
 
 def test_alpha_one_gives_first_differences() -> None:
     model = FractionalTSModel(1, 2, 2, alpha=1.0)
-    u, y = _signals(1, 15, 1, seed=3)
+    u, y = signals(1, 15, 1, seed=3)
     phi, target = model.regressors(u, y)
     yd = y[0, :, 0]
     ud = u[0, :, 0]
@@ -141,7 +80,7 @@ def test_alpha_one_gives_first_differences() -> None:
 
 def test_fit_standardization_sets_buffers() -> None:
     model = FractionalTSModel(1, 2, 1, antecedent=[0, 2])
-    u, y = _signals(2, 50, 1, seed=4)
+    u, y = signals(2, 50, 1, seed=4)
     model.fit_standardization(u, y)
     phi, _ = model.regressors(u, y)
     z = phi[..., [0, 2]].reshape(-1, 2)
@@ -152,128 +91,10 @@ def test_fit_standardization_sets_buffers() -> None:
     torch.testing.assert_close(zs.mean(0), torch.zeros(2, dtype=F64), atol=1e-12, rtol=0)
 
 
-# -- simulation reproduces a known fractional ARX ------------------------------------------------
-@pytest.mark.parametrize("n_rules", [1, 4])
-@pytest.mark.parametrize("warm_up", [True, False])
-def test_simulation_reproduces_fractional_arx(n_rules: int, warm_up: bool) -> None:
-    a, b, alpha = [-0.5, 0.2, 0.1], [[0.4, 0.2, -0.1]], 0.6
-    model = _arx_model(n_rules, a, b, alpha=alpha, seed=n_rules)
-    u, y = _signals(1, 120, 1, seed=5)
-    model.fit_standardization(u, y)
-    T0 = 10 if warm_up else 0
-    # Small blocks exercise the far-past FFT and the in-block sums many times.
-    kwargs = {"y_init": y[:, :T0], "u_init": u[:, :T0]} if warm_up else {}
-    sim = model.simulate(u[:, T0:], block_size=7, **kwargs)[0, :, 0]
-    ref = _reference_simulation(a, b, alpha, u[0].numpy(), y[0, :T0, 0].numpy(), [1])
-    np.testing.assert_allclose(sim.detach().numpy(), ref, rtol=0, atol=1e-10)
-
-
-def test_simulation_with_a_short_memory_window() -> None:
-    a, b, alpha = [-0.5, 0.2], [[0.4, 0.2]], 0.6
-    model = _arx_model(2, a, b, alpha=alpha, memory=5)
-    u, y = _signals(1, 50, 1, seed=17)
-    sim = model.simulate(u[:, 4:], y[:, :4], u[:, :4], block_size=6)[0, :, 0]
-    ref = _reference_simulation(a, b, alpha, u[0].numpy(), y[0, :4, 0].numpy(), [1], memory=5)
-    np.testing.assert_allclose(sim.detach().numpy(), ref, rtol=0, atol=1e-10)
-
-
-def test_simulation_reproduces_miso_fractional_arx_batched() -> None:
-    a, b, alpha = [0.3, -0.2], [[0.5, 0.1], [0.0, -0.3, 0.2]], 0.8
-    model = _arx_model(3, a, b, n_inputs=2, nk=[1, 2], alpha=alpha)
-    u, y = _signals(2, 60, 2, seed=6)
-    y = y[..., :1]
-    T0 = model.max_lag + 2
-    sim = model.simulate(u[:, T0:], y[:, :T0], u[:, :T0])
-    for e in range(2):
-        ref = _reference_simulation(a, b, alpha, u[e].numpy(), y[e, :T0, 0].numpy(), [1, 2])
-        np.testing.assert_allclose(sim[e, :, 0].detach().numpy(), ref, rtol=0, atol=1e-10)
-
-
-def test_first_simulated_step_equals_one_step_prediction() -> None:
-    model = FractionalTSModel(1, 3, 3, alpha=0.7)
-    g = torch.Generator().manual_seed(7)
-    model.set_rules(torch.randn(5, 6, generator=g, dtype=F64),
-                    torch.rand(5, generator=g, dtype=F64) + 0.5)
-    with torch.no_grad():
-        model.consequent.theta.normal_(0.0, 0.2, generator=g)
-    u, y = _signals(2, 30, 1, seed=8)
-    model.fit_standardization(u, y)
-    pred = model(u, y)  # pred[:, t] predicts y[:, max_lag + t]
-    T0 = 20
-    sim = model.simulate(u[:, T0:], y[:, :T0], u[:, :T0])
-    torch.testing.assert_close(sim[:, 0], pred[:, T0 - model.max_lag], rtol=1e-12, atol=1e-12)
-
-
-def test_block_size_does_not_change_the_result() -> None:
-    model = FractionalTSModel(1, 2, 2, alpha=0.5, per_dimension_width=True, bias=True,
-                              antecedent=[0, 3])
-    g = torch.Generator().manual_seed(9)
-    model.set_rules(torch.randn(3, 2, generator=g, dtype=F64),
-                    torch.rand(3, 2, generator=g, dtype=F64) + 0.5)
-    with torch.no_grad():
-        model.consequent.theta.normal_(0.0, 0.2, generator=g)
-    u, _ = _signals(2, 90, 1, seed=10)
-    ref = model.simulate(u, block_size=1000)
-    for bs in (1, 5, 32):
-        torch.testing.assert_close(model.simulate(u, block_size=bs), ref, rtol=1e-12, atol=1e-12)
-
-
-# -- gradients -----------------------------------------------------------------------------------
-def test_simulation_gradcheck_wrt_u_alpha_widths_theta() -> None:
-    model = FractionalTSModel(1, 2, 2, alpha=0.6, learn_centers=True)
-    g = torch.Generator().manual_seed(11)
-    model.set_rules(torch.randn(2, 4, generator=g, dtype=F64), torch.tensor([1.0, 2.0]).double())
-    with torch.no_grad():
-        model.consequent.theta.normal_(0.0, 0.3, generator=g)
-    u0, y0 = _signals(1, 14, 1, seed=12)
-    y_init, u_init = y0[:, :4], u0[:, :4]
-
-    class Sim(torch.nn.Module):
-        def __init__(self, m: FractionalTSModel) -> None:
-            super().__init__()
-            self.m = m
-
-        def forward(self, u: torch.Tensor) -> torch.Tensor:
-            return self.m.simulate(u, y_init, u_init, block_size=3)
-
-    sim = Sim(model)
-
-    def f(u, raw_alpha, raw_widths, centers, theta):
-        params = {"m.gl.raw_alpha": raw_alpha, "m.scheduler.raw_widths": raw_widths,
-                  "m.scheduler.centers_param": centers, "m.consequent.theta": theta}
-        return torch.func.functional_call(sim, params, (u,))
-
-    inputs = (
-        u0[:, 4:].clone().requires_grad_(True),
-        model.gl.raw_alpha.detach().clone().requires_grad_(True),
-        model.scheduler.raw_widths.detach().clone().requires_grad_(True),
-        model.scheduler.centers.detach().clone().requires_grad_(True),
-        model.consequent.theta.detach().clone().requires_grad_(True),
-    )
-    assert torch.autograd.gradcheck(f, inputs)
-
-
-def test_simulation_loss_gradient_in_alpha_matches_central_difference() -> None:
-    model = _arx_model(3, [-0.4, 0.2], [[0.5, 0.3]], alpha=0.7)
-    u, _ = _signals(1, 40, 1, seed=13)
-    loss = model.simulate(u, block_size=8).square().sum()
-    loss.backward()
-    grad = model.gl.raw_alpha.grad.item()
-    eps = 1e-6
-    raw = model.gl.raw_alpha.detach().clone()
-    with torch.no_grad():
-        model.gl.raw_alpha.copy_(raw + eps)
-        lp = model.simulate(u).square().sum().item()
-        model.gl.raw_alpha.copy_(raw - eps)
-        lm = model.simulate(u).square().sum().item()
-    assert math.isfinite(grad)
-    assert grad == pytest.approx((lp - lm) / (2 * eps), rel=1e-6)
-
-
 # -- the rule base -------------------------------------------------------------------------------
 def test_rules_follow_the_paper_sign_convention_and_tables() -> None:
     a, b = [0.3, -0.1], [[0.4, 0.2, 0.05]]
-    model = _arx_model(2, a, b, bias=True)
+    model = arx_model(2, a, b, bias=True)
     with torch.no_grad():
         model.consequent.theta[1, -1] = 0.25
     rb = model.rules()
@@ -291,7 +112,7 @@ def test_rules_follow_the_paper_sign_convention_and_tables() -> None:
 
 
 def test_miso_rule_column_names() -> None:
-    model = _arx_model(1, [0.1], [[0.2], [0.3, 0.4]], n_inputs=2)
+    model = arx_model(1, [0.1], [[0.2], [0.3, 0.4]], n_inputs=2)
     assert model.rules().b_names == ("b1_l1", "b2_l1", "b2_l2")
 
 
@@ -301,7 +122,7 @@ def _fitted_model() -> tuple[FractionalTSModel, torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(14)
     model.set_rules(torch.randn(4, 5, generator=g, dtype=F64),
                     torch.rand(4, 5, generator=g, dtype=F64) + 0.5)
-    u, y = _signals(2, 60, 1, seed=15)
+    u, y = signals(2, 60, 1, seed=15)
     model.fit_standardization(u, y).fit_consequents(u, y)
     return model, u, y
 
@@ -390,37 +211,8 @@ def test_bad_inputs_are_reported() -> None:
 
 def test_use_before_rules_is_reported() -> None:
     model = FractionalTSModel(1, 2, 2)
-    u, y = _signals(1, 20, 1)
+    u, y = signals(1, 20, 1)
     for call in (lambda: model(u, y), lambda: model.simulate(u), model.rules):
         with pytest.raises(NotFittedError, match="set_rules"):
             call()
     assert issubclass(NotFittedError, ValueError)
-
-
-# -- divergence ------------------------------------------------------------------------------------
-def _unstable_model() -> tuple[FractionalTSModel, torch.Tensor]:
-    model = _arx_model(2, [-2.5], [[1.0]], alpha=0.5)
-    u, y = _signals(1, 50, 1, seed=16)
-    model.fit_standardization(u, y)
-    return model, u
-
-
-def test_divergence_beyond_the_bound_is_reported_with_its_step() -> None:
-    model, u = _unstable_model()
-    free = model.simulate(u[:, :30], divergence_factor=None)[0, :, 0]  # finite, but exploding
-    lo, hi = model.y_range.tolist()
-    bound = 100.0 * 0.5 * (hi - lo)
-    first = int(((free - 0.5 * (lo + hi)).abs() > bound).nonzero()[0, 0])
-    with pytest.raises(SimulationDivergedError, match=f"step {first} of experiment 0") as info:
-        model.simulate(u, block_size=8)
-    assert info.value.step == first and info.value.experiment == 0
-
-
-def test_non_finite_divergence_is_reported() -> None:
-    model, _ = _unstable_model()
-    u = torch.randn(2, 2000, 1, dtype=F64)
-    u[0] = 0.0  # experiment 0 stays at rest; experiment 1 explodes
-    with pytest.raises(SimulationDivergedError, match="non-finite") as info:
-        model.simulate(u, divergence_factor=None)
-    assert info.value.experiment == 1
-    assert 0 < info.value.step < 2000

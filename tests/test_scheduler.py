@@ -7,7 +7,11 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchfuzzy.scheduler import GaussianScheduler
+from torchfuzzy.scheduler import (
+    GaussianScheduler,
+    _log_memberships,
+    _log_memberships_quadratic,
+)
 
 
 @settings(max_examples=15, deadline=None)
@@ -39,6 +43,46 @@ def test_log_memberships_match_eq10() -> None:
     torch.testing.assert_close(s.log_memberships(z), expected)
     mu = torch.exp(expected)
     torch.testing.assert_close(s(z), mu / mu.sum(-1, keepdim=True))
+
+
+@pytest.mark.parametrize("per_dim", [False, True])
+@pytest.mark.parametrize("seed", range(3))
+def test_both_forms_of_eq10_give_the_same_memberships(per_dim: bool, seed: int) -> None:
+    """The quadratic form in raw φ units (what the free run feeds back) against the difference
+    form in standardised z, on an antecedent subset of φ's columns, also split between the two
+    forms as the free run splits it (output lags quadratic, input lags difference)."""
+    g = torch.Generator().manual_seed(seed)
+    f64 = torch.float64
+    n_rules = 2 + seed
+    antecedent = torch.randperm(7, generator=g)[:4].tolist()  # a subset, in any order
+    d = len(antecedent)
+    centers = torch.randn(n_rules, d, generator=g, dtype=f64)
+    widths = torch.rand((n_rules, d) if per_dim else (n_rules,), generator=g, dtype=f64) + 0.5
+    mean = 2.0 * torch.randn(d, generator=g, dtype=f64)  # of the antecedent columns
+    std = 1.5 * torch.rand(d, generator=g, dtype=f64) + 0.5
+    phi = 2.0 * torch.randn(3, 9, 7, generator=g, dtype=f64)  # a raw regressor, 7 columns
+    x = phi[..., antecedent]
+    z = (x - mean) / std
+    s = GaussianScheduler(n_rules, d, per_dimension_width=per_dim)
+    s.centers, s.widths = centers, widths
+    expected = s(z)
+
+    def normalised(logits: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(logits, dim=-1)
+
+    torch.testing.assert_close(normalised(_log_memberships(z, centers, widths)), expected,
+                               rtol=0, atol=1e-12)
+    quad, lin, const = _log_memberships_quadratic(centers, widths, mean, std)
+    logits = (x * x) @ quad.T + x @ lin.T + const
+    torch.testing.assert_close(logits, _log_memberships(z, centers, widths), rtol=1e-12,
+                               atol=1e-11)
+    torch.testing.assert_close(normalised(logits), expected, rtol=0, atol=1e-12)
+    k = 2  # the first k antecedent columns quadratic, the rest in the difference form
+    w2 = widths if per_dim else widths[:, None].expand(n_rules, d)
+    quad, lin, const = _log_memberships_quadratic(centers[:, :k], w2[:, :k], mean[:k], std[:k])
+    split = (_log_memberships(z[..., k:], centers[:, k:], w2[:, k:])
+             + (x[..., :k] ** 2) @ quad.T + x[..., :k] @ lin.T + const)
+    torch.testing.assert_close(normalised(split), expected, rtol=0, atol=1e-12)
 
 
 def test_per_dimension_width() -> None:

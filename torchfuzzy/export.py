@@ -30,6 +30,7 @@ from torch import Tensor, nn
 from ._checks import as_btc
 from .model import FractionalTSModel, NotFittedError
 from .regressors import lag_regressor
+from .simulate import free_run
 
 __all__ = ["FreeRunSimulator", "OneStepPredictor", "export_predictor", "export_simulator"]
 
@@ -107,16 +108,13 @@ class FreeRunSimulator(nn.Module):
         self.block_size = block_size
 
     def forward(self, u: Tensor, y_init: Tensor, u_init: Tensor) -> Tensor:
-        m = self.model
         dtype = torch.promote_types(u.dtype, y_init.dtype)
-        return m._simulate(
+        return free_run(
+            self.model,
             u.to(dtype),
-            y_init.to(dtype),
-            u_init.to(dtype),
-            m.scheduler,
-            m.consequent,
-            None,
-            self.block_size,
+            y_init=y_init.to(dtype),
+            u_init=u_init.to(dtype),
+            block_size=self.block_size,
             check=False,
         )
 

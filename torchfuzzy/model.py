@@ -35,9 +35,9 @@ from torch import Tensor, nn
 from ._checks import as_btc, as_tensor, check_finite, check_floating, check_int, per_input
 from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_consequents
 from .fractional import GLDifference
-from .functional import _next_fast_len
 from .regressors import lag_regressor, max_lag, regressor_names
 from .scheduler import GaussianScheduler
+from .simulate import SimulationDivergedError, free_run
 
 __all__ = [
     "FractionalTSModel",
@@ -64,30 +64,6 @@ CHECKPOINT_VERSION = 1
 
 class NotFittedError(ValueError, AttributeError):
     """The model was used before its rule base was set (see :meth:`FractionalTSModel.set_rules`)."""
-
-
-class SimulationDivergedError(RuntimeError):
-    """A free-run simulation left the plausible output range or became non-finite.
-
-    Attributes:
-        step: index into the simulated horizon (0 = the first sample after the warm-up).
-        experiment: batch index of the first offending experiment at that step.
-        value: the offending output ŷ.
-        bound: the bound on |ŷ - centre of the training range| (``inf`` if only non-finite
-            values were checked).
-    """
-
-    def __init__(self, step: int, experiment: int, value: float, bound: float) -> None:
-        self.step = step
-        self.experiment = experiment
-        self.value = value
-        self.bound = bound
-        what = "became non-finite" if not math.isfinite(value) else "left the bound"
-        super().__init__(
-            f"simulation diverged at step {step} of experiment {experiment}: ŷ = {value!r} "
-            f"{what} (|ŷ - centre of the training output range| <= {bound:g}). The model is "
-            "unstable on this input; check α, the consequents, or raise divergence_factor."
-        )
 
 
 @dataclass(frozen=True)
@@ -501,7 +477,8 @@ class FractionalTSModel(nn.Module):
 
         Computation: time is cut into blocks of ``block_size`` steps; the far past's contribution
         to a whole block is one zero-padded FFT convolution, the in-block history a short running
-        sum, so the per-step work is O(block) instead of O(k).
+        sum, so the per-step work is O(block) instead of O(k) (:mod:`torchfuzzy.simulate`, whose
+        :func:`~torchfuzzy.simulate.free_run` is this method without the checks).
 
         Args:
             u: future inputs ``(batch, horizon, n_inputs)``.
@@ -523,7 +500,7 @@ class FractionalTSModel(nn.Module):
                 ``y_init``/``u_init``, NaN/Inf in the data.
             NotFittedError: no rules yet.
         """
-        scheduler, consequent = self._require_rules()
+        self._require_rules()
         u = as_btc(u, "u")
         if u.shape[-1] != self.n_inputs:
             raise ValueError(
@@ -553,161 +530,14 @@ class FractionalTSModel(nn.Module):
             raise ValueError(
                 f"divergence_factor must be positive or None, got {divergence_factor!r}"
             )
-        return self._simulate(
+        return free_run(
+            self,
             u.to(dtype),
-            y_w.to(dtype),
-            u_w.to(dtype),
-            scheduler,
-            consequent,
-            divergence_factor,
-            block_size,
+            y_init=y_w.to(dtype),
+            u_init=u_w.to(dtype),
+            divergence_factor=divergence_factor,
+            block_size=block_size,
         )
-
-    def _simulate(
-        self,
-        u: Tensor,
-        y_w: Tensor,
-        u_w: Tensor,
-        scheduler: GaussianScheduler,
-        consequent: TSConsequent,
-        divergence_factor: float | None,
-        block_size: int | None,
-        check: bool = True,
-    ) -> Tensor:
-        """Unchecked :meth:`simulate`. ``check=False`` also skips the divergence test, whose
-        Python-side ``bool()`` neither ``torch.export`` nor a compiled graph can trace."""
-        B, T, _ = u.shape
-        T0 = y_w.shape[1]
-        N = T0 + T
-        dtype, device = u.dtype, u.device
-        na, n = self.na, scheduler.n_rules
-        if T == 0:
-            return u.new_zeros(B, 0, 1)
-
-        # GL weights of the y-channel, h^(-α) included; the short-memory window zeroes the tail.
-        w = self.gl.weights(N).to(dtype)
-        if self.gl.memory is not None:
-            w = w * (torch.arange(N, device=device) < self.gl.memory).to(dtype)
-
-        # Input part of φ for k = T0 … N-1 (u is known for the whole horizon).
-        du = self.gl.difference(torch.cat([u_w, u], dim=1))
-        phi_u = lag_regressor(du.new_zeros(B, N, 1), du, na, self.nb, self.nk)[
-            :, T0 - self.max_lag :, na:
-        ]
-
-        # log μ_l = -Σ_d W_ld (φ_d - c'_ld)² over the antecedent columns, in raw φ units:
-        # W = 1/(std² s²), c' = mean + std·c. Split into the u-columns (precomputed, difference
-        # form) and the y-columns (per step, expanded as a quadratic in φ_y so one matmul does
-        # memberships and local outputs together).
-        mean, std = self.z_mean.to(dtype), self.z_std.to(dtype)
-        centers, widths = scheduler.centers.to(dtype), scheduler.widths.to(dtype)
-        d_ant = self.n_antecedents
-        s = widths if widths.ndim == 2 else widths[:, None].expand(n, d_ant)
-        ant = list(self.antecedent)
-        pos_y = [p for p, i in enumerate(ant) if i < na]
-        pos_u = [p for p, i in enumerate(ant) if i >= na]
-        theta = consequent.theta.to(dtype)
-        logit_u = u.new_zeros(B, T, n)
-        if pos_u:
-            cols = [ant[p] - na for p in pos_u]
-            z_u = (phi_u[..., cols] - mean[pos_u]) / std[pos_u]
-            diff = (z_u[..., None, :] - centers[:, pos_u]) / s[:, pos_u]
-            logit_u = -(diff * diff).sum(-1)
-        y_u = phi_u @ theta[:, na : self.n_regressors].T
-        if self.bias:
-            y_u = y_u + theta[:, -1]
-        # y-part: logit_y = -Σ_{d∈A_y} W_ld φ_d² + 2 Σ W_ld c'_ld φ_d - Σ W_ld c'_ld².
-        sel = torch.zeros(len(pos_y), na, dtype=dtype, device=device)
-        if pos_y:
-            sel[torch.arange(len(pos_y)), torch.tensor([ant[p] for p in pos_y])] = 1.0
-            W = 1.0 / (std[pos_y] * s[:, pos_y]) ** 2  # (n, |A_y|)
-            cp = mean[pos_y] + std[pos_y] * centers[:, pos_y]
-            quad = -(W @ sel)  # (n, na)
-            lin = (2.0 * W * cp) @ sel
-            const = -(W * cp * cp).sum(-1)
-        else:
-            quad = lin = u.new_zeros(n, na)
-            const = u.new_zeros(n)
-        M = torch.cat(
-            [
-                torch.cat([quad.T, u.new_zeros(na, n)], dim=1),
-                torch.cat([lin.T, theta[:, :na].T], dim=1),
-            ],
-            dim=0,
-        )  # (2 na, 2 n)
-        P = torch.cat([logit_u + const, y_u], dim=-1)  # (B, T, 2 n)
-
-        # Bound for divergence, relative to the training output range.
-        y_lo, y_hi = (self.y_range[0].item(), self.y_range[1].item()) if check else (0.0, 0.0)
-        if divergence_factor is None or not (math.isfinite(y_lo) and math.isfinite(y_hi)):
-            centre, bound = 0.0, math.inf
-        else:
-            centre = 0.5 * (y_lo + y_hi)
-            bound = divergence_factor * max(0.5 * (y_hi - y_lo), abs(centre) * 1e-6, 1e-12)
-
-        L = block_size or max(32, math.isqrt(N))
-        nfft = _next_fast_len(N + L)
-        w_hat = torch.fft.rfft(w, n=nfft)
-
-        # Warm-up: measured y and its differences; lags holds Δŷ(k-1), …, Δŷ(k-na).
-        hist = y_w[..., 0]
-        # Newest first: lin[i] = Δŷ(k-1-i), sq[i] = its square, each (B,); kept as lists so each
-        # step adds one entry instead of re-slicing a tensor (the per-step op count is the cost).
-        lin: list[Tensor] = []
-        if na:
-            dy_w = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[:, :T0]
-            lin = list(dy_w[:, T0 - na :].flip(1).unbind(1))
-        sq = [v * v for v in lin]
-        w0 = w[0]
-        idx = torch.arange(L, device=device)
-        lag_idx = idx[:, None] - idx[None, :]  # [i, t] = i - t
-        # In-block Toeplitz columns: ŷ produced at local step t adds w_{i-t} ŷ to the history of
-        # every later step i of the block.
-        W_cols = torch.where(lag_idx > 0, w[lag_idx.clamp(0, N - 1)], w.new_zeros(()))
-        W_cols = W_cols.T[..., None].unbind(0)  # W_cols[t]: (L, 1)
-
-        outputs = []
-        for start in range(T0, N, L):
-            stop = min(start + L, N)
-            P_rows = P[:, start - T0 : stop - T0].unbind(1)
-            if na:
-                # Far past: F(k) = Σ_{j<start} w_{k-j} ŷ(j) for the whole block by one FFT
-                # product; the circular wrap of length nfft only reaches outputs < start.
-                G = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[
-                    :, start : start + L
-                ].T  # (L, B)
-                block = []
-                for t, p_row in enumerate(P_rows):
-                    out = torch.addmm(p_row, torch.stack(sq + lin, dim=1), M)
-                    y_k = torch.linalg.vecdot(torch.softmax(out[:, :n], dim=1), out[:, n:])
-                    block.append(y_k)
-                    dy_k = torch.addcmul(G[t], y_k, w0)  # Δŷ(k) = w_0 ŷ(k) + its history
-                    lin = [dy_k, *lin[:-1]]
-                    sq = [dy_k * dy_k, *sq[:-1]]
-                    G = torch.addcmul(G, W_cols[t], y_k)
-                y_blk = torch.stack(block, dim=1)
-            else:  # no output lags: no feedback, one vectorised step for the block
-                logit, y_loc = torch.stack(P_rows, dim=1).split(n, dim=-1)
-                y_blk = (torch.softmax(logit, dim=-1) * y_loc).sum(-1)
-            if check:
-                self._check_divergence(y_blk, start - T0, centre, bound)
-            outputs.append(y_blk)
-            hist = torch.cat([hist, y_blk], dim=1)
-        return torch.cat(outputs, dim=1)[..., None]
-
-    @staticmethod
-    def _check_divergence(y_blk: Tensor, offset: int, centre: float, bound: float) -> None:
-        with torch.no_grad():
-            bad = ~torch.isfinite(y_blk)
-            if math.isfinite(bound):
-                bad |= (y_blk - centre).abs() > bound
-            if not bool(bad.any()):
-                return
-            t_bad = bad.any(0).nonzero()[0, 0]
-            b_bad = bad[:, t_bad].nonzero()[0, 0]
-            raise SimulationDivergedError(
-                int(t_bad) + offset, int(b_bad), float(y_blk[b_bad, t_bad]), bound
-            )
 
     # -- the rule base as data ------------------------------------------------------------------
     def rules(self) -> RuleBase:

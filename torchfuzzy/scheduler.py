@@ -11,6 +11,11 @@ rule, measured in widths, takes it). Widths are stored as log-widths (``raw_widt
 :class:`~torchfuzzy.constraints.Positive`), the coordinates on which the identification takes its
 Levenberg–Marquardt steps.
 
+Eq 10 is also written out as a quadratic in the raw (unstandardised) regressor,
+:func:`_log_memberships_quadratic`, for the free run (:mod:`torchfuzzy.simulate`), which folds
+the memberships of the output lags it feeds back into one matmul per step; the two forms are
+tested against each other.
+
 Shape:
     z: ``(batch, time, n_features)`` → memberships ``(batch, time, n_rules)``.
 """
@@ -164,10 +169,41 @@ class GaussianScheduler(nn.Module):
         )
 
 
+# Eq 10 twice, unchecked, for inner loops: the difference form below, and the quadratic form
+# that the free run (torchfuzzy.simulate) needs for the output lags it feeds back.
 def _log_memberships(z: Tensor, centers: Tensor, widths: Tensor) -> Tensor:
+    """log μ_l(z) = -Σ_d (z_d - c_ld)² / s_ld², ``(..., n_rules)``; ``widths`` ``(n_rules,)`` or
+    ``(n_rules, d)``."""
     # Difference form (not ‖z‖² - 2 z·c + ‖c‖²): no cancellation near a centre.
     diff = z[..., None, :] - centers  # (..., n_rules, d)
     if widths.ndim == 1:
         return -(diff * diff).sum(-1) / (widths * widths)
     scaled = diff / widths
     return -(scaled * scaled).sum(-1)
+
+
+def _log_memberships_quadratic(
+    centers: Tensor, widths: Tensor, mean: Tensor, std: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Eq 10 as a quadratic in raw (unstandardised) units x, where z = (x - mean) / std:
+
+        log μ_l(x) = Σ_d q_ld x_d² + Σ_d b_ld x_d + c_l,
+        P = 1 / (std² s²),  c' = mean + std · c,  q = -P,  b = 2 P c',  c_l = -Σ_d P_ld c'_ld²
+
+    Linear in the features (x_d², x_d), so a caller can fold it into a matmul; it cancels where
+    x is near a centre, so prefer :func:`_log_memberships` where x is known up front.
+
+    Args:
+        centers: ``(n_rules, d)``, standardised units.
+        widths: ``(n_rules,)`` or ``(n_rules, d)``.
+        mean, std: ``(d,)``, the standardisation of the d antecedent columns.
+
+    Returns:
+        ``(q, b, c)`` of shapes ``(n_rules, d)``, ``(n_rules, d)``, ``(n_rules,)``.
+    """
+    widths = widths if widths.ndim == 2 else widths[:, None]
+    precision = 1.0 / (std * widths) ** 2
+    centres_raw = mean + std * centers
+    quad = -precision
+    lin = 2.0 * precision * centres_raw
+    return quad, lin, -(precision * centres_raw * centres_raw).sum(-1)

@@ -89,6 +89,38 @@ def _fuzzy_model(config: str, n_rules: int = 4, seed: int = 0) -> FractionalTSMo
     return model
 
 
+@pytest.mark.parametrize("config", list(FUZZY))
+@pytest.mark.parametrize("warm_up", ["measured", "rest"])
+def test_blockwise_free_run_equals_the_naive_loop(config: str, warm_up: str) -> None:
+    model = _fuzzy_model(config)
+    u, y = signals(2, 80, model.n_inputs, seed=3)
+    T0 = model.max_lag + 3 if warm_up == "measured" else model.max_lag
+    y_init, u_init = y[:, :T0], u[:, :T0]
+    if warm_up == "rest":
+        y_init, u_init = torch.zeros_like(y_init), torch.zeros_like(u_init)
+    with torch.no_grad():
+        expected = _naive_free_run(model, u[:, T0:], y_init, u_init)
+        for block_size in (1, 2, 5, 32, None, 200):  # 200: one block
+            got = free_run(model, u[:, T0:], y_init=y_init, u_init=u_init, block_size=block_size)
+            torch.testing.assert_close(got, expected, rtol=0, atol=1e-12,
+                                       msg=lambda m, bs=block_size: f"block_size={bs}: {m}")
+
+
+@pytest.mark.parametrize(("na", "block_size", "n_total"), [(5, 1, 80), (5, 2, 79), (4, 1, 80)])
+def test_blocks_shorter_than_na_keep_the_warm_up_clear_of_the_fft_wrap(
+    na: int, block_size: int, n_total: int
+) -> None:
+    # n_total + block_size = 81 is 5-smooth, so the FFT is as short as the blocks allow; the
+    # warm-up's last na differences must still come out exact.
+    a = [0.3 * (-0.5) ** i for i in range(na)]
+    model = arx_model(2, a, [[0.4, 0.2]], alpha=0.6)
+    u, y = signals(1, n_total, 1, seed=21)
+    T0 = na + 1
+    sim = free_run(model, u[:, T0:], y_init=y[:, :T0], u_init=u[:, :T0], block_size=block_size)
+    ref = _reference_simulation(a, [[0.4, 0.2]], 0.6, u[0].numpy(), y[0, :T0, 0].numpy(), [1])
+    np.testing.assert_allclose(sim[0, :, 0].detach().numpy(), ref, rtol=0, atol=1e-10)
+
+
 def test_simulate_runs_free_run_and_free_run_is_keyword_only() -> None:
     model = _fuzzy_model("miso_subset")
     u, y = signals(2, 50, 2, seed=4)

@@ -230,7 +230,10 @@ def _block_loop(
     """Run the recursion block by block; ``bound`` (centre, bound), or ``None`` for no test."""
     T0, N = y_init.shape[1], weights.shape[0]
     L = block_size or max(32, math.isqrt(N))
-    nfft = _next_fast_len(N + L)
+    # The FFT products below are circular convolutions of length nfft; the wrap leaves alone
+    # what is read if nfft >= N + L (a block [start, start + L)) and nfft >= N + na - 1 (the
+    # warm-up's last na differences, which a block shorter than na - 1 would not protect).
+    nfft = _next_fast_len(N + max(L, na - 1))
     w_hat = torch.fft.rfft(weights, n=nfft)
 
     # Warm-up: measured y and its differences. Newest first: lags[i] = Δŷ(k-1-i), lags_sq[i] its
@@ -250,8 +253,7 @@ def _block_loop(
         stop = min(start + L, N)
         rows = offset[:, start - T0 : stop - T0].unbind(1)
         if na:
-            # Far past: Σ_{j<start} w_{k-j} ŷ(j) for the whole block by one FFT product; the
-            # circular wrap of length nfft only reaches outputs < start.
+            # Far past: Σ_{j<start} w_{k-j} ŷ(j) for the whole block by one FFT product.
             far_past = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[
                 :, start : start + L
             ].T  # (L, B)

@@ -163,6 +163,16 @@ def test_load_rejects_other_files(tmp_path) -> None:
         FractionalTSModel.load(old)
 
 
+def test_dtype_and_device_are_those_of_parameters_and_buffers(device: torch.device) -> None:
+    model = FractionalTSModel(1, 2, 2).to(device)
+    assert (model.dtype, model.device.type) == (torch.float64, device.type)
+    model = model.to(torch.float32)
+    model.set_rules(torch.zeros(3, 4))  # rules built later follow the model
+    assert model.dtype == torch.float32
+    for t in [*model.parameters(), *model.buffers()]:
+        assert (t.dtype, t.device) == (model.dtype, model.device)
+
+
 def test_to_float32_moves_parameters_and_buffers() -> None:
     model, u, y = _fitted_model()
     ref_pred, ref_sim = model(u, y), model.simulate(u)

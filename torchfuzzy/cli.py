@@ -318,8 +318,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     u, y, _, output_name = _select(table, args.inputs, args.output, n_inputs=model.n_inputs)
     n = u.shape[0]
     warmup = _warmup(args, model, n, model.max_lag, allow_rest=False)
-    like = model.gl.raw_alpha
-    u_t, y_t = u[None].to(like), y[None, :, None].to(like)
+    like = {"dtype": model.dtype, "device": model.device}
+    u_t, y_t = u[None].to(**like), y[None, :, None].to(**like)
     result = {
         "model": str(args.model),
         "data": str(args.data),
@@ -373,12 +373,12 @@ def _simulate(args: argparse.Namespace) -> int:
             f"--warmup {warmup} needs the measured output in the file; it has only "
             "the inputs (use --warmup 0 to start at rest, or name it with --output)"
         )
-    like = model.gl.raw_alpha
-    u_t = u[None].to(like)
+    like = {"dtype": model.dtype, "device": model.device}
+    u_t = u[None].to(**like)
     try:
         with torch.no_grad():
             if warmup:
-                y_t = y[None, :, None].to(like)
+                y_t = y[None, :, None].to(**like)
                 y_sim = model.simulate(u_t[:, warmup:], y_t[:, :warmup], u_t[:, :warmup])
             else:
                 y_sim = model.simulate(u_t)

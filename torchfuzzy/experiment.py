@@ -250,8 +250,8 @@ def run_experiment(
     started = time.perf_counter()
     model, history = identify(u_tr, y_tr, logger=logger, **settings)
     fit_seconds = time.perf_counter() - started
-    u_t = u_t.to(model.gl.raw_alpha)
-    y_t = y_t.to(model.gl.raw_alpha)
+    u_t = u_t.to(dtype=model.dtype, device=model.device)
+    y_t = y_t.to(dtype=model.dtype, device=model.device)
     metrics, signals = evaluate(model, u_t, y_t, n_train)
 
     result: dict[str, Any] = {

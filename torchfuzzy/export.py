@@ -145,8 +145,7 @@ def export_predictor(
     """
     _require_fitted(model)
     u, y = model._check_io(example_u, example_y)
-    device = model.gl.raw_alpha.device
-    u, y = u.to(device), y.to(device)
+    u, y = u.to(model.device), y.to(model.device)
     predictor = OneStepPredictor(model, dynamic=dynamic)
     if not dynamic:
         return torch.export.export(predictor, (u, y))
@@ -199,6 +198,5 @@ def export_simulator(
             f"example_u must have shape (batch={u_w.shape[0]}, horizon >= 1, "
             f"n_inputs={model.n_inputs}), got {tuple(u.shape)}"
         )
-    device = model.gl.raw_alpha.device
-    args = (u.to(device), y_w.to(device), u_w.to(device))
+    args = (u.to(model.device), y_w.to(model.device), u_w.to(model.device))
     return torch.export.export(FreeRunSimulator(model, block_size=block_size), args)

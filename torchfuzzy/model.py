@@ -244,20 +244,25 @@ class FractionalTSModel(nn.Module):
             "memory": self.gl.memory,
         }
 
-    def _like(self) -> dict:
-        p = self.gl.raw_alpha
-        return {"dtype": p.dtype, "device": p.device}
+    @property
+    def dtype(self) -> torch.dtype:
+        """The dtype of the parameters and buffers (``.to()`` moves them together)."""
+        return self.gl.raw_alpha.dtype
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the parameters and buffers."""
+        return self.gl.raw_alpha.device
 
     def _build(self, n_rules: int) -> None:
+        like = {"dtype": self.dtype, "device": self.device}
         self.scheduler = GaussianScheduler(
             n_rules,
             self.n_antecedents,
             per_dimension_width=self.per_dimension_width,
             learn_centers=self.learn_centers,
-        ).to(**self._like())
-        self.consequent = TSConsequent(n_rules, self.n_regressors, bias=self.bias).to(
-            **self._like()
-        )
+        ).to(**like)
+        self.consequent = TSConsequent(n_rules, self.n_regressors, bias=self.bias).to(**like)
 
     def set_rules(
         self, centers: Tensor, widths: Tensor | float = 1.0, theta: Tensor | None = None

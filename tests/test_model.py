@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import errno
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,6 +163,23 @@ def test_load_rejects_other_files(tmp_path) -> None:
     torch.save(obj, old)
     with pytest.raises(ValueError, match="version 999"):
         FractionalTSModel.load(old)
+
+
+def test_save_to_a_path_is_atomic(tmp_path, monkeypatch) -> None:
+    model, _, _ = _fitted_model()
+    path = tmp_path / "model.pt"
+    model.save(path)
+    before = path.read_bytes()
+
+    def full_disk(obj, f, *args, **kwargs):
+        Path(f).write_bytes(b"half a file")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        FractionalTSModel(1, 2, 2, n_rules=1).save(path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["model.pt"]  # no temporary left behind
 
 
 def test_dtype_and_device_are_those_of_parameters_and_buffers(device: torch.device) -> None:

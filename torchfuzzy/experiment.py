@@ -23,7 +23,7 @@ import torch
 from torch import Tensor
 
 from ._checks import as_io
-from ._io import atomic_write, write_text_atomic
+from ._io import write_text_atomic
 from .identification import FitHistory, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -288,7 +288,7 @@ def run_experiment(
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
-    atomic_write(out / "model.pt", model.save)
+    model.save(out / "model.pt")
     write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
     write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 import io
 import math
 import os
-import pickle
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -33,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import as_btc, as_tensor, check_finite, check_floating, check_int, per_input
+from ._io import load_envelope, save_envelope
 from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_consequents
 from .fractional import GLDifference
 from .regressors import lag_regressor, max_lag, regressor_names
@@ -47,18 +47,6 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "torchfuzzy.FractionalTSModel"
-# What torch.load raises on files that are not torch checkpoints (a missing file stays OSError).
-_NOT_A_CHECKPOINT = (
-    pickle.UnpicklingError,
-    RuntimeError,
-    EOFError,
-    ValueError,
-    TypeError,
-    AttributeError,
-    KeyError,
-    IndexError,
-    UnicodeDecodeError,
-)
 CHECKPOINT_VERSION = 1
 
 
@@ -575,15 +563,16 @@ class FractionalTSModel(nn.Module):
 
     # -- persistence ----------------------------------------------------------------------------
     def save(self, path: str | os.PathLike | io.BufferedIOBase) -> None:
-        """Write settings and state (parameters and buffers) to ``path`` with ``torch.save``."""
-        torch.save(
-            {
-                "format": CHECKPOINT_FORMAT,
-                "version": CHECKPOINT_VERSION,
-                "settings": self.settings(),
-                "state_dict": self.state_dict(),
-            },
+        """Write settings and state (parameters and buffers) to ``path`` with ``torch.save``.
+
+        A path is written atomically (a failed write leaves the previous file); a binary file
+        object is written in place.
+        """
+        save_envelope(
+            {"settings": self.settings(), "state_dict": self.state_dict()},
             path,
+            format=CHECKPOINT_FORMAT,
+            version=CHECKPOINT_VERSION,
         )
 
     @classmethod
@@ -595,27 +584,18 @@ class FractionalTSModel(nn.Module):
         """Rebuild a model written by :meth:`save`; predictions are bit-identical.
 
         Raises:
-            ValueError: the file is not a FractionalTSModel checkpoint, or has another format
-                version.
+            ValueError: the file is not a FractionalTSModel checkpoint, has another format
+                version, or its settings do not match its tensors.
+            FileNotFoundError: no such file.
         """
-        try:
-            obj = torch.load(path, map_location=map_location, weights_only=True)
-        except _NOT_A_CHECKPOINT as err:
-            raise ValueError(
-                f"{path} is not a FractionalTSModel checkpoint: torch.load raised "
-                f"{type(err).__name__} (a damaged, truncated or foreign file; see the chained "
-                "exception)"
-            ) from err
-        if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(
-                f"{path} is not a FractionalTSModel checkpoint (no "
-                f"format tag {CHECKPOINT_FORMAT!r}); write one with model.save()"
-            )
-        if obj.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(
-                f"{path} has checkpoint format version {obj.get('version')!r}; this torchfuzzy "
-                f"reads version {CHECKPOINT_VERSION}. Re-save it with a matching torchfuzzy."
-            )
+        obj = load_envelope(
+            path,
+            format=CHECKPOINT_FORMAT,
+            version=CHECKPOINT_VERSION,
+            what="a FractionalTSModel checkpoint",
+            hint="write one with model.save()",
+            map_location=map_location,
+        )
         settings = dict(obj["settings"])
         state = obj["state_dict"]
         # α comes from the state; the midpoint avoids a saturated sigmoid landing on a bound.

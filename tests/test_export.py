@@ -13,6 +13,7 @@ from torchfuzzy.export import (
     OneStepPredictor,
     export_predictor,
     export_simulator,
+    min_dynamic_length,
 )
 
 CONFIGS = {
@@ -22,9 +23,27 @@ CONFIGS = {
 }
 
 
-def make_model(config: str, device: torch.device, n_rules: int = 3) -> tuple:
+# Orders, delays and input counts (issue 13: na = nb = 3 failed); each value of na ∈ {0, 1, 3, 5},
+# nb ∈ {1, 3, 5}, nk ∈ {0, 1, 2} and 1 or 2 inputs at least once, max_lag from 0 to 6, set by
+# the output lags or by an input.
+ORDERS = [
+    {"n_inputs": 1, "na": 3, "nb": 3, "nk": 1},
+    {"n_inputs": 1, "na": 0, "nb": 1, "nk": 0},
+    {"n_inputs": 1, "na": 1, "nb": 1, "nk": 1},
+    {"n_inputs": 1, "na": 5, "nb": 5, "nk": 2},
+    {"n_inputs": 1, "na": 0, "nb": 3, "nk": 2},
+    {"n_inputs": 2, "na": 3, "nb": (1, 5), "nk": (0, 2)},
+    {"n_inputs": 2, "na": 5, "nb": 3, "nk": 1},
+]
+
+
+def _orders_id(settings: dict) -> str:
+    return "-".join(f"{k}{v}".replace(" ", "") for k, v in settings.items())
+
+
+def make_model(config: str | dict, device: torch.device, n_rules: int = 3) -> tuple:
     """A fitted model without the optimiser: k-means-free centres, LS consequents."""
-    settings = CONFIGS[config]
+    settings = CONFIGS[config] if isinstance(config, str) else config
     u, y, _ = academic_example(200, seed=2)
     u = torch.stack([u, u * u], -1) if settings["n_inputs"] == 2 else u[:, None]
     u, y = u[None].to(device), y[None, :, None].to(device)
@@ -85,6 +104,29 @@ def test_simulator_is_bit_identical_and_reloads(
     path = tmp_path / "simulator.pt2"
     torch.export.save(program, path)
     assert torch.equal(torch.export.load(path).module()(*args), expected)
+
+
+@pytest.mark.parametrize("settings", ORDERS, ids=_orders_id)
+def test_export_orders_grid(settings: dict, device: torch.device) -> None:
+    """Every order exports: the dynamic predictor at its shortest and a long length, batch 1 and
+    3, and the free run (short horizon: it is unrolled), against the eager model."""
+    model, u, y = make_model(settings, device)
+    shortest = min_dynamic_length(model)
+    predictor = export_predictor(model, u[:, :50], y[:, :50]).module()
+    gen = torch.Generator().manual_seed(3)
+    for batch, length in ((1, shortest), (3, 131)):
+        uu = torch.randn(batch, length, model.n_inputs, generator=gen, dtype=torch.float64)
+        yy = torch.randn(batch, length, 1, generator=gen, dtype=torch.float64)
+        uu, yy = uu.to(device), yy.to(device)
+        got, expected = predictor(uu, yy), model(uu, yy)
+        assert got.shape == expected.shape == (batch, length - model.max_lag, 1)
+        torch.testing.assert_close(got, expected, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=f"at least {shortest} samples"):
+        export_predictor(model, u[:, : shortest - 1], y[:, : shortest - 1])
+    w = max(model.max_lag, 1)
+    args = (u[:, w : w + 5], y[:, :w], u[:, :w])
+    simulator = export_simulator(model, *args).module()
+    assert torch.equal(simulator(*args), model.simulate(*args))
 
 
 def test_export_rejects_bad_input(device: torch.device) -> None:

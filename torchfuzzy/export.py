@@ -32,7 +32,13 @@ from .model import FractionalTSModel, NotFittedError
 from .regressors import lag_regressor
 from .simulate import free_run
 
-__all__ = ["FreeRunSimulator", "OneStepPredictor", "export_predictor", "export_simulator"]
+__all__ = [
+    "FreeRunSimulator",
+    "OneStepPredictor",
+    "export_predictor",
+    "export_simulator",
+    "min_dynamic_length",
+]
 
 
 def _require_fitted(model: FractionalTSModel) -> None:
@@ -119,6 +125,17 @@ class FreeRunSimulator(nn.Module):
         )
 
 
+def min_dynamic_length(model: FractionalTSModel) -> int:
+    """The shortest sequence a dynamic :func:`export_predictor` program accepts.
+
+    ``torch.export`` specialises a dimension of size 0 or 1 (broadcasting differs there), so a
+    symbolic length T is only valid where no size derived from it can be 1: the output and φ have
+    T - max_lag samples, the GL weights' cumulative product T - 1 factors. Hence
+    T >= max(max_lag, 1) + 2.
+    """
+    return max(model.max_lag, 1) + 2
+
+
 def export_predictor(
     model: FractionalTSModel,
     example_u: Tensor,
@@ -132,8 +149,8 @@ def export_predictor(
         model: a fitted :class:`FractionalTSModel`; its device is where the program runs.
         example_u, example_y: example data (any length > max_lag; ``(time,)`` etc. promoted),
             in the dtype the program will be called with.
-        dynamic: batch size and length free (at least ``max(4, max_lag + 1)`` samples); with
-            ``False`` both are fixed to the example's and the output is bit-identical to
+        dynamic: batch size and length free (at least :func:`min_dynamic_length` samples);
+            with ``False`` both are fixed to the example's and the output is bit-identical to
             ``model(u, y)``.
 
     Returns:
@@ -153,7 +170,7 @@ def export_predictor(
         # torch.export specialises a size-1 dimension; an example of batch 2 keeps it symbolic.
         u, y = u.expand(2, -1, -1), y.expand(2, -1, -1)
     batch = torch.export.Dim("batch")
-    length = torch.export.Dim("time", min=max(4, model.max_lag + 1))
+    length = torch.export.Dim("time", min=min_dynamic_length(model))
     if u.shape[1] < length.min:
         raise ValueError(
             f"the example must have at least {length.min} samples for a dynamic "

@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from ._checks import as_io
-from ._io import atomic_write, write_text_atomic
+from ._io import write_text_atomic
 from .identification import FitHistory, alpha_profile, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -209,8 +209,8 @@ def run_experiment(
     started = time.perf_counter()
     model, history = identify(u_tr, y_tr, logger=logger, **settings)
     fit_seconds = time.perf_counter() - started
-    u_t = u_t.to(model.gl.raw_alpha)
-    y_t = y_t.to(model.gl.raw_alpha)
+    u_t = u_t.to(dtype=model.dtype, device=model.device)
+    y_t = y_t.to(dtype=model.dtype, device=model.device)
     metrics, signals = evaluate(model, u_t, y_t, n_train)
 
     result: dict[str, Any] = {
@@ -247,7 +247,7 @@ def run_experiment(
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
-    atomic_write(out / "model.pt", model.save)
+    model.save(out / "model.pt")
     write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
     write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")
 

@@ -30,8 +30,15 @@ from torch import Tensor, nn
 from ._checks import as_btc
 from .model import FractionalTSModel, NotFittedError
 from .regressors import lag_regressor
+from .simulate import free_run
 
-__all__ = ["FreeRunSimulator", "OneStepPredictor", "export_predictor", "export_simulator"]
+__all__ = [
+    "FreeRunSimulator",
+    "OneStepPredictor",
+    "export_predictor",
+    "export_simulator",
+    "min_dynamic_length",
+]
 
 
 def _require_fitted(model: FractionalTSModel) -> None:
@@ -107,18 +114,26 @@ class FreeRunSimulator(nn.Module):
         self.block_size = block_size
 
     def forward(self, u: Tensor, y_init: Tensor, u_init: Tensor) -> Tensor:
-        m = self.model
         dtype = torch.promote_types(u.dtype, y_init.dtype)
-        return m._simulate(
+        return free_run(
+            self.model,
             u.to(dtype),
-            y_init.to(dtype),
-            u_init.to(dtype),
-            m.scheduler,
-            m.consequent,
-            None,
-            self.block_size,
+            y_init=y_init.to(dtype),
+            u_init=u_init.to(dtype),
+            block_size=self.block_size,
             check=False,
         )
+
+
+def min_dynamic_length(model: FractionalTSModel) -> int:
+    """The shortest sequence a dynamic :func:`export_predictor` program accepts.
+
+    ``torch.export`` specialises a dimension of size 0 or 1 (broadcasting differs there), so a
+    symbolic length T is only valid where no size derived from it can be 1: the output and φ have
+    T - max_lag samples, the GL weights' cumulative product T - 1 factors. Hence
+    T >= max(max_lag, 1) + 2.
+    """
+    return max(model.max_lag, 1) + 2
 
 
 def export_predictor(
@@ -134,8 +149,8 @@ def export_predictor(
         model: a fitted :class:`FractionalTSModel`; its device is where the program runs.
         example_u, example_y: example data (any length > max_lag; ``(time,)`` etc. promoted),
             in the dtype the program will be called with.
-        dynamic: batch size and length free (at least ``max(4, max_lag + 1)`` samples); with
-            ``False`` both are fixed to the example's and the output is bit-identical to
+        dynamic: batch size and length free (at least :func:`min_dynamic_length` samples);
+            with ``False`` both are fixed to the example's and the output is bit-identical to
             ``model(u, y)``.
 
     Returns:
@@ -147,8 +162,7 @@ def export_predictor(
     """
     _require_fitted(model)
     u, y = model._check_io(example_u, example_y)
-    device = model.gl.raw_alpha.device
-    u, y = u.to(device), y.to(device)
+    u, y = u.to(model.device), y.to(model.device)
     predictor = OneStepPredictor(model, dynamic=dynamic)
     if not dynamic:
         return torch.export.export(predictor, (u, y))
@@ -156,7 +170,7 @@ def export_predictor(
         # torch.export specialises a size-1 dimension; an example of batch 2 keeps it symbolic.
         u, y = u.expand(2, -1, -1), y.expand(2, -1, -1)
     batch = torch.export.Dim("batch")
-    length = torch.export.Dim("time", min=max(4, model.max_lag + 1))
+    length = torch.export.Dim("time", min=min_dynamic_length(model))
     if u.shape[1] < length.min:
         raise ValueError(
             f"the example must have at least {length.min} samples for a dynamic "
@@ -201,6 +215,5 @@ def export_simulator(
             f"example_u must have shape (batch={u_w.shape[0]}, horizon >= 1, "
             f"n_inputs={model.n_inputs}), got {tuple(u.shape)}"
         )
-    device = model.gl.raw_alpha.device
-    args = (u.to(device), y_w.to(device), u_w.to(device))
+    args = (u.to(model.device), y_w.to(model.device), u_w.to(model.device))
     return torch.export.export(FreeRunSimulator(model, block_size=block_size), args)

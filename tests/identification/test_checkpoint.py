@@ -57,8 +57,8 @@ def test_resume_rejects_files_that_are_not_checkpoints(data, tmp_path):
     obj = torch.load(ckpt, weights_only=False)
     obj["version"] = 999
     torch.save(obj, tmp_path / "future.pt")
-    for name, match in [("truncated.pt", "not a readable identification checkpoint"),
-                        ("garbage.pt", "not a readable identification checkpoint"),
+    for name, match in [("truncated.pt", "not an identification checkpoint: torch.load raised"),
+                        ("garbage.pt", "not an identification checkpoint: torch.load raised"),
                         ("other.pt", "not an identification checkpoint"),
                         ("future.pt", "version 999")]:
         with pytest.raises(ValueError, match=match):

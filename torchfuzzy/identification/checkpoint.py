@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from .._io import save_atomic
+from .._io import load_envelope, save_envelope
 from ..model import FractionalTSModel
 from .history import FitHistory
 from .settings import Settings
@@ -39,10 +39,8 @@ def save_checkpoint(
     stage_state: dict | None,
 ) -> None:
     """Write the whole state of a fit to ``path`` (atomically)."""
-    save_atomic(
+    save_envelope(
         {
-            "format": FORMAT,
-            "version": VERSION,
             "settings": settings.to_dict(),
             "model_settings": model.settings(),
             "model_state": model.state_dict(),
@@ -51,6 +49,8 @@ def save_checkpoint(
             "stage_state": stage_state,
         },
         path,
+        format=FORMAT,
+        version=VERSION,
     )
 
 
@@ -61,24 +61,14 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         FileNotFoundError: no such file.
         ValueError: not a readable identification checkpoint, or another format version.
     """
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as err:  # torch.load raises many types on a corrupt file
-        raise ValueError(
-            f"{path!s} is not a readable identification checkpoint ({type(err).__name__}: {err})"
-        ) from err
-    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
-        raise ValueError(
-            f"{path!s} is not an identification checkpoint (written by identify(checkpoint=...))"
-        )
-    if obj.get("version") != VERSION:
-        raise ValueError(
-            f"{path!s} has checkpoint version {obj.get('version')!r}; this "
-            f"torchfuzzy reads version {VERSION}"
-        )
-    return obj
+    return load_envelope(
+        path,
+        format=FORMAT,
+        version=VERSION,
+        what="an identification checkpoint",
+        hint="write one with identify(checkpoint=...)",
+        map_location="cpu",
+    )
 
 
 def restore(

@@ -21,7 +21,8 @@ from torch import Tensor, nn
 from torch.func import functional_call
 
 from ..consequent import _solve_consequents
-from ..model import FractionalTSModel, SimulationDivergedError
+from ..model import FractionalTSModel
+from ..simulate import SimulationDivergedError, free_run
 
 __all__ = [
     "COST_TOL",
@@ -94,7 +95,7 @@ class FreeRunResidual(nn.Module):
     def forward(self, u: Tensor, y: Tensor, u_w: Tensor, y_w: Tensor) -> Tensor:
         m = self.model
         try:
-            y_sim = m._simulate(u, y_w, u_w, m.scheduler, m.consequent, 100.0, None)
+            y_sim = free_run(m, u, y_init=y_w, u_init=u_w)
         except SimulationDivergedError:
             return torch.full(y.shape[:2], math.inf, dtype=y.dtype, device=y.device)
         return (y - y_sim)[..., 0]

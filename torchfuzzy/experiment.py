@@ -338,9 +338,16 @@ def format_summary(result: dict) -> str:
     return "\n".join(lines)
 
 
-# The paper's academic example (section 4.1, SPEC §5.1): φ = [Δy(k-1..3), Δu(k-1..3)], α0 = 0.5,
-# and the rule count chosen by SKFCM on the one-step error, as the paper does.
-PAPER_SETTINGS: dict[str, Any] = {"nk": 1, "rules": "auto", "alpha0": 0.5, "rule_score": "one_step"}
+# The paper's settings: α0 = 0.5, the rule count chosen by SKFCM on the one-step error, no
+# operating point. The academic example (section 4.1, SPEC §5.1) has φ = [Δy(k-1..3), Δu(k-1..3)].
+PAPER_SETTINGS: dict[str, Any] = {
+    "nk": 1,
+    "rules": "auto",
+    "alpha0": 0.5,
+    "rule_score": "one_step",
+    "offset": "none",
+    "guard": False,
+}
 ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, **PAPER_SETTINGS}
 QUICK_SETTINGS: dict[str, Any] = {"max_iter": 2, "sim_max_iter": 1, "max_rules": 4}
 

@@ -88,8 +88,9 @@ class OneStepPredictor(nn.Module):
     def forward(self, u: Tensor, y: Tensor) -> Tensor:
         """ŷ(k) for k = max_lag … T-1, aligned with ``y[:, max_lag:]`` (paper eq 13)."""
         m = self.model
+        u, y = m._deviations(u, y)
         phi = self._regressors(u, y)
-        return m.consequent(phi, m.scheduler(m._standardise(phi)))
+        return m.consequent(phi, m.scheduler(m._standardise(phi))) + m.y_offset.to(phi.dtype)
 
 
 class FreeRunSimulator(nn.Module):
@@ -115,14 +116,17 @@ class FreeRunSimulator(nn.Module):
 
     def forward(self, u: Tensor, y_init: Tensor, u_init: Tensor) -> Tensor:
         dtype = torch.promote_types(u.dtype, y_init.dtype)
-        return free_run(
-            self.model,
-            u.to(dtype),
-            y_init=y_init.to(dtype),
-            u_init=u_init.to(dtype),
+        m = self.model
+        u_init, y_init = m._deviations(u_init.to(dtype), y_init.to(dtype))
+        y_sim = free_run(
+            m,
+            m._deviations(u.to(dtype))[0],
+            y_init=y_init,
+            u_init=u_init,
             block_size=self.block_size,
             check=False,
         )
+        return y_sim + m.y_offset.to(dtype)
 
 
 def min_dynamic_length(model: FractionalTSModel) -> int:

@@ -67,6 +67,7 @@ class RuleBase:
         alpha: the commensurate fractional order.
         a_names, b_names: column labels (``a_l1``, …; ``b_l1``, … or ``b1_l1``, … with several
             inputs).
+        u0, y0: the operating point: the rules act on u - u0 and y - y0 (all zero: none).
     """
 
     centers: Tensor
@@ -77,6 +78,8 @@ class RuleBase:
     alpha: float
     a_names: tuple[str, ...]
     b_names: tuple[str, ...]
+    u0: tuple[float, ...] = ()
+    y0: float = 0.0
 
     @property
     def n_rules(self) -> int:
@@ -94,6 +97,9 @@ class RuleBase:
         """A markdown table, rows R1…Rn, columns a_l1…, b_l1… (paper Tables 2/3), α in a caption."""
         names, values = self._columns()
         lines = [f"Fractional order α = {self.alpha:.{digits}g}", ""]
+        if any(self.u0) or self.y0:
+            u0 = ", ".join(f"{v:.{digits}g}" for v in self.u0)
+            lines[1:1] = [f"Operating point: u0 = ({u0}), y0 = {self.y0:.{digits}g}"]
         lines.append("| Rule | " + " | ".join(names) + " |")
         lines.append("|---|" + "---:|" * len(names))
         for i, row in enumerate(values.tolist(), start=1):
@@ -133,7 +139,11 @@ class FractionalTSModel(nn.Module):
         consequent: :class:`TSConsequent` or ``None`` before :meth:`set_rules`.
         z_mean, z_std: buffers, training statistics of the antecedent columns.
         y_range: buffer ``[min, max]`` of the training output (NaN until
-            :meth:`fit_standardization`), used to detect divergence.
+            :meth:`fit_standardization`), used to detect divergence; like the statistics, in
+            deviations from the operating point.
+        u_offset, y_offset: buffers, the operating point (zeros unless
+            :meth:`set_operating_point` set one): subtracted from the data by every public
+            method, y's added back to every output.
 
     Shape:
         see the module docstring.
@@ -187,6 +197,11 @@ class FractionalTSModel(nn.Module):
         self.register_buffer("z_mean", torch.zeros(d, dtype=torch.float64))
         self.register_buffer("z_std", torch.ones(d, dtype=torch.float64))
         self.register_buffer("y_range", torch.full((2,), math.nan, dtype=torch.float64))
+        # The operating point: every public method subtracts it from u and y at the door and
+        # adds y's back to its outputs, so users work in their own units while the rules see
+        # deviations (for α > 0, Δ^α of a constant decays to 0: the model itself has no DC path).
+        self.register_buffer("u_offset", torch.zeros(self.n_inputs, dtype=torch.float64))
+        self.register_buffer("y_offset", torch.zeros(1, dtype=torch.float64))
         self.scheduler: GaussianScheduler | None = None
         self.consequent: TSConsequent | None = None
         if n_rules is not None:
@@ -231,6 +246,31 @@ class FractionalTSModel(nn.Module):
             "h": self.gl.h,
             "memory": self.gl.memory,
         }
+
+    @property
+    def operating_point(self) -> tuple[Tensor, Tensor]:
+        """``(u0, y0)``: the input levels ``(n_inputs,)`` and output level ``(1,)`` the model
+        works around (zeros: none)."""
+        return self.u_offset, self.y_offset
+
+    @torch.no_grad()
+    def set_operating_point(self, u0: Tensor | float, y0: Tensor | float) -> FractionalTSModel:
+        """Set the operating point: ``u0`` one level per input (or one for all), ``y0`` the
+        output level. The rest of the model (statistics, rules, θ) is in deviations from it.
+
+        Raises:
+            ValueError: wrong sizes or non-finite levels.
+        """
+        u0_t = torch.as_tensor(u0, dtype=torch.float64).reshape(-1).expand(self.n_inputs)
+        y0_t = torch.as_tensor(y0, dtype=torch.float64).reshape(-1)
+        if y0_t.numel() != 1 or not bool(torch.isfinite(u0_t).all() & torch.isfinite(y0_t).all()):
+            raise ValueError(
+                f"the operating point must be {self.n_inputs} finite input level(s) and one "
+                f"finite output level, got u0={u0!r}, y0={y0!r}"
+            )
+        self.u_offset.copy_(u0_t.to(self.u_offset))
+        self.y_offset.copy_(y0_t.to(self.y_offset))
+        return self
 
     @property
     def dtype(self) -> torch.dtype:
@@ -344,7 +384,12 @@ class FractionalTSModel(nn.Module):
                 f"{u_name}/{y_name} have {y_t.shape[1]} samples but at least {need} are needed "
                 f"(max_lag = {self.max_lag} for na={self.na}, nb={self.nb}, nk={self.nk})"
             )
-        return u_t.to(dtype), y_t.to(dtype)
+        return self._deviations(u_t.to(dtype), y_t.to(dtype))
+
+    def _deviations(self, u: Tensor, y: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
+        """u and y minus the operating point (the model's internal coordinates)."""
+        u = u - self.u_offset.to(u.dtype)
+        return u, None if y is None else y - self.y_offset.to(y.dtype)
 
     # -- the series-parallel path ---------------------------------------------------------------
     def _regressors(self, u: Tensor, y: Tensor) -> Tensor:
@@ -444,7 +489,7 @@ class FractionalTSModel(nn.Module):
         scheduler, consequent = self._require_rules()
         u, y = self._check_io(u, y)
         phi = self._regressors(u, y)
-        return consequent(phi, scheduler(self._standardise(phi)))
+        return consequent(phi, scheduler(self._standardise(phi))) + self.y_offset.to(phi.dtype)
 
     # -- the parallel path ----------------------------------------------------------------------
     def simulate(
@@ -464,9 +509,9 @@ class FractionalTSModel(nn.Module):
 
         Warm-up: ``y_init`` and ``u_init`` are measured history just before ``u``, at least
         ``max_lag`` samples; the GL sums start at the first warm-up sample (zero history before
-        it). Without a warm-up (both ``None``) the system starts at rest: y and u are 0 before
-        the first sample of ``u`` (the GL operator's zero initial history), and ŷ is produced for
-        every sample of ``u``.
+        it). Without a warm-up (both ``None``) the system starts at rest at the operating point:
+        y and u equal it before the first sample of ``u`` (the GL operator's zero initial
+        history, in deviations), and ŷ is produced for every sample of ``u``.
 
         Computation: time is cut into blocks of ``block_size`` steps; the far past's contribution
         to a whole block is one zero-padded FFT convolution, the in-block history a short running
@@ -505,7 +550,8 @@ class FractionalTSModel(nn.Module):
                 "give both y_init and u_init (the measured warm-up history), or "
                 "neither (start at rest)"
             )
-        if y_init is None:
+        u = self._deviations(u)[0]
+        if y_init is None:  # at rest at the operating point
             k0 = self.max_lag
             y_w = u.new_zeros(u.shape[0], k0, 1)
             u_w = u.new_zeros(u.shape[0], k0, self.n_inputs)
@@ -523,7 +569,7 @@ class FractionalTSModel(nn.Module):
             raise ValueError(
                 f"divergence_factor must be positive or None, got {divergence_factor!r}"
             )
-        return free_run(
+        y_sim = free_run(
             self,
             u.to(dtype),
             y_init=y_w.to(dtype),
@@ -531,6 +577,7 @@ class FractionalTSModel(nn.Module):
             divergence_factor=divergence_factor,
             block_size=block_size,
         )
+        return y_sim + self.y_offset.to(dtype)
 
     # -- the rule base as data ------------------------------------------------------------------
     def rules(self) -> RuleBase:
@@ -559,6 +606,8 @@ class FractionalTSModel(nn.Module):
             alpha=float(self.alpha.detach()),
             a_names=tuple(f"a_l{i}" for i in range(1, self.na + 1)),
             b_names=b_names,
+            u0=tuple(float(v) for v in self.u_offset),
+            y0=float(self.y_offset[0]),
         )
 
     # -- persistence ----------------------------------------------------------------------------
@@ -604,6 +653,8 @@ class FractionalTSModel(nn.Module):
             model = cls(**settings)
             ref = state["gl.raw_alpha"]
             model.to(dtype=ref.dtype, device=ref.device)
+            # Files written before the operating point existed have none: zeros.
+            state = {"u_offset": model.u_offset, "y_offset": model.y_offset, **state}
             model.load_state_dict(state)
         except (RuntimeError, TypeError, ValueError, KeyError) as err:
             raise ValueError(

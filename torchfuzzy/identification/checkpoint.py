@@ -17,6 +17,7 @@ import os
 from typing import Any
 
 import torch
+from torch import Tensor
 
 from .._io import load_envelope, save_envelope
 from ..model import FractionalTSModel
@@ -37,10 +38,16 @@ def save_checkpoint(
     history: FitHistory,
     stage: str,
     stage_state: dict | None,
+    *,
+    operating_point: tuple[Tensor, Tensor] | None = None,
 ) -> None:
-    """Write the whole state of a fit to ``path`` (atomically)."""
+    """Write the whole state of a fit to ``path`` (atomically). The model's offsets are zero
+    while it is fitted (the data are deviations), so the operating point travels apart."""
+    if operating_point is None:
+        operating_point = (model.u_offset, model.y_offset)
     save_envelope(
         {
+            "operating_point": [t.detach().cpu() for t in operating_point],
             "settings": settings.to_dict(),
             "model_settings": model.settings(),
             "model_state": model.state_dict(),

@@ -23,6 +23,8 @@ class FitHistory:
         fit_seconds: wall time of the whole fit (all stages, across resumptions).
         structure: how the ``"auto"`` orders, delays and α0 were chosen (the best candidate,
             how many were tried, the held-out free-run profile over α), or ``None``.
+        guard: with ``guard=True``, the held-out free-run MSE after each stage, the one-rule
+            reference's, the stages whose result was reverted, and which model was kept.
     """
 
     records: list[dict] = field(default_factory=list)
@@ -32,6 +34,7 @@ class FitHistory:
     collapse: dict | None = None
     fit_seconds: float = 0.0
     structure: dict | None = None
+    guard: dict | None = None
 
     def alpha_trace(self) -> list[float]:
         """α after each iteration, all stages in order."""

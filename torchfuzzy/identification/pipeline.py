@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import math
 import os
 import sys
 from collections.abc import Callable
@@ -15,6 +16,7 @@ from torch import Tensor
 from .._checks import as_io
 from ..model import FractionalTSModel
 from .checkpoint import DONE, load_checkpoint, restore
+from .guard import Guard
 from .history import FitHistory
 from .prediction import prediction_stage
 from .rules import initialise
@@ -62,6 +64,7 @@ def identify(
     resume: str | os.PathLike | None = None,
     progress: bool | None = None,
     callback: Callable[[dict], None] | None = None,
+    operating_point: tuple[Any, Any] | None = None,
     **overrides: Any,
 ) -> tuple[FractionalTSModel, FitHistory]:
     """Fit a fractional TS fuzzy model to training data.
@@ -88,6 +91,8 @@ def identify(
             run; the settings are taken from it.
         progress: show a tqdm bar (``None``: only when stderr is a terminal).
         callback: called with each iteration's record (raising interrupts the fit).
+        operating_point: ``(u0, y0)``, the input levels and output level the model works
+            around, instead of what the ``offset`` setting computes from the data.
         **overrides: settings by name (below; also ``torchfuzzy fit --help``).
 
     Settings:
@@ -104,21 +109,23 @@ def identify(
     u_t, y_t = as_io(u, y)
     device = u_t.device if device is None else torch.device(device)
     u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
-    val = None
-    if validation is not None:
-        u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
-        val = (u_v.to(device=device, dtype=dtype), y_v.to(device=device, dtype=dtype))
     ckpt = None if resume is None else load_checkpoint(resume)
     s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
-
+    # The whole fit runs in deviations from the operating point; the model gets it at the end.
     n_inputs = u_t.shape[-1]
     if ckpt is None:
-        t0 = _holdout_start(s, u_t.shape[1])
-        u_c, y_c = _centred(u_t, y_t, t0)
-        structure = choose_structure(s, u_c, y_c, t0)
+        u0, y0, structure = _structure_and_offset(s, u_t, y_t, operating_point)
     else:
         ms = ckpt["model_settings"]
         structure = Structure(ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"])
+        # The model's own offsets stay zero during a fit: the checkpoint keeps them apart.
+        u0, y0 = ckpt["operating_point"]
+        u0, y0 = u0.to(u_t), y0.to(u_t)
+    u_t, y_t = u_t - u0, y_t - y0
+    val = None
+    if validation is not None:
+        u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
+        val = (u_v.to(device=device, dtype=dtype) - u0, y_v.to(device=device, dtype=dtype) - y0)
     model = _build(s, structure, n_inputs).to(device=device, dtype=dtype)
     data = TrainingData(u_t, y_t, _n_fit(s, u_t.shape[1], model.max_lag))
     resolved = s.resolve(u_t.shape[0] * data.n_fit, model.n_regressors)
@@ -142,19 +149,30 @@ def identify(
         callback=callback,
         progress=_progress_bar(s, progress),
         validation=val,
+        operating_point=(u0, y0),
     )
+    guard = Guard(model, data, s.ridge) if s.guard else None
     names = list(STAGES)
     try:
         for i in range(names.index(stage) if stage in STAGES else len(names), len(names)):
             name, st = names[i], STAGES[names[i]]
             if st.enabled(s):
+                if guard is not None:
+                    guard.before(model)
                 history.stop_reasons[name] = st.run(run, data, stage_state)
+                if guard is not None:
+                    guard.after(name, model)
             stage_state = None
             run.save(names[i + 1] if i + 1 < len(names) else DONE, None)
     finally:
         if run.progress is not None:
             run.progress.close()
+    if guard is not None:
+        model = guard.final(model)
+        history.guard = guard.report()
+        history.n_rules = int(model.n_rules)
     history.fit_seconds = run.elapsed()
+    model.set_operating_point(u0, y0)
     model.zero_grad(set_to_none=True)
     return model, history
 
@@ -181,9 +199,44 @@ def _holdout_start(s: Settings, n_samples: int) -> int:
     return min(n_samples - 1, max(1, round(n_samples * (1.0 - s.holdout))))
 
 
-def _centred(u: Tensor, y: Tensor, t0: int) -> tuple[Tensor, Tensor]:
-    """The signals minus their means over the fitted part (the operating point)."""
-    return u - u[:, :t0].mean((0, 1)), y - y[:, :t0].mean((0, 1))
+def _structure_and_offset(
+    s: Settings, u: Tensor, y: Tensor, given: tuple[Any, Any] | None
+) -> tuple[Tensor, Tensor, Structure]:
+    """The operating point and the structure; with ``offset="auto"`` the structure search runs
+    around the training means and around zero, and the lower held-out free-run error wins (as
+    an ARX search tries each structure with and without a constant)."""
+    t0 = _holdout_start(s, u.shape[1])
+    options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
+    best = None
+    for offset in options:
+        u0, y0 = _operating_point(offset, u, y, given)
+        structure = choose_structure(s, u - u0, y - y0, t0)
+        rmse = math.inf
+        if structure.report is not None:
+            rmse = structure.report["best"]["rmse"] or math.inf
+            structure.report["offset"] = "given" if given is not None else offset
+        if best is None or rmse < best[0]:
+            best = (rmse, u0, y0, structure)
+    return best[1], best[2], best[3]
+
+
+def _operating_point(
+    offset: str, u: Tensor, y: Tensor, given: tuple[Any, Any] | None
+) -> tuple[Tensor, Tensor]:
+    """``(u0, y0)`` as ``(n_inputs,)`` and ``(1,)`` tensors like ``u``: given, the training
+    means (``"mean"``, and ``"auto"`` where the structure is fixed), or zeros."""
+    if given is not None:
+        u0 = torch.as_tensor(given[0], dtype=u.dtype, device=u.device).reshape(-1)
+        y0 = torch.as_tensor(given[1], dtype=u.dtype, device=u.device).reshape(-1)
+        if u0.numel() not in (1, u.shape[-1]) or y0.numel() != 1:
+            raise ValueError(
+                f"operating_point must be (u0, y0) with one level per input ({u.shape[-1]}) and "
+                f"one output level, got {given!r}"
+            )
+        return u0.expand(u.shape[-1]), y0
+    if offset in ("mean", "auto"):
+        return u.mean((0, 1)), y.mean((0, 1))
+    return u.new_zeros(u.shape[-1]), y.new_zeros(1)
 
 
 def _n_fit(s: Settings, n_samples: int, max_lag: int) -> int:

@@ -21,6 +21,7 @@ from torch import Tensor
 from ..clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
 from ..consequent import _solve_consequents
 from ..model import FractionalTSModel, SimulationDivergedError
+from .guard import local_models_stable
 from .history import FitHistory
 from .run import TrainingData
 from .settings import Resolved, Settings
@@ -75,8 +76,9 @@ def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
 
 
 def free_run_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
-    """Held-out free-run MSE: the tail simulated after its measured past; a run that diverges
-    scores ``inf`` (what a plant model must do, SPEC §5.3)."""
+    """Held-out free-run MSE: the tail simulated after its measured past; a run that diverges,
+    or a rule base with an unstable local model, scores ``inf`` (what a plant model must do,
+    SPEC §5.3)."""
     scratch, install = _scratch_solver(model, data, ridge)
     t0 = model.max_lag + data.n_fit
     u, y = data.u, data.y
@@ -84,6 +86,8 @@ def free_run_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
     @torch.no_grad()
     def score(centers: Tensor, widths: Tensor) -> float:
         install(centers, widths)
+        if scratch.n_rules > 1 and not local_models_stable(scratch):
+            return math.inf
         try:
             y_sim = scratch.simulate(u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
         except SimulationDivergedError:
@@ -111,7 +115,8 @@ def choose_rules(
     with torch.no_grad():
         Z_all = model._standardise(model._regressors(data.u, data.y))
     Z_head = Z_all[:, : data.n_fit].reshape(-1, Z_all.shape[-1])
-    if s.rules == 1:
+    if s.rules == 1 or (s.rules == "auto" and resolved.max_rules < 2):
+        # One rule: the fractional ARX (also all that the rows support for an automatic count).
         return Z_head.mean(0, keepdim=True), Z_head.new_ones(1), [], None
     if s.rules != "auto":
         with warnings.catch_warnings():

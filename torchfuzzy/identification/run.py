@@ -55,6 +55,7 @@ class Run:
         callback: Callable[[dict], None] | None = None,
         progress: Any = None,
         validation: tuple[Tensor, Tensor] | None = None,
+        operating_point: tuple[Tensor, Tensor] | None = None,
     ) -> None:
         self.model = model
         self.history = history
@@ -66,6 +67,7 @@ class Run:
         self.callback = callback
         self.progress = progress
         self.validation = validation
+        self.operating_point = operating_point
         self.step = len(history.records)
         self.started = time.perf_counter()
         self.elapsed_before = history.fit_seconds
@@ -79,7 +81,15 @@ class Run:
         if self.checkpoint is None:
             return
         self.history.fit_seconds = self.elapsed()
-        save_checkpoint(self.checkpoint, self.s, self.model, self.history, stage, stage_state)
+        save_checkpoint(
+            self.checkpoint,
+            self.s,
+            self.model,
+            self.history,
+            stage,
+            stage_state,
+            operating_point=self.operating_point,
+        )
 
     def record(
         self,

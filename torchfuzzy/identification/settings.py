@@ -27,6 +27,7 @@ __all__ = ["AUTO", "FOCUSES", "GROUPS", "SOLVER_NAMES", "Resolved", "Settings", 
 SOLVER_NAMES = ("lm", "adam", "lbfgs")
 FOCUSES = ("prediction", "simulation")
 RULE_SCORES = ("free_run", "one_step")
+OFFSETS = ("auto", "mean", "none")
 GROUPS = {
     "structure": "model structure",
     "rules": "rules (SKFCM)",
@@ -256,6 +257,14 @@ class Settings:
         "structure",
         "input delay: 'auto' (0..max_delay), one value, or one per input; 0 is feed-through",
     )
+    offset: str = _setting(
+        AUTO,
+        Choice(OFFSETS),
+        "structure",
+        "operating point the model works around: 'mean' (the training means of each input and "
+        "of the output), 'none' (the paper's model, which has no DC path for α > 0), or 'auto' "
+        "(whichever gives the lower held-out free-run error in the structure search)",
+    )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")
     alpha0: float | str = _setting(
@@ -305,6 +314,13 @@ class Settings:
         "each stage's best iterate",
     )
     ridge: float = _setting(1e-8, Real(0.0), "rules", "relative ridge of the least-squares solve")
+    guard: bool = _setting(
+        True,
+        Flag(),
+        "rules",
+        "keep a stage only if it lowers the held-out free-run error, and never return a model "
+        "worse there than the one-rule fractional ARX of the chosen structure",
+    )
     # prediction stage
     focus: str = _setting(
         "simulation",

@@ -242,10 +242,11 @@ def _refine_alpha(
 
 
 def alpha_grid(bounds: tuple[float, float]) -> list[float]:
-    """Eight orders spread over the open interval, the first close to its lower end (near
-    α = 0 the model is an integer-order ARX, which must stay a candidate)."""
+    """Nine orders spread over the open interval, the first two close to its lower end: near
+    α = 0 the model is an integer-order ARX, which must stay a candidate, and a slowly varying
+    signal (a temperature) still feels the long memory of α = 0.02."""
     lo, hi = bounds
-    return [lo + f * (hi - lo) for f in (0.2 / 15, *(i / 7.5 for i in range(1, 8)))]
+    return [lo + f * (hi - lo) for f in (0.001, 0.2 / 15, *(i / 7.5 for i in range(1, 8)))]
 
 
 @dataclass(frozen=True)
@@ -257,6 +258,20 @@ class Structure:
     nk: tuple[int, ...]
     alpha0: float
     report: dict | None = None
+
+
+def _check_length(
+    n_samples: int, t0: int, na: int, nb: tuple[int, ...], nk: tuple[int, ...]
+) -> None:
+    k0 = _k0(na, nb, nk)
+    need_fit = k0 + na + sum(nb) + 1
+    if t0 < need_fit or n_samples - t0 < 2:
+        raise ValueError(
+            f"the training data have {n_samples} samples: too few to choose the structure on a "
+            f"held-out tail (the smallest candidate, na={na} nb={list(nb)} nk={list(nk)}, needs "
+            f"{need_fit} samples to fit and 2 to hold out). Use more data, or give na, nb, nk "
+            "and alpha0 yourself."
+        )
 
 
 def choose_structure(s, u: Tensor, y: Tensor, t0: int) -> Structure:
@@ -277,6 +292,7 @@ def choose_structure(s, u: Tensor, y: Tensor, t0: int) -> Structure:
     if na is not None and nb is not None and nk is not None and s.alpha0 != "auto":
         return Structure(na, nb, nk, float(s.alpha0))
     alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
+    _check_length(y.shape[1], t0, na or 1, nb or (1,) * m, nk or (1,) * m)
     best, tried = search_structure(
         u,
         y,

@@ -1,0 +1,136 @@
+"""The guard: what a plant model must never do worse than.
+
+With ``guard=True`` (the default) every stage is judged by the held-out free-run error — the
+tail of the training rows simulated after its measured past — and its result is kept only if it
+lowers that error; and the returned model is never worse there than the one-rule fractional ARX
+at the chosen structure (θ by least squares), which replaces it otherwise. A diverging free run
+counts as an infinite error, so the returned model never diverges on its own training data
+where the reference does not.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+
+from ..model import FractionalTSModel
+from ..simulate import SimulationDivergedError, free_run
+from .run import TrainingData
+
+__all__ = ["Guard", "holdout_free_run_cost", "local_models_stable"]
+
+
+# Impulse-response horizon of the local-model stability test, and how much of its tail is read.
+STABILITY_HORIZON = 2048
+STABILITY_TAIL = 256
+
+
+@torch.no_grad()
+def local_models_stable(model: FractionalTSModel) -> bool:
+    """Whether every rule's local model, alone, is a stable fractional linear system.
+
+    Far from every centre the nearest rule takes over (normalised Gaussian memberships), so an
+    unstable local model makes the free run explode on an input level the training data never
+    reached, even when the held-out tail looks fine. Rule l's output recursion is
+    ŷ(k) = Σ_{d≥1} g_l(d) ŷ(k-d) + …, g_l(d) = Σ_i θ_li w_{d-i}(α); its impulse response over
+    ``STABILITY_HORIZON`` steps must be finite and must have decayed over the last
+    ``STABILITY_TAIL`` steps to at most half its peak.
+    """
+    na = model.na
+    if na == 0:
+        return True
+    n = STABILITY_HORIZON
+    w = model.gl.weights(n + 1).to(torch.float64)
+    theta = model.consequent.theta.detach().to(torch.float64)[:, :na]  # (rules, na)
+    g = w.new_zeros(theta.shape[0], n + 1)
+    for i in range(1, na + 1):
+        g[:, i:] += theta[:, i - 1 : i] * w[None, : n + 1 - i]
+    lag = torch.arange(n)[:, None] - torch.arange(n)[None, :]
+    G = torch.where(lag > 0, g[:, lag.clamp(0, n)], g.new_zeros(()))  # (rules, n, n)
+    L = torch.eye(n, dtype=torch.float64) - G
+    e0 = torch.zeros(theta.shape[0], n, 1, dtype=torch.float64)
+    e0[:, 0] = 1.0
+    h = torch.linalg.solve_triangular(L, e0, upper=False)[..., 0].abs()
+    if not bool(torch.isfinite(h).all()):
+        return False
+    return bool((h[:, -STABILITY_TAIL:].amax(1) <= 0.5 * h.amax(1)).all())
+
+
+@torch.no_grad()
+def holdout_free_run_cost(model: FractionalTSModel, data: TrainingData) -> float:
+    """MSE of the free run over the held-out rows after their measured past (``inf`` if it
+    diverges, or if a local model of several rules is unstable). ``data`` is in the model's
+    internal coordinates (deviations)."""
+    if model.n_rules > 1 and not local_models_stable(model):
+        return math.inf
+    t0 = model.max_lag + data.n_fit
+    u, y = data.u, data.y
+    try:
+        y_sim = free_run(model, u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
+    except SimulationDivergedError:
+        return math.inf
+    cost = float((y[:, t0:] - y_sim).square().mean())
+    return cost if math.isfinite(cost) else math.inf
+
+
+def one_rule_reference(
+    model: FractionalTSModel, data: TrainingData, ridge: float
+) -> FractionalTSModel:
+    """The one-rule fractional ARX of ``model``'s structure and current α, θ by least squares on
+    the fitted rows (what the structure search scored)."""
+    ref = copy.deepcopy(model)
+    u, y = data.u, data.y
+    t0 = model.max_lag + data.n_fit
+    ref.fit_standardization(u[:, :t0], y[:, :t0])
+    z = ref.antecedent_samples(u[:, :t0], y[:, :t0]).reshape(-1, ref.n_antecedents)
+    ref.set_rules(z.mean(0, keepdim=True), z.new_ones(1))
+    ref.fit_consequents(u[:, :t0], y[:, :t0], ridge=ridge)
+    ref.fit_standardization(u, y)  # statistics and output range of the whole training part
+    return ref
+
+
+class Guard:
+    """Keeps each stage only if it lowers the held-out free-run cost, and the final model only
+    if it beats the one-rule reference. Its :meth:`report` goes into ``FitHistory.guard``."""
+
+    def __init__(self, model: FractionalTSModel, data: TrainingData, ridge: float) -> None:
+        self.data = data
+        self.reference = one_rule_reference(model, data, ridge)
+        self.reference_cost = holdout_free_run_cost(self.reference, data)
+        self.costs: dict[str, float] = {"start": holdout_free_run_cost(model, data)}
+        self.reverted: list[str] = []
+        self.kept = "model"
+        self._snapshot: dict | None = None
+
+    def before(self, model: FractionalTSModel) -> None:
+        self._snapshot = copy.deepcopy(model.state_dict())
+        self._cost = holdout_free_run_cost(model, self.data)
+
+    def after(self, name: str, model: FractionalTSModel) -> None:
+        cost = holdout_free_run_cost(model, self.data)
+        if not cost <= self._cost:
+            model.load_state_dict(self._snapshot)
+            self.reverted.append(name)
+            cost = self._cost
+        self.costs[name] = cost
+
+    def final(self, model: FractionalTSModel) -> FractionalTSModel:
+        """``model``, or the one-rule reference where the model is not better than it."""
+        cost = holdout_free_run_cost(model, self.data)
+        if cost <= self.reference_cost:
+            return model
+        self.kept = "one_rule_reference"
+        return self.reference
+
+    def report(self) -> dict:
+        def plain(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        return {
+            "holdout_free_run_mse": {k: plain(v) for k, v in self.costs.items()},
+            "reference_mse": plain(self.reference_cost),
+            "reverted": self.reverted,
+            "kept": self.kept,
+        }

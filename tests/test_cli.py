@@ -17,7 +17,8 @@ from torchfuzzy import FractionalTSModel, academic_example
 from torchfuzzy.cli import build_parser, main
 
 N = 300
-FAST = ["--na", "2", "--nb", "2", "--rules", "2", "--max-iter", "2", "--sim-max-iter", "1"]
+FAST = ["--na", "2", "--nb", "2", "--nk", "1", "--alpha0", "0.5", "--rules", "2", "--max-iter", "2",
+        "--sim-max-iter", "1", "--offset", "none", "--no-guard"]
 
 
 def run(argv: list[str]) -> int:

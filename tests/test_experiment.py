@@ -22,7 +22,8 @@ from torchfuzzy import (
     run_experiment,
 )
 
-SETTINGS = {"na": 2, "nb": 2, "rules": 2, "max_iter": 2, "sim_max_iter": 1, "progress": False}
+SETTINGS = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rules": 2, "max_iter": 2, "sim_max_iter": 1,
+            "offset": "none", "guard": False, "progress": False}
 METRIC_KEYS = {"mse", "rmse", "fit", "error_range"}
 FILES = ("metrics.json", "history.json", "model.pt", "rules.md", "rules.csv", "io.png",
          "prediction.png", "simulation.png", "alpha.png")

@@ -32,7 +32,8 @@ from torchfuzzy.cli import main
 from torchfuzzy.optim import levenberg_marquardt
 
 F64 = torch.float64
-SMALL = {"na": 2, "nb": 2, "rules": 2, "max_iter": 1, "sim_max_iter": 0, "focus": "prediction"}
+SMALL = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rules": 2, "max_iter": 1, "sim_max_iter": 0,
+         "focus": "prediction", "offset": "none", "guard": False}
 
 
 @pytest.fixture(scope="module")

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from arx import F64, arx_model, signals
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torchfuzzy.model import FractionalTSModel, NotFittedError
 from torchfuzzy.regressors import fractional_regressor
+
+from .arx import F64, arx_model, signals
 
 
 # -- shapes ------------------------------------------------------------------------------------

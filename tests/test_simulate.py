@@ -12,10 +12,11 @@ import math
 import numpy as np
 import pytest
 import torch
-from arx import F64, arx_model, signals
 
 from torchfuzzy.model import FractionalTSModel, NotFittedError
 from torchfuzzy.simulate import SimulationDivergedError, free_run
+
+from .arx import F64, arx_model, signals
 
 
 # -- oracles -------------------------------------------------------------------------------------

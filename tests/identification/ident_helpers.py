@@ -7,8 +7,11 @@ from torch import nn
 
 from torchfuzzy import academic_example
 
-# Small, fast settings shared by most fits: 200 training samples, φ of 4 columns.
-SMALL = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rule_score": "one_step", "progress": False}
+# Small, fast settings shared by most fits: 200 training samples, φ of 4 columns, and the
+# paper's pipeline (fixed structure and α0, one-step rule count, no operating point, no guard),
+# so that each test sees the stage it is about.
+SMALL = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rule_score": "one_step", "offset": "none",
+         "guard": False, "progress": False}
 
 
 def small_data() -> tuple[torch.Tensor, torch.Tensor]:

@@ -70,3 +70,21 @@ def test_resume_rejects_files_that_are_not_checkpoints(data, tmp_path):
     assert model.n_rules == 1
 
 
+
+
+def test_resume_with_the_default_pipeline_is_bit_identical(data, tmp_path):
+    """Structure search, operating point and guard: an interrupted default fit resumes to the
+    same model and history."""
+    u, y = data
+    settings = {"max_order": 3, "max_delay": 1, "rules": 2, "max_iter": 4, "sim_max_iter": 3,
+                "rel_tol": 0.0, "patience": 100, "progress": False}
+    model, history = identify(u + 5.0, y + 40.0, **settings)
+    ckpt = tmp_path / "ckpt.pt"
+    for stage, iteration in (("prediction", 2), ("simulation", 1)):
+        with pytest.raises(Interrupt):
+            identify(u + 5.0, y + 40.0, **settings, checkpoint=ckpt,
+                     callback=interrupt_at(stage, iteration))
+        resumed, resumed_history = identify(u + 5.0, y + 40.0, resume=ckpt, progress=False)
+        assert_same_state(model, resumed)
+        assert trace(resumed_history) == trace(history)
+        assert resumed_history.guard == history.guard

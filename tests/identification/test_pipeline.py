@@ -59,8 +59,8 @@ def test_recovers_alpha_and_theta_of_a_noise_free_fractional_arx(ridge):
     a, b, alpha = (-0.4, 0.1), (0.5, 0.25), 0.7
     u, y = fractional_arx(300, alpha, a, b)
     model, history = identify(u, y, na=2, nb=2, nk=1, rules=1, focus="prediction", alpha0=0.5,
-                              rel_tol=0.0, cost_tol=1e-30, max_iter=100, patience=1000,
-                              ridge=ridge, progress=False)
+                              offset="none", rel_tol=0.0, cost_tol=1e-30, max_iter=100,
+                              patience=1000, ridge=ridge, progress=False)
     rules = model.rules()
     assert abs(rules.alpha - alpha) < 1e-6, history.records[-3:]
     torch.testing.assert_close(rules.a, torch.tensor([a], dtype=torch.float64), rtol=0, atol=1e-6)

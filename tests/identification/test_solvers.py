@@ -11,6 +11,7 @@ import torch
 from torchfuzzy import FOCUSES, SOLVERS, identify
 from torchfuzzy.identification import STAGES, objective
 from torchfuzzy.identification.rules import SCORERS
+from torchfuzzy.identification.run import TrainingData
 from torchfuzzy.identification.settings import FOCUSES as DECLARED_FOCUSES
 from torchfuzzy.identification.settings import SOLVER_NAMES, Settings
 from torchfuzzy.identification.solvers import Solver
@@ -86,10 +87,8 @@ def test_every_scorer_prefers_a_better_rule_base(data, name):
     whose widths are so narrow that every sample belongs to its nearest rule alone."""
     u, y = data
     model, _ = identify(u, y, **SMALL, rules=3, max_iter=0, focus="prediction")
-    with torch.no_grad():
-        phi = model._regressors(*model._check_io(u, y))
-    target = model._check_io(u, y)[1][:, model.max_lag:]
-    score = SCORERS[name](model, phi, target, 120, 1e-8)
+    u3, y3 = model._check_io(u, y)
+    score = SCORERS[name](model, TrainingData(u3, y3, 120), 1e-8)
     centers, widths = model.scheduler.centers.detach(), model.scheduler.widths.detach()
     good = score(centers, widths)
     assert math.isfinite(good) and good > 0

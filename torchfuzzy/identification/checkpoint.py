@@ -40,6 +40,7 @@ def save_checkpoint(
     stage_state: dict | None,
     *,
     operating_point: tuple[Tensor, Tensor] | None = None,
+    guard_state: dict | None = None,
 ) -> None:
     """Write the whole state of a fit to ``path`` (atomically). The model's offsets are zero
     while it is fitted (the data are deviations), so the operating point travels apart."""
@@ -48,6 +49,7 @@ def save_checkpoint(
     save_envelope(
         {
             "operating_point": [t.detach().cpu() for t in operating_point],
+            "guard": guard_state,
             "settings": settings.to_dict(),
             "model_settings": model.settings(),
             "model_state": model.state_dict(),

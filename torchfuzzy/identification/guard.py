@@ -95,14 +95,41 @@ class Guard:
     """Keeps each stage only if it lowers the held-out free-run cost, and the final model only
     if it beats the one-rule reference. Its :meth:`report` goes into ``FitHistory.guard``."""
 
-    def __init__(self, model: FractionalTSModel, data: TrainingData, ridge: float) -> None:
+    def __init__(
+        self,
+        model: FractionalTSModel,
+        data: TrainingData,
+        ridge: float,
+        state: dict | None = None,
+    ) -> None:
         self.data = data
         self.reference = one_rule_reference(model, data, ridge)
-        self.reference_cost = holdout_free_run_cost(self.reference, data)
-        self.costs: dict[str, float] = {"start": holdout_free_run_cost(model, data)}
-        self.reverted: list[str] = []
         self.kept = "model"
-        self._snapshot: dict | None = None
+        if state is None:
+            self.reference_cost = holdout_free_run_cost(self.reference, data)
+            self.costs: dict[str, float] = {"start": holdout_free_run_cost(model, data)}
+            self.reverted: list[str] = []
+            self._snapshot: dict | None = None
+            self._cost = math.inf
+            return
+        # Resumed: the reference and the pre-stage snapshot are the interrupted fit's own.
+        self.reference.load_state_dict(state["reference"])
+        self.reference_cost = float(state["reference_cost"])
+        self.costs = {k: float(v) for k, v in state["costs"].items()}
+        self.reverted = list(state["reverted"])
+        self._snapshot = state["snapshot"]
+        self._cost = float(state["cost"])
+
+    def state(self) -> dict:
+        """What a checkpoint needs to resume the guard exactly."""
+        return {
+            "reference": self.reference.state_dict(),
+            "reference_cost": self.reference_cost,
+            "costs": dict(self.costs),
+            "reverted": list(self.reverted),
+            "snapshot": self._snapshot,
+            "cost": self._cost,
+        }
 
     def before(self, model: FractionalTSModel) -> None:
         self._snapshot = copy.deepcopy(model.state_dict())

@@ -151,13 +151,16 @@ def identify(
         validation=val,
         operating_point=(u0, y0),
     )
-    guard = Guard(model, data, s.ridge) if s.guard else None
+    guard = None
+    if s.guard:
+        guard = Guard(model, data, s.ridge, None if ckpt is None else ckpt.get("guard"))
+    run.guard = guard
     names = list(STAGES)
     try:
         for i in range(names.index(stage) if stage in STAGES else len(names), len(names)):
             name, st = names[i], STAGES[names[i]]
             if st.enabled(s):
-                if guard is not None:
+                if guard is not None and stage_state is None:  # not when resuming mid-stage
                     guard.before(model)
                 history.stop_reasons[name] = st.run(run, data, stage_state)
                 if guard is not None:

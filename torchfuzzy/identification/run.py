@@ -68,6 +68,7 @@ class Run:
         self.progress = progress
         self.validation = validation
         self.operating_point = operating_point
+        self.guard: Any = None  # the pipeline's Guard, whose state checkpoints carry
         self.step = len(history.records)
         self.started = time.perf_counter()
         self.elapsed_before = history.fit_seconds
@@ -89,6 +90,7 @@ class Run:
             stage,
             stage_state,
             operating_point=self.operating_point,
+            guard_state=None if self.guard is None else self.guard.state(),
         )
 
     def record(

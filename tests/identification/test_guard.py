@@ -1,0 +1,76 @@
+"""The guard: local-model stability by an analytic oracle, stages reverted when they worsen the
+held-out free run, and the one-rule reference as the floor of the returned model."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy.identification.guard import (
+    Guard,
+    holdout_free_run_cost,
+    local_models_stable,
+)
+from torchfuzzy.identification.run import TrainingData
+
+from .ident_helpers import fractional_arx
+
+
+def _one_rule(theta_y: float, alpha: float) -> FractionalTSModel:
+    m = FractionalTSModel(1, na=1, nb=1, nk=1, alpha=alpha, n_rules=1).double()
+    m.consequent.load_solution(torch.tensor([[theta_y, 1.0]], dtype=torch.float64))
+    return m
+
+
+def test_local_stability_matches_the_integer_order_oracle():
+    """Near α = 0 the rule is y(k) = θ y(k-1) + …: stable exactly when |θ| < 1."""
+    assert local_models_stable(_one_rule(0.5, 1e-6))
+    assert local_models_stable(_one_rule(-0.9, 1e-6))
+    assert not local_models_stable(_one_rule(1.05, 1e-6))
+    assert not local_models_stable(_one_rule(-1.2, 1e-6))
+
+
+def test_local_stability_of_a_fractional_rule():
+    """With α = 1 the rule is y(k) = θ (y(k-1) - y(k-2)) + …: poles z² - θz + θ = 0, stable for
+    0 < θ < 1 and unstable for θ > 1."""
+    assert local_models_stable(_one_rule(0.5, 1.0 - 1e-9))
+    assert not local_models_stable(_one_rule(1.5, 1.0 - 1e-9))
+
+
+def test_the_returned_model_is_never_worse_than_the_one_rule_reference():
+    """A nonlinear recording: whatever rules the fit ends with, its held-out free-run MSE is at
+    most the one-rule fractional ARX's, and the report says which was kept."""
+    u, y = fractional_arx(500, 0.5, (-0.3, 0.1), (0.6, 0.2), seed=2)
+    y = torch.tanh(y)  # a static output nonlinearity
+    model, history = identify(u, y, max_order=3, max_delay=1, progress=False)
+    report = history.guard
+    assert report["kept"] in ("model", "one_rule_reference")
+    final = report["holdout_free_run_mse"]
+    last = list(final.values())[-1]
+    assert report["reference_mse"] is not None
+    assert last is None or report["kept"] == "one_rule_reference" or last <= report[
+        "reference_mse"]
+    # recompute the invariant independently on the returned model (offsets removed)
+    u3, y3 = model._check_io(u, y)
+    rows = 500 - model.max_lag
+    n_fit = round(rows * 0.75)
+    mse = holdout_free_run_cost(model, TrainingData(u3, y3, n_fit))
+    assert math.isfinite(mse) and mse <= report["reference_mse"] * (1 + 1e-9)
+
+
+def test_a_stage_that_worsens_the_free_run_is_reverted():
+    u, y = fractional_arx(300, 0.5, (-0.3, 0.1), (0.6, 0.2), seed=3)
+    model, _ = identify(u, y, na=2, nb=2, nk=1, alpha0=0.5, rules=2, max_iter=0,
+                        sim_max_iter=0, guard=False, progress=False)
+    u3, y3 = model._check_io(u, y)
+    data = TrainingData(u3, y3, 200)
+    guard = Guard(model, data, 1e-8)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    guard.before(model)
+    with torch.no_grad():  # a "stage" that ruins the consequents
+        model.consequent.theta.mul_(-3.0)
+    guard.after("ruin", model)
+    assert guard.reverted == ["ruin"]
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

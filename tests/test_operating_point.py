@@ -1,0 +1,103 @@
+"""The operating point: a model that works around (u0, y0) answers in the user's units through
+every door (forward, simulate, export, save/load, the rule table), and identify finds it."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy.export import FreeRunSimulator, OneStepPredictor
+
+F64 = torch.float64
+
+
+def _model() -> FractionalTSModel:
+    g = torch.Generator().manual_seed(0)
+    m = FractionalTSModel(2, na=2, nb=(2, 1), nk=1, alpha=0.6).double()
+    u = torch.randn(1, 80, 2, generator=g, dtype=F64)
+    y = torch.randn(1, 80, 1, generator=g, dtype=F64) * 0.1
+    m.fit_standardization(u, y)
+    m.set_rules(torch.randn(3, m.n_antecedents, generator=g, dtype=F64),
+                torch.full((3,), 1.5, dtype=F64))
+    m.fit_consequents(u, y)
+    return m
+
+
+def test_every_door_works_in_the_users_units():
+    """With (u0, y0) set, the model on (u0 + u, y0 + y) equals the plain model on (u, y),
+    plus y0: forward, simulate from a warm-up and from rest, and both export modules."""
+    plain = _model()
+    shifted = copy.deepcopy(plain).set_operating_point(torch.tensor([5.0, -2.0]), 40.0)
+    g = torch.Generator().manual_seed(1)
+    u = torch.randn(2, 60, 2, generator=g, dtype=F64)
+    y = torch.randn(2, 60, 1, generator=g, dtype=F64) * 0.1
+    u0 = torch.tensor([5.0, -2.0], dtype=F64)
+    with torch.no_grad():
+        torch.testing.assert_close(shifted(u + u0, y + 40.0), plain(u, y) + 40.0)
+        sim_plain = plain.simulate(u[:, 30:], y[:, :30], u[:, :30])
+        torch.testing.assert_close(
+            shifted.simulate(u[:, 30:] + u0, y[:, :30] + 40.0, u[:, :30] + u0), sim_plain + 40.0
+        )
+        torch.testing.assert_close(shifted.simulate(u + u0), plain.simulate(u) + 40.0)
+        torch.testing.assert_close(OneStepPredictor(shifted)(u + u0, y + 40.0),
+                                   plain(u, y) + 40.0)
+        torch.testing.assert_close(
+            FreeRunSimulator(shifted)(u[:, 30:] + u0, y[:, :30] + 40.0, u[:, :30] + u0),
+            sim_plain + 40.0,
+        )
+
+
+def test_the_operating_point_is_saved_and_shown(tmp_path):
+    m = _model().set_operating_point([5.0, -2.0], 40.0)
+    m.save(tmp_path / "m.pt")
+    back = FractionalTSModel.load(tmp_path / "m.pt")
+    assert back.operating_point[0].tolist() == [5.0, -2.0]
+    assert back.operating_point[1].tolist() == [40.0]
+    rules = back.rules()
+    assert rules.u0 == (5.0, -2.0) and rules.y0 == 40.0
+    assert "Operating point: u0 = (5, -2), y0 = 40" in rules.to_markdown()
+    assert "Operating point" not in _model().rules().to_markdown()
+
+
+def test_bad_operating_points_are_refused():
+    m = _model()
+    with pytest.raises(ValueError, match="2 finite input level"):
+        m.set_operating_point([1.0, float("nan")], 0.0)
+    with pytest.raises(ValueError, match="one finite output level"):
+        m.set_operating_point([1.0, 2.0], [1.0, 2.0])
+
+
+def _heater(n: int = 600, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """A first-order heater around 5 V / 40 °C: steps of the voltage, lagged temperature."""
+    g = torch.Generator().manual_seed(seed)
+    levels = 5.0 + torch.randn(n // 30, generator=g, dtype=F64)
+    u = levels.repeat_interleave(30)
+    y = torch.empty(n, dtype=F64)
+    y[0] = 40.0
+    for k in range(1, n):
+        y[k] = 0.9 * y[k - 1] + 0.1 * (40.0 + 3.0 * (u[k - 1] - 5.0))
+    return u, y + 0.02 * torch.randn(n, generator=g, dtype=F64)
+
+
+def test_identify_fits_a_recording_at_an_operating_point():
+    """The default fit of a heater at 5 V / 40 °C follows it in free run on new data."""
+    u, y = _heater()
+    model, history = identify(u[:400], y[:400], max_order=3, max_delay=1, progress=False)
+    assert history.structure["offset"] in ("mean", "none")
+    with torch.no_grad():
+        y_sim = model.simulate(u[400:], y_init=y[:400], u_init=u[:400])[0, :, 0]
+    fit = 100 * (1 - (y[400:] - y_sim).norm() / (y[400:] - y[400:].mean()).norm())
+    assert fit > 90, fit
+
+
+def test_a_given_operating_point_is_used():
+    u, y = _heater()
+    model, _ = identify(u[:400], y[:400], na=1, nb=1, nk=1, max_order=2,
+                        operating_point=(5.0, 40.0), progress=False)
+    assert model.operating_point[0].tolist() == [5.0]
+    assert model.operating_point[1].tolist() == [40.0]
+    with pytest.raises(ValueError, match="operating_point must be"):
+        identify(u[:400], y[:400], operating_point=([1.0, 2.0], 0.0), progress=False)

@@ -23,8 +23,8 @@ __all__ = ["Guard", "holdout_free_run_cost", "local_models_stable"]
 
 
 # Impulse-response horizon of the local-model stability test, and how much of its tail is read.
-STABILITY_HORIZON = 2048
-STABILITY_TAIL = 256
+STABILITY_HORIZON = 1024
+STABILITY_TAIL = 128
 
 
 @torch.no_grad()
@@ -48,22 +48,24 @@ def local_models_stable(model: FractionalTSModel) -> bool:
     for i in range(1, na + 1):
         g[:, i:] += theta[:, i - 1 : i] * w[None, : n + 1 - i]
     lag = torch.arange(n)[:, None] - torch.arange(n)[None, :]
-    G = torch.where(lag > 0, g[:, lag.clamp(0, n)], g.new_zeros(()))  # (rules, n, n)
-    L = torch.eye(n, dtype=torch.float64) - G
-    e0 = torch.zeros(theta.shape[0], n, 1, dtype=torch.float64)
-    e0[:, 0] = 1.0
-    h = torch.linalg.solve_triangular(L, e0, upper=False)[..., 0].abs()
-    if not bool(torch.isfinite(h).all()):
-        return False
-    return bool((h[:, -STABILITY_TAIL:].amax(1) <= 0.5 * h.amax(1)).all())
+    eye = torch.eye(n, dtype=torch.float64)
+    e0 = eye[:, :1]
+    for g_l in g:  # one rule at a time: an (n, n) system each
+        G = torch.where(lag > 0, g_l[lag.clamp(0, n)], g_l.new_zeros(()))
+        h = torch.linalg.solve_triangular(eye - G, e0, upper=False)[:, 0].abs()
+        if not bool(torch.isfinite(h).all()) or h[-STABILITY_TAIL:].max() > 0.5 * h.max():
+            return False
+    return True
 
 
 @torch.no_grad()
-def holdout_free_run_cost(model: FractionalTSModel, data: TrainingData) -> float:
+def holdout_free_run_cost(
+    model: FractionalTSModel, data: TrainingData, stable_rules: bool = True
+) -> float:
     """MSE of the free run over the held-out rows after their measured past (``inf`` if it
     diverges, or if a local model of several rules is unstable). ``data`` is in the model's
     internal coordinates (deviations)."""
-    if model.n_rules > 1 and not local_models_stable(model):
+    if stable_rules and model.n_rules > 1 and not local_models_stable(model):
         return math.inf
     t0 = model.max_lag + data.n_fit
     u, y = data.u, data.y
@@ -101,13 +103,16 @@ class Guard:
         data: TrainingData,
         ridge: float,
         state: dict | None = None,
+        *,
+        stable_rules: bool = True,
     ) -> None:
         self.data = data
+        self.stable_rules = stable_rules
         self.reference = one_rule_reference(model, data, ridge)
         self.kept = "model"
         if state is None:
             self.reference_cost = holdout_free_run_cost(self.reference, data)
-            self.costs: dict[str, float] = {"start": holdout_free_run_cost(model, data)}
+            self.costs: dict[str, float] = {"start": self._cost_of(model)}
             self.reverted: list[str] = []
             self._snapshot: dict | None = None
             self._cost = math.inf
@@ -119,6 +124,9 @@ class Guard:
         self.reverted = list(state["reverted"])
         self._snapshot = state["snapshot"]
         self._cost = float(state["cost"])
+
+    def _cost_of(self, model: FractionalTSModel) -> float:
+        return holdout_free_run_cost(model, self.data, self.stable_rules)
 
     def state(self) -> dict:
         """What a checkpoint needs to resume the guard exactly."""
@@ -133,10 +141,10 @@ class Guard:
 
     def before(self, model: FractionalTSModel) -> None:
         self._snapshot = copy.deepcopy(model.state_dict())
-        self._cost = holdout_free_run_cost(model, self.data)
+        self._cost = self._cost_of(model)
 
     def after(self, name: str, model: FractionalTSModel) -> None:
-        cost = holdout_free_run_cost(model, self.data)
+        cost = self._cost_of(model)
         if not cost <= self._cost:
             model.load_state_dict(self._snapshot)
             self.reverted.append(name)
@@ -145,7 +153,7 @@ class Guard:
 
     def final(self, model: FractionalTSModel) -> FractionalTSModel:
         """``model``, or the one-rule reference where the model is not better than it."""
-        cost = holdout_free_run_cost(model, self.data)
+        cost = self._cost_of(model)
         if cost <= self.reference_cost:
             return model
         self.kept = "one_rule_reference"

@@ -153,7 +153,13 @@ def identify(
     )
     guard = None
     if s.guard:
-        guard = Guard(model, data, s.ridge, None if ckpt is None else ckpt.get("guard"))
+        guard = Guard(
+            model,
+            data,
+            s.ridge,
+            None if ckpt is None else ckpt.get("guard"),
+            stable_rules=s.stable_rules,
+        )
     run.guard = guard
     names = list(STAGES)
     try:

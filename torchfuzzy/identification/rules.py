@@ -75,7 +75,9 @@ def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
     return score
 
 
-def free_run_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
+def free_run_scorer(
+    model: FractionalTSModel, data: TrainingData, ridge: float, stable_rules: bool = True
+) -> ScoreFn:
     """Held-out free-run MSE: the tail simulated after its measured past; a run that diverges,
     or a rule base with an unstable local model, scores ``inf`` (what a plant model must do,
     SPEC §5.3)."""
@@ -86,7 +88,7 @@ def free_run_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
     @torch.no_grad()
     def score(centers: Tensor, widths: Tensor) -> float:
         install(centers, widths)
-        if scratch.n_rules > 1 and not local_models_stable(scratch):
+        if stable_rules and scratch.n_rules > 1 and not local_models_stable(scratch):
             return math.inf
         try:
             y_sim = scratch.simulate(u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
@@ -99,8 +101,10 @@ def free_run_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
 
 SCORERS: dict[str, Scorer] = {"one_step": one_step_scorer, "free_run": free_run_scorer}
 
-# A larger rule base must lower the held-out cost of the one-rule model by this fraction.
+# A larger rule base must lower the held-out cost of the best smaller one by this fraction, and
+# growth stops after this many rule counts in a row that do not.
 GROWTH_MARGIN = 0.02
+GROWTH_PATIENCE = 2
 
 
 def choose_rules(
@@ -119,31 +123,55 @@ def choose_rules(
         # One rule: the fractional ARX (also all that the rows support for an automatic count).
         return Z_head.mean(0, keepdim=True), Z_head.new_ones(1), [], None
     if s.rules != "auto":
-        with warnings.catch_warnings():
-            # δ ≈ 0 asks for exactly `rules` candidates: stopping at the cap is the intent.
-            warnings.simplefilter("ignore", category=UserWarning)
-            cand = satisfactory_candidates(
-                Z_head, delta=1e-12, alpha_w=s.alpha_w, max_centers=int(s.rules)
-            )
-        km = kmeans(Z_head, cand.centers)
-        res = fcm(Z_head, km.centers)
-        return res.centers, fuzzy_widths(Z_head, res.centers, res.membership), [], None
+        return (*_fixed_count(Z_head, int(s.rules), s.alpha_w), [], None)
 
+    if s.rule_score == "free_run":
+        score = free_run_scorer(model, data, s.ridge, s.stable_rules)
+        return (*_grow_from_one(Z_head, score, s, resolved), None)
     score = SCORERS[s.rule_score](model, data, s.ridge)
     sk = SKFCM(delta=s.delta, alpha_w=s.alpha_w, max_clusters=resolved.max_rules)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=UserWarning)  # reported in the history instead
         sk.fit(Z_head, score=score)
-    if s.rule_score == "one_step":  # the paper: SKFCM's count stands
-        return sk.cluster_centers_, sk.widths_, sk.history_, sk.collapse_
-    # Grown from one: SKFCM's rule base is kept only if it beats the one-rule model clearly.
-    one = (Z_head.mean(0, keepdim=True), Z_head.new_ones(1))
-    single = score(*one)
-    search = [{"n_clusters": 1, "score": single}, *sk.history_]
-    best = min((r["score"] for r in sk.history_ if r.get("score") is not None), default=math.inf)
-    if not best < single * (1.0 - GROWTH_MARGIN):
-        return *one, search, sk.collapse_
-    return sk.cluster_centers_, sk.widths_, search, sk.collapse_
+    return sk.cluster_centers_, sk.widths_, sk.history_, sk.collapse_
+
+
+def _fixed_count(Z: Tensor, n_rules: int, alpha_w: float) -> tuple[Tensor, Tensor]:
+    """``n_rules`` centres by satisfactory-FCM candidates → K-means → FCM, and their widths."""
+    with warnings.catch_warnings():
+        # δ ≈ 0 asks for exactly `n_rules` candidates: stopping at the cap is the intent.
+        warnings.simplefilter("ignore", category=UserWarning)
+        cand = satisfactory_candidates(Z, delta=1e-12, alpha_w=alpha_w, max_centers=n_rules)
+    km = kmeans(Z, cand.centers)
+    res = fcm(Z, km.centers)
+    return res.centers, fuzzy_widths(Z, res.centers, res.membership)
+
+
+def _grow_from_one(
+    Z: Tensor, score: ScoreFn, s: Settings, resolved: Resolved
+) -> tuple[Tensor, Tensor, list[dict]]:
+    """The rule count grown from one: c rules (candidates → K-means → FCM) replace the best so
+    far only if they lower its held-out score by ``GROWTH_MARGIN``; growth ends after
+    ``GROWTH_PATIENCE`` counts in a row without that, or at ``max_rules``."""
+    best = (Z.mean(0, keepdim=True), Z.new_ones(1))
+    best_score = score(*best)
+    search = [{"n_clusters": 1, "score": _plain(best_score)}]
+    misses = 0
+    for c in range(2, min(resolved.max_rules, Z.shape[0]) + 1):
+        centers, widths = _fixed_count(Z, c, s.alpha_w)
+        value = score(centers, widths)
+        search.append({"n_clusters": c, "score": _plain(value)})
+        if value < best_score * (1.0 - GROWTH_MARGIN):
+            best, best_score, misses = (centers, widths), value, 0
+        else:
+            misses += 1
+            if misses >= GROWTH_PATIENCE:
+                break
+    return *best, search
+
+
+def _plain(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def initialise(

@@ -314,6 +314,14 @@ class Settings:
         "each stage's best iterate",
     )
     ridge: float = _setting(1e-8, Real(0.0), "rules", "relative ridge of the least-squares solve")
+    stable_rules: bool = _setting(
+        True,
+        Flag(),
+        "rules",
+        "with rule_score='free_run' and in the guard, refuse a rule base of several rules one of "
+        "whose local models is unstable on its own (it takes over, and explodes, on input levels "
+        "the training data never reached)",
+    )
     guard: bool = _setting(
         True,
         Flag(),

@@ -123,6 +123,8 @@ def _baselines(
         focus="prediction",
         max_iter=0,
         progress=False,
+        # around the same operating point as the fuzzy model
+        operating_point=(model.u_offset, model.y_offset),
     )
     # One-rule fractional ARX: the same pipeline as the fuzzy model, α estimated.
     keep = {

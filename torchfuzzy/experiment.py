@@ -132,7 +132,7 @@ def _baselines(
         for k, v in settings.items()
         if k not in ("rules", "logger", "progress", "checkpoint", "resume", "callback", *orders)
     }
-    farx, farx_hist = identify(u_tr, y_tr, **keep, rules=1, progress=False)
+    farx, farx_hist = identify(u_tr, y_tr, **keep, **orders, rules=1, progress=False)
     for name, model in (("arx", arx), ("fractional_arx", farx)):
         metrics, _ = evaluate(model, u, y, n_train)
         out[name] = {

@@ -123,6 +123,7 @@ def _baselines(
         focus="prediction",
         max_iter=0,
         progress=False,
+        guard=False,  # a plain least-squares ARX
         # around the same operating point as the fuzzy model
         operating_point=(model.u_offset, model.y_offset),
     )

@@ -279,10 +279,18 @@ def _fit(args: argparse.Namespace) -> int:
         },
     )
     print(format_summary(result))
+    st = result["structure"]
     print(
-        f"α̂ = {result['alpha']:.4f}, {result['n_rules']} rules, fit in "
-        f"{result['fit_seconds']:.2f} s; results in {out}/"
+        f"structure na={st['na']} nb={st['nb']} nk={st['nk']}, operating point "
+        f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "
+        f"y0={st['operating_point']['y0']:.6g}; α̂ = {result['alpha']:.4f}, "
+        f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s; results in {out}/"
     )
+    if result["test"]["simulation"].get("diverged"):
+        print(
+            f"warning: the model's free run diverges on the test part (step "
+            f"{result['test']['simulation']['diverged_at_step']}); do not use it as a plant model"
+        )
     return 0
 
 

@@ -231,6 +231,17 @@ def run_experiment(
             for r in history.rule_search
         ],
         "collapse": history.collapse,
+        "structure": {
+            "na": model.na,
+            "nb": list(model.nb),
+            "nk": list(model.nk),
+            "operating_point": {
+                "u0": model.u_offset.tolist(),
+                "y0": float(model.y_offset[0]),
+            },
+            "search": history.structure,
+        },
+        "guard": history.guard,
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()},
         "machine": _machine(),
         **(extra or {}),

@@ -280,3 +280,13 @@ def test_time_split():
         time_split(u, y, train_fraction=0.01)
     with pytest.raises(ValueError, match="same length"):
         time_split(u, y[:5])
+
+
+def test_load_io_single_input_name_or_index(tmp_path):
+    (tmp_path / "d.csv").write_text("time,voltage,current\n0,1,2\n1,3,4\n")
+    u, y = load_io(tmp_path / "d.csv", inputs="voltage", output="current")
+    assert u.shape == (2, 1) and u[:, 0].tolist() == [1.0, 3.0] and y.tolist() == [2.0, 4.0]
+    u, _ = load_io(tmp_path / "d.csv", inputs=1, output=2)
+    assert u.shape == (2, 1) and u[:, 0].tolist() == [1.0, 3.0]
+    u, _ = load_io(tmp_path / "d.csv", inputs=("time", "voltage"), output=-1)
+    assert u.shape == (2, 2)

@@ -7,7 +7,7 @@ is downloaded, nothing is shipped).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -389,7 +389,7 @@ def load_table(path: str | Path, *, key: str | None = None) -> Table:
 def load_io(
     path: str | Path,
     *,
-    inputs: list[int | str] | None = None,
+    inputs: int | str | Sequence[int | str] | None = None,
     output: int | str = -1,
     key: str | None = None,
 ) -> tuple[Tensor, Tensor]:
@@ -397,7 +397,8 @@ def load_io(
 
     Args:
         path: any file :func:`load_table` reads.
-        inputs: the input columns (indices or header names); default: every column but ``output``.
+        inputs: the input columns (indices or header names); one name or index alone is a
+            one-column list; default: every column but ``output``.
         output: the output column (default: the last).
         key: the array name inside a ``.npz``/``.mat`` archive.
 
@@ -409,6 +410,8 @@ def load_io(
     y = table.column(out_index)
     if inputs is None:
         inputs = [i for i in range(table.data.shape[1]) if i != out_index]
+    elif isinstance(inputs, (str, int)):
+        inputs = [inputs]  # a lone "voltage" is one column, not the columns 'v', 'o', ...
     if not inputs:
         raise ValueError(f"{path}: needs at least one input column besides the output")
     u = torch.stack([table.column(c) for c in inputs], dim=-1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import math
 
 import numpy as np
@@ -253,7 +254,7 @@ def test_loader_errors(tmp_path):
     with pytest.raises(ValueError, match="no numeric rows"):
         load_table(tmp_path / "empty.txt")
     (tmp_path / "nan.txt").write_text("1 2\nnan 4\n")
-    with pytest.raises(ValueError, match="non-finite value nan at row 1, column 0"):
+    with pytest.raises(ValueError, match=r"nan\.txt, line 2, column 1: non-finite value nan"):
         load_table(tmp_path / "nan.txt")
     (tmp_path / "ok.txt").write_text("1 2\n3 4\n")
     with pytest.raises(ValueError, match=r"column 5 does not exist.*index 0..1"):
@@ -290,3 +291,97 @@ def test_load_io_single_input_name_or_index(tmp_path):
     assert u.shape == (2, 1) and u[:, 0].tolist() == [1.0, 3.0]
     u, _ = load_io(tmp_path / "d.csv", inputs=("time", "voltage"), output=-1)
     assert u.shape == (2, 2)
+
+
+def test_non_finite_positions_count_from_1(tmp_path):
+    # Like "line 3, column 2: 'x4' is not a number": the file's own line, skipped lines counted.
+    (tmp_path / "nan.csv").write_text("# note\nu,y\n\n1,2\n3,inf\n")
+    with pytest.raises(ValueError, match=r"line 5, column 2: non-finite value inf; remove"):
+        load_table(tmp_path / "nan.csv")
+    data = np.ones((4, 3))
+    data[2, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", data=data)
+    with pytest.raises(ValueError, match=r"row 3, column 1 \(counting from 1\)"):
+        load_table(tmp_path / "nan.npz")
+
+
+def _mat_v73_header() -> bytes:
+    text = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Mon Jan  1 00:00:00 2024"
+    return text.ljust(116, b" ") + bytes(8) + b"\x00\x02IM"
+
+
+def test_mat_v73_is_refused_clearly(tmp_path):
+    # A v7.3 file is HDF5 behind the MATLAB header; scipy raises NotImplementedError for it.
+    path = tmp_path / "rec.mat"
+    path.write_bytes(_mat_v73_header() + b"\x89HDF\r\n\x1a\n" + bytes(64))
+    with pytest.raises(ValueError, match=r"MATLAB v7\.3 \(HDF5\).*'-v7'.*CSV or \.npz"):
+        load_table(path)
+
+
+def test_mat_not_implemented_by_scipy_is_refused_clearly(tmp_path, monkeypatch):
+    scipy_io = pytest.importorskip("scipy.io")
+
+    def v73(*args, **kwargs):
+        raise NotImplementedError("Please use HDF reader for matlab v7.3 files, e.g. h5py")
+
+    monkeypatch.setattr(scipy_io, "loadmat", v73)
+    (tmp_path / "d.mat").write_bytes(bytes(200))
+    with pytest.raises(ValueError, match=r"MATLAB v7\.3 \(HDF5\)"):
+        load_table(tmp_path / "d.mat")
+
+
+@pytest.mark.parametrize(
+    "text", ["t;v\n1,5;2,3\n", "1,5;2,3\n1,7;2,4\n", "1,5 2,3\n", "t v\n0,0 1,25\n", "1,5\t2,3\n"]
+)
+def test_decimal_comma_gets_a_hint(tmp_path, text):
+    (tmp_path / "de.txt").write_text(text)
+    with pytest.raises(ValueError, match=r"comma as the decimal separator.*'\.'"):
+        load_table(tmp_path / "de.txt")
+
+
+def test_semicolon_table_with_points_still_reads(tmp_path):
+    (tmp_path / "s.csv").write_text("t;v\n1.5;2\n2.5;3\n")
+    table = load_table(tmp_path / "s.csv")
+    assert table.columns == ["t", "v"] and table.data.tolist() == [[1.5, 2.0], [2.5, 3.0]]
+
+
+def test_quoted_header_and_bom(tmp_path):
+    (tmp_path / "q.csv").write_text('"time","voltage"\n0,"1.5"\n1,2\n', encoding="utf-8-sig")
+    table = load_table(tmp_path / "q.csv")
+    assert table.columns == ["time", "voltage"] and table.data.tolist() == [[0, 1.5], [1, 2]]
+    u, y = load_io(tmp_path / "q.csv", inputs="time", output="voltage")
+    assert u.shape == (2, 1) and y.tolist() == [1.5, 2.0]
+
+
+def test_gzip_text_is_read(tmp_path):
+    with gzip.open(tmp_path / "robot_arm.dat.gz", "wt") as f:
+        f.write("1.0 2.0\n3.0 4.0\n")
+    u, y = load_daisy(tmp_path / "robot_arm.dat.gz")
+    assert u.tolist() == [1.0, 3.0] and y.tolist() == [2.0, 4.0]
+    (tmp_path / "broken.gz").write_bytes(gzip.compress(b"1 2\n3 4\n")[:12])
+    with pytest.raises(ValueError, match="damaged gzip file"):
+        load_table(tmp_path / "broken.gz")
+
+
+def test_spreadsheets_and_binary_files_are_named_unsupported(tmp_path):
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "data.xlsx", "w") as z:
+        z.writestr("xl/workbook.xml", "<workbook/>")
+    junk = bytes(range(256)) * 4
+    (tmp_path / "data.bin").write_bytes(junk)
+    (tmp_path / "data.csv").write_bytes(b"\xd0\xcf\x11\xe0\x00\x01" + junk)  # an .xls renamed
+    with pytest.raises(ValueError, match=r"spreadsheet .* not a supported data format.*CSV") as e:
+        load_table(tmp_path / "data.xlsx")
+    assert "PK" not in str(e.value) and "\\x" not in str(e.value)
+    for name in ("data.bin", "data.csv"):
+        with pytest.raises(ValueError, match=r"binary file, not a supported data format") as e:
+            load_table(tmp_path / name)
+        assert "\\x" not in str(e.value) and "\ufffd" not in str(e.value)
+
+
+def test_non_utf8_header_is_one_clear_line(tmp_path):
+    (tmp_path / "l1.csv").write_bytes("# run 3\nt,temperature \xb0C\n0,1\n".encode("latin-1"))
+    with pytest.raises(ValueError, match=r"l1.csv, line 2: byte 0xb0 is not UTF-8.*save") as e:
+        load_table(tmp_path / "l1.csv")
+    assert "\n" not in str(e.value) and "\ufffd" not in str(e.value)

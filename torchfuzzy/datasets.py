@@ -6,7 +6,10 @@ is downloaded, nothing is shipped).
 
 from __future__ import annotations
 
+import gzip
 import math
+import re
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -347,15 +350,18 @@ class Table:
 def load_table(path: str | Path, *, key: str | None = None) -> Table:
     """Read a numeric table from a text/CSV file, a ``.npz`` or (with scipy) a ``.mat`` file.
 
-    Text files: whitespace, comma, semicolon or tab separated, an optional header line of column
-    names, blank lines and lines starting with ``#`` or ``%`` skipped.
+    Text files: UTF-8, whitespace, comma, semicolon or tab separated, an optional header line of
+    column names (quotes around a name are dropped), blank lines and lines starting with ``#`` or
+    ``%`` skipped; a gzip-compressed text file (``.gz``) is read as the text inside.
     ``.npz``/``.mat``: the only 2-D numeric array, or several 1-D arrays of one length (columns
     in stored order), or the array named ``key``.
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: a non-numeric cell (its line and column are named), ragged rows, fewer than
-            one row, or an ambiguous archive without ``key``.
+        ValueError: a non-numeric or non-finite cell (its line and column are named, counting
+            from 1), numbers with a decimal comma, ragged rows, fewer than one row, text that is
+            not UTF-8, a spreadsheet or other binary file, a MATLAB v7.3 (HDF5) ``.mat`` file, or
+            an ambiguous archive without ``key``.
         ImportError: a ``.mat`` file without scipy installed.
     """
     path = Path(path)
@@ -373,16 +379,28 @@ def load_table(path: str | Path, *, key: str | None = None) -> Table:
             raise ImportError(
                 f"reading {path} needs scipy: pip install scipy (or the [test] extra)"
             ) from None
-        raw = loadmat(path)
+        _refuse_mat_v73(path)
+        try:
+            raw = loadmat(path)
+        except NotImplementedError:  # scipy's answer to v7.3 files the header check missed
+            raise ValueError(_MAT_V73.format(path=path)) from None
         arrays = {k: v for k, v in raw.items() if not k.startswith("__")}
         data, columns = _from_arrays(arrays, key, path)
     else:
-        data, columns = _parse_text(path)
+        data, columns, lines = _parse_text(path)
     if data.ndim != 2 or data.shape[0] < 1:
         raise ValueError(f"{path}: expected a table with at least one row, got shape {data.shape}")
     if not np.isfinite(data).all():
         row, col = np.argwhere(~np.isfinite(data))[0]
-        raise ValueError(f"{path}: non-finite value {data[row, col]} at row {row}, column {col}")
+        # Counted from 1, like every other file error (and an editor's line numbers).
+        where = (
+            f"line {lines[row]}, column {col + 1}"
+            if suffix not in (".npz", ".mat")
+            else f"row {row + 1}, column {col + 1} (counting from 1)"
+        )
+        raise ValueError(
+            f"{path}, {where}: non-finite value {data[row, col]}; remove or interpolate it first"
+        )
     return Table(torch.from_numpy(np.ascontiguousarray(data, dtype=np.float64)), columns, str(path))
 
 
@@ -489,37 +507,117 @@ def _from_arrays(
     )
 
 
-def _parse_text(path: Path) -> tuple[np.ndarray, list[str]]:
+def _parse_text(path: Path) -> tuple[np.ndarray, list[str], list[int]]:
+    """The rows, the header names and each row's line number (from 1) of a text table."""
     rows: list[list[float]] = []
+    lines: list[int] = []
     columns: list[str] = []
     sep: str | None = None
-    with path.open("r", encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text or text[0] in "#%":
-                continue
-            if sep is None:
-                sep = next((s for s in (",", ";", "\t") if s in text), "")
-            cells = [c.strip() for c in (text.split(sep) if sep else text.split())]
-            try:
-                values = [float(c) for c in cells]
-            except ValueError:
-                if not rows and not columns:
-                    columns = cells  # a header line
-                    continue
-                bad = next(i for i, c in enumerate(cells) if not _is_float(c))
+    for lineno, line in enumerate(_read_text(path).split("\n"), start=1):
+        text = line.strip()
+        if not text or text[0] in "#%":
+            continue
+        if sep is None:
+            # ";" and tab before ",": with them a comma is a decimal comma, not a separator.
+            sep = next((s for s in (";", "\t", ",") if s in text), "")
+        cells = [_unquote(c) for c in (text.split(sep) if sep else text.split())]
+        try:
+            values = [float(c) for c in cells]
+        except ValueError:
+            if _decimal_comma(text):
                 raise ValueError(
-                    f"{path}, line {lineno}, column {bad + 1}: {cells[bad]!r} is not a number"
+                    f"{path}, line {lineno}: {_shorten(text)!r} reads as numbers with a comma as "
+                    "the decimal separator; torchfuzzy reads a point (1.5, not 1,5): save the "
+                    "file with '.' as the decimal separator, or replace ',' by '.'"
                 ) from None
-            width = len(columns) or (len(rows[0]) if rows else len(values))
-            if len(values) != width:
-                raise ValueError(
-                    f"{path}, line {lineno}: expected {width} values, got {len(values)}"
-                )
-            rows.append(values)
+            if not rows and not columns:
+                columns = cells  # a header line
+                continue
+            bad = next(i for i, c in enumerate(cells) if not _is_float(c))
+            raise ValueError(
+                f"{path}, line {lineno}, column {bad + 1}: {cells[bad]!r} is not a number"
+            ) from None
+        width = len(columns) or (len(rows[0]) if rows else len(values))
+        if len(values) != width:
+            raise ValueError(f"{path}, line {lineno}: expected {width} values, got {len(values)}")
+        rows.append(values)
+        lines.append(lineno)
     if not rows:
         raise ValueError(f"{path}: no numeric rows found")
-    return np.asarray(rows, dtype=np.float64), columns
+    return np.asarray(rows, dtype=np.float64), columns, lines
+
+
+_SUPPORTED = "text/CSV (optionally .gz), .npz or .mat"
+_SPREADSHEETS = (".xlsx", ".xlsm", ".xls", ".ods")
+_MAT_V73 = (
+    "{path} is a MATLAB v7.3 (HDF5) MAT-file, which scipy cannot read: in MATLAB save it again "
+    "in the v7 format (save(filename, variables..., '-v7')), or export the data to CSV or .npz"
+)
+
+
+def _refuse_mat_v73(path: Path) -> None:
+    with path.open("rb") as f:
+        header = f.read(128)
+    if b"MATLAB 7.3 MAT-file" in header:
+        raise ValueError(_MAT_V73.format(path=path))
+
+
+def _read_text(path: Path) -> str:
+    """The file's text: gzip unpacked, binary formats refused by name, UTF-8 required."""
+    raw = path.read_bytes()
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError, zlib.error) as e:
+            raise ValueError(
+                f"{path}: a damaged gzip file ({e}); unpack it again or re-download it"
+            ) from None
+    if path.suffix.lower() in _SPREADSHEETS or raw[:4] == b"PK\x03\x04":
+        raise ValueError(
+            f"{path}: a spreadsheet or ZIP archive is not a supported data format ({_SUPPORTED}); "
+            "export the sheet as CSV (or save the arrays with numpy.savez)"
+        )
+    head = raw[:8192]
+    if b"\x00" in head or sum(b < 32 and b not in b"\t\n\r\f\v" for b in head) > len(head) // 100:
+        raise ValueError(
+            f"{path}: a binary file, not a supported data format ({_SUPPORTED}); "
+            "export the data as text/CSV or .npz"
+        )
+    try:
+        text = raw.decode("utf-8-sig")  # a BOM (Excel's "CSV UTF-8") is not part of a name
+    except UnicodeDecodeError as e:
+        lineno = raw.count(b"\n", 0, e.start) + 1
+        raise ValueError(
+            f"{path}, line {lineno}: byte 0x{raw[e.start]:02x} is not UTF-8 text (another "
+            "encoding, such as Latin-1 or Windows-1252?); save the file as UTF-8"
+        ) from None
+    # Lines end at \n, \r\n or \r as when reading in text mode (str.splitlines would also
+    # break at \f, \v and U+2028 and shift the line numbers).
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
+def _unquote(cell: str) -> str:
+    cell = cell.strip()
+    if len(cell) >= 2 and cell[0] == cell[-1] and cell[0] in "\"'":
+        return cell[1:-1].strip()
+    return cell
+
+
+_DECIMAL_COMMA = re.compile(r"\d,\d")
+
+
+def _decimal_comma(text: str) -> bool:
+    """Whether a line reads as numbers once its commas are decimal points (1,5;2,3 or 1,5 2,3)."""
+    if not _DECIMAL_COMMA.search(text):
+        return False
+    text = text.replace(",", ".")
+    sep = next((s for s in (";", "\t") if s in text), None)
+    cells = [_unquote(c) for c in (text.split(sep) if sep else text.split())]
+    return bool(cells) and all(_is_float(c) for c in cells)
+
+
+def _shorten(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _is_float(text: str) -> bool:

@@ -69,42 +69,42 @@ def identify(
 ) -> tuple[FractionalTSModel, FitHistory]:
     """Fit a fractional TS fuzzy model to training data.
 
-    Pipeline, on the training data only: Δ^α regressors at α0 and the standardised antecedent;
-    the rules (SKFCM centres, widths and, with ``rules="auto"``, the count scored on a held-out
-    tail of the training rows); θ by weighted global least squares (eq 20); then the stages of
-    ``STAGES`` that the settings enable — the prediction stage (α and widths on the one-step
-    cost, eqs 21–24) and, with ``focus="simulation"``, the simulation stage (α, widths and θ on
-    the free-run error). Every stage accepts only finite steps and keeps the iterate with the
-    best held-out cost, so the returned model is never NaN.
+        Pipeline, on the training data only: Δ^α regressors at α0 and the standardised antecedent;
+        the rules (SKFCM centres, widths and, with ``rules="auto"``, the count scored on a held-out
+        tail of the training rows); θ by weighted global least squares (eq 20); then the stages of
+        ``STAGES`` that the settings enable — the prediction stage (α and widths on the one-step
+        cost, eqs 21–24) and, with ``focus="simulation"``, the simulation stage (α, widths and θ on
+        the free-run error). Every stage accepts only finite steps and keeps the iterate with the
+        best held-out cost, so the returned model is never NaN.
 
-    Args:
-        u: training inputs ``(batch, time, n_inputs)``, ``(time, n_inputs)`` or ``(time,)``.
-        y: training output ``(batch, time, 1)``, ``(time, 1)`` or ``(time,)``.
-        settings: a :class:`Settings`; keywords override its fields (or the defaults).
-        device, dtype: where and in which precision to fit (default: the data's device,
-            float64).
-        validation: optional ``(u, y)`` whose one-step J is logged each iteration (monitoring
-            only; nothing is decided on it).
-        logger: a :class:`torchfuzzy.monitoring.Logger` (e.g. TensorBoardLogger), or ``None``.
-        checkpoint: file written every ``checkpoint_every`` iterations (atomically).
-        resume: a checkpoint file to continue from, to the same result as an uninterrupted
-            run; the settings are taken from it.
-        progress: show a tqdm bar (``None``: only when stderr is a terminal).
-        callback: called with each iteration's record (raising interrupts the fit).
-        operating_point: ``(u0, y0)``, the input levels and output level the model works
-            around, instead of what the ``offset`` setting computes from the data.
-        **overrides: settings by name (below; also ``torchfuzzy fit --help``).
+        Args:
+            u: training inputs ``(batch, time, n_inputs)``, ``(time, n_inputs)`` or ``(time,)``.
+            y: training output ``(batch, time, 1)``, ``(time, 1)`` or ``(time,)``.
+            settings: a :class:`Settings`; keywords override its fields (or the defaults).
+            device, dtype: where and in which precision to fit (default: the data's device,
+                float64).
+            validation: optional ``(u, y)`` whose one-step J is logged each iteration (monitoring
+                only; nothing is decided on it).
+            logger: a :class:`torchfuzzy.monitoring.Logger` (e.g. TensorBoardLogger), or ``None``.
+            checkpoint: file written every ``checkpoint_every`` iterations (atomically).
+            resume: a checkpoint file to continue from, to the same result as an uninterrupted
+                run; the settings are taken from it.
+            progress: show a tqdm bar (``None``: only when stderr is a terminal).
+            callback: called with each iteration's record (raising interrupts the fit).
+            operating_point: ``(u0, y0)``, the input levels and output level the model works
+                around, instead of what the ``offset`` setting computes from the data.
+            **overrides: settings by name (below; also ``torchfuzzy fit --help``).
 
-    Settings:
-{settings}
+        Settings:
+    {settings}
 
-    Returns:
-        ``(model, history)``: the fitted :class:`FractionalTSModel` and a :class:`FitHistory`.
+        Returns:
+            ``(model, history)``: the fitted :class:`FractionalTSModel` and a :class:`FitHistory`.
 
-    Raises:
-        TypeError, ValueError: bad data (NaN, mismatched shapes, too short), an unknown setting
-            or solver or focus (the valid names are listed), alpha0 outside its bounds, more
-            rules than the data allow, a bad holdout.
+        Raises:
+            TypeError, ValueError: bad data (NaN, mismatched shapes, too short), an unknown setting
+                or solver or focus (the valid names are listed), alpha0 outside its bounds, more
+                rules than the data allow, a bad holdout.
     """
     u_t, y_t = as_io(u, y)
     device = u_t.device if device is None else torch.device(device)
@@ -112,21 +112,13 @@ def identify(
     ckpt = None if resume is None else load_checkpoint(resume)
     s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
     # The whole fit runs in deviations from the operating point; the model gets it at the end.
-    n_inputs = u_t.shape[-1]
-    if ckpt is None:
-        u0, y0, structure = _structure_and_offset(s, u_t, y_t, operating_point)
-    else:
-        ms = ckpt["model_settings"]
-        structure = Structure(ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"])
-        # The model's own offsets stay zero during a fit: the checkpoint keeps them apart.
-        u0, y0 = ckpt["operating_point"]
-        u0, y0 = u0.to(u_t), y0.to(u_t)
+    u0, y0, structure = _structure_and_offset(s, u_t, y_t, operating_point, ckpt)
     u_t, y_t = u_t - u0, y_t - y0
     val = None
     if validation is not None:
         u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
         val = (u_v.to(device=device, dtype=dtype) - u0, y_v.to(device=device, dtype=dtype) - y0)
-    model = _build(s, structure, n_inputs).to(device=device, dtype=dtype)
+    model = _build(s, structure, u_t.shape[-1]).to(device=device, dtype=dtype)
     data = TrainingData(u_t, y_t, _n_fit(s, u_t.shape[1], model.max_lag))
     resolved = s.resolve(u_t.shape[0] * data.n_fit, model.n_regressors)
     torch.manual_seed(s.seed)
@@ -135,9 +127,8 @@ def identify(
         history.structure = structure.report
         stage, stage_state = next(iter(STAGES)), None
     else:
-        history, stage, stage_state = restore(model, ckpt, n_inputs, resume)
+        history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
     history.n_rules = int(model.n_rules)
-
     run = Run(
         model,
         history,
@@ -151,16 +142,22 @@ def identify(
         validation=val,
         operating_point=(u0, y0),
     )
-    guard = None
     if s.guard:
-        guard = Guard(
-            model,
-            data,
-            s.ridge,
-            None if ckpt is None else ckpt.get("guard"),
-            stable_rules=s.stable_rules,
-        )
-    run.guard = guard
+        guard_state = None if ckpt is None else ckpt.get("guard")
+        run.guard = Guard(model, data, s.ridge, guard_state, stable_rules=s.stable_rules)
+    model = _run_stages(run, data, stage, stage_state)
+    history.fit_seconds = run.elapsed()
+    model.set_operating_point(u0, y0)
+    model.zero_grad(set_to_none=True)
+    return model, history
+
+
+def _run_stages(
+    run: Run, data: TrainingData, stage: str, stage_state: dict | None
+) -> FractionalTSModel:
+    """Run the enabled stages from ``stage`` on (checkpointing after each), under the guard
+    when there is one; returns the model to keep."""
+    model, s, guard, history = run.model, run.s, run.guard, run.history
     names = list(STAGES)
     try:
         for i in range(names.index(stage) if stage in STAGES else len(names), len(names)):
@@ -180,10 +177,7 @@ def identify(
         model = guard.final(model)
         history.guard = guard.report()
         history.n_rules = int(model.n_rules)
-    history.fit_seconds = run.elapsed()
-    model.set_operating_point(u0, y0)
-    model.zero_grad(set_to_none=True)
-    return model, history
+    return model
 
 
 def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSModel:
@@ -209,11 +203,16 @@ def _holdout_start(s: Settings, n_samples: int) -> int:
 
 
 def _structure_and_offset(
-    s: Settings, u: Tensor, y: Tensor, given: tuple[Any, Any] | None
+    s: Settings, u: Tensor, y: Tensor, given: tuple[Any, Any] | None, ckpt: dict | None
 ) -> tuple[Tensor, Tensor, Structure]:
     """The operating point and the structure; with ``offset="auto"`` the structure search runs
     around the training means and around zero, and the lower held-out free-run error wins (as
-    an ARX search tries each structure with and without a constant)."""
+    an ARX search tries each structure with and without a constant). A resumed fit takes both
+    from its checkpoint (the model's own offsets stay zero during a fit)."""
+    if ckpt is not None:
+        ms = ckpt["model_settings"]
+        u0, y0 = (t.to(u) for t in ckpt["operating_point"])
+        return u0, y0, Structure(ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"])
     t0 = _holdout_start(s, u.shape[1])
     options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     best = None

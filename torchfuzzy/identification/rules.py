@@ -36,9 +36,9 @@ Scorer = Callable[[FractionalTSModel, TrainingData, float], ScoreFn]
 
 def _scratch_solver(
     model: FractionalTSModel, data: TrainingData, ridge: float
-) -> tuple[FractionalTSModel, Callable[[Tensor, Tensor], Tensor]]:
-    """A copy of the model and a function that installs a rule base in it, solves θ on the
-    fitted rows and returns the memberships of every row."""
+) -> tuple[FractionalTSModel, Tensor, Callable[[Tensor, Tensor], Tensor]]:
+    """A copy of the model, φ of every row, and a function that installs a rule base in the
+    copy, solves θ on the fitted rows and returns the memberships of every row."""
     scratch = copy.deepcopy(model)
     n_head = data.n_fit
     with torch.no_grad():
@@ -55,15 +55,13 @@ def _scratch_solver(
         scratch.consequent.load_solution(theta)
         return mu
 
-    return scratch, install
+    return scratch, phi, install
 
 
 def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
     """Held-out one-step MSE (the paper's criterion)."""
-    scratch, install = _scratch_solver(model, data, ridge)
+    scratch, phi, install = _scratch_solver(model, data, ridge)
     n_head = data.n_fit
-    with torch.no_grad():
-        phi = scratch._regressors(data.u, data.y)
     target = data.y[:, model.max_lag :]
 
     @torch.no_grad()
@@ -81,7 +79,7 @@ def free_run_scorer(
     """Held-out free-run MSE: the tail simulated after its measured past; a run that diverges,
     or a rule base with an unstable local model, scores ``inf`` (what a plant model must do,
     SPEC §5.3)."""
-    scratch, install = _scratch_solver(model, data, ridge)
+    scratch, _, install = _scratch_solver(model, data, ridge)
     t0 = model.max_lag + data.n_fit
     u, y = data.u, data.y
 

@@ -68,6 +68,14 @@ def _check_spread(Z: Tensor, name: str = "Z") -> None:
         )
 
 
+def _check_fit_samples(Z: Any) -> Tensor:
+    """What every clustering estimator's ``fit`` needs: at least two finite samples, no constant
+    feature column."""
+    Z = _check_samples(Z, min_rows=2)
+    _check_spread(Z)
+    return Z
+
+
 def _check_init(init: Any, Z: Tensor, *, at_most_n: bool = True) -> Tensor:
     if not isinstance(init, Tensor):
         raise TypeError(

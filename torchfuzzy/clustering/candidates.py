@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_int, check_real
-from ._checks import _check_m, _check_samples, _check_spread
+from ._checks import _check_fit_samples, _check_m
 from ._kernels import _centred, _collapse, _data_scale
 from .fcm import fcm, fuzzy_widths
 
@@ -79,8 +79,7 @@ def satisfactory_candidates(
         TypeError, ValueError: bad ``Z`` (also N < 2 or a constant column), ``delta <= 0``,
             ``alpha_w`` outside (0, 1), ``max_centers < 2``.
     """
-    Z = _check_samples(Z, min_rows=2)
-    _check_spread(Z)
+    Z = _check_fit_samples(Z)
     delta = check_real(delta, "delta", low=0.0, low_open=True)
     alpha_w = check_real(
         alpha_w,
@@ -186,8 +185,7 @@ class SatisfactoryFCM:
         Raises:
             TypeError, ValueError: bad input or settings.
         """
-        Z = _check_samples(Z, min_rows=2)
-        _check_spread(Z)
+        Z = _check_fit_samples(Z)
         m = _check_m(self.m)
         collapse_tol = check_real(self.collapse_tol, "collapse_tol", low=0.0)
         cand = satisfactory_candidates(

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_int, check_option, check_real
-from ._checks import _check_m, _check_samples, _check_spread
+from ._checks import _check_fit_samples, _check_m
 from ._kernels import _collapse, _data_scale, _min_pair_distance
 from .candidates import satisfactory_candidates
 from .fcm import fcm, fuzzy_widths
@@ -420,8 +420,7 @@ class SKFCM:
         Raises:
             TypeError, ValueError: bad input or settings.
         """
-        Z = _check_samples(Z, min_rows=2)
-        _check_spread(Z)
+        Z = _check_fit_samples(Z)
         rule = self._validate(score)
         N = Z.shape[0]
         max_clusters = min(int(self.max_clusters), N)

@@ -81,15 +81,14 @@ def one_rule_reference(
     model: FractionalTSModel, data: TrainingData, ridge: float
 ) -> FractionalTSModel:
     """The one-rule fractional ARX of ``model``'s structure and current α, θ by least squares on
-    the fitted rows (what the structure search scored)."""
+    the fitted rows (what the structure search scored). It keeps ``model``'s statistics and
+    output range; with one rule every membership is 1, so they do not enter θ."""
     ref = copy.deepcopy(model)
     u, y = data.u, data.y
     t0 = model.max_lag + data.n_fit
-    ref.fit_standardization(u[:, :t0], y[:, :t0])
     z = ref.antecedent_samples(u[:, :t0], y[:, :t0]).reshape(-1, ref.n_antecedents)
     ref.set_rules(z.mean(0, keepdim=True), z.new_ones(1))
     ref.fit_consequents(u[:, :t0], y[:, :t0], ridge=ridge)
-    ref.fit_standardization(u, y)  # statistics and output range of the whole training part
     return ref
 
 
@@ -139,9 +138,15 @@ class Guard:
             "cost": self._cost,
         }
 
+    @property
+    def _current(self) -> float:
+        # Nothing changes the model between stages, so the cost last recorded (at the start or
+        # after the previous stage) is the model's cost now: no second free run.
+        return list(self.costs.values())[-1]
+
     def before(self, model: FractionalTSModel) -> None:
         self._snapshot = copy.deepcopy(model.state_dict())
-        self._cost = self._cost_of(model)
+        self._cost = self._current
 
     def after(self, name: str, model: FractionalTSModel) -> None:
         cost = self._cost_of(model)
@@ -153,8 +158,7 @@ class Guard:
 
     def final(self, model: FractionalTSModel) -> FractionalTSModel:
         """``model``, or the one-rule reference where the model is not better than it."""
-        cost = self._cost_of(model)
-        if cost <= self.reference_cost:
+        if self._current <= self.reference_cost:
             return model
         self.kept = "one_rule_reference"
         return self.reference

@@ -28,6 +28,7 @@ from torch import Tensor
 from ..consequent import _solve_consequents
 from ..functional import _alpha_tensor, _gl_difference, gl_weights
 from ..regressors import _k0, lag_regressor
+from .settings import Settings
 
 # Golden-section steps of the α refinement: the bracket shrinks to 0.618^10 ≈ 1 % of two grid
 # steps, finer than the later free-run stage needs to start from.
@@ -274,7 +275,7 @@ def _check_length(
         )
 
 
-def choose_structure(s, u: Tensor, y: Tensor, t0: int) -> Structure:
+def choose_structure(s: Settings, u: Tensor, y: Tensor, t0: int) -> Structure:
     """Resolve the ``"auto"`` entries of ``s`` (na, nb, nk, alpha0) on the held-out free run.
 
     Args:

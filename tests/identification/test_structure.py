@@ -95,3 +95,48 @@ def test_every_candidate_diverging_is_one_clear_error():
     u, y = _growing(80)
     with pytest.raises(ValueError, match=r"every one of the .* candidate structures diverges"):
         identify(u, y, na=1, nb=1, nk=1, alpha_bounds=(0.0, 0.05), progress=False)
+
+
+def _integer_arx_at_a_level(n: int = 400, level: float = 100.0, noise: float = 0.0):
+    """y(k) = 0.8 y(k-1) + 0.5 u(k-1) around ``level``, random ±1 input: the best fractional
+    model is α → 0, and with no operating point its output sits far from zero."""
+    g = torch.Generator().manual_seed(0)
+    u = torch.sign(torch.randn(n, generator=g, dtype=torch.float64))
+    y = torch.zeros(n, dtype=torch.float64)
+    for k in range(1, n):
+        y[k] = 0.8 * y[k - 1] + 0.5 * u[k - 1]
+    y = y + level + noise * torch.randn(n, generator=g, dtype=torch.float64)
+    return u[None, :, None], y[None, :, None]
+
+
+def test_the_grid_holds_an_integer_order_arx_even_far_from_zero():
+    """Δ^α of a level of 100 decays like 100·k^(-α): at α = 0.0015 (the grid's old first point)
+    the free run misses the true ARX by ~9 in RMSE; the grid reaches α ≈ 1e-6, where the search
+    finds the system to ~1 % of its unit input."""
+    u, y = _integer_arx_at_a_level()
+    grid = alpha_grid((0.0, 1.5))
+    assert grid[0] <= 1e-5 and grid == sorted(grid)
+    assert LinearFreeRun(u, y, 0.0015, 300).rmse(1, (1,), (1,)) > 1.0
+    best, _ = search_structure(u, y, 300, na=None, nb=None, nk=None, alphas=grid,
+                               max_order=3, max_delay=1)
+    assert best.alpha < 1e-5 and best.rmse < 0.05
+
+
+def test_a_start_outside_the_raw_alpha_box_can_still_take_steps():
+    """The box keeps raw α off the saturated sigmoid, but a start already further out (α near
+    0 from the structure search) stays inside its bounds: projecting it would move α at every
+    trial point, and the simulation stage could then never accept a step on θ."""
+    from torchfuzzy.identification.objective import RAW_ALPHA_BOX, Packer
+
+    m = FractionalTSModel(1, 1, 1, 1, alpha=1.5e-6).double()
+    packer = Packer(m, ["gl.raw_alpha"])
+    start = packer.flat()
+    lo, hi = packer.bounds(start)
+    assert bool((lo <= start).all() and (start <= hi).all())
+    assert float(lo[0]) == float(start[0]) < -RAW_ALPHA_BOX and float(hi[0]) == RAW_ALPHA_BOX
+
+    u, y = _integer_arx_at_a_level(noise=0.05)
+    _, history = identify(u, y, na=1, nb=1, nk=1, alpha0=1.5e-6, rules=1, offset="none",
+                          guard=False, progress=False, sim_max_iter=5)
+    sim = [r for r in history.records if r["stage"] == "simulation" and "accepted" in r]
+    assert sim and sim[0]["accepted"]

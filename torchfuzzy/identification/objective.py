@@ -125,14 +125,19 @@ class Packer:
             i += size
         return out
 
-    def bounds(self, like: Tensor) -> tuple[Tensor, Tensor]:
-        """Boxes for LM: the raw order stays where the sigmoid is not saturated."""
-        lo = torch.full_like(like, -math.inf)
-        hi = torch.full_like(like, math.inf)
+    def bounds(self, start: Tensor) -> tuple[Tensor, Tensor]:
+        """Boxes for LM around the flat starting point ``start``: the raw order stays where the
+        sigmoid is not saturated, or where it starts when that is further out (the structure
+        search may start α at 1e-6 of its interval, an integer-order ARX; projecting that start
+        into the box would move α at every trial point, and no step would ever be accepted)."""
+        lo = torch.full_like(start, -math.inf)
+        hi = torch.full_like(start, math.inf)
         i = 0
         for name, size in zip(self.names, self.sizes):
             if name.endswith("raw_alpha"):
-                lo[i : i + size], hi[i : i + size] = -RAW_ALPHA_BOX, RAW_ALPHA_BOX
+                here = start[i : i + size]
+                lo[i : i + size] = here.clamp(max=-RAW_ALPHA_BOX)
+                hi[i : i + size] = here.clamp(min=RAW_ALPHA_BOX)
             i += size
         return lo, hi
 

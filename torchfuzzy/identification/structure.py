@@ -243,11 +243,16 @@ def _refine_alpha(
 
 
 def alpha_grid(bounds: tuple[float, float]) -> list[float]:
-    """Nine orders spread over the open interval, the first two close to its lower end: near
-    α = 0 the model is an integer-order ARX, which must stay a candidate, and a slowly varying
-    signal (a temperature) still feels the long memory of α = 0.02."""
+    """Ten orders spread over the open interval, the first three close to its lower end.
+
+    Near α = 0 the model is an integer-order ARX, which must stay a candidate even around zero
+    (no operating point): Δ^α of a level c decays like c·k^(-α), so α = 0.0015 already moves a
+    145 °C plate by about 1 °C over 400 samples, and only α ≈ 1e-6 is ARX to the data's
+    precision. A slowly varying signal (a temperature) still feels the long memory of α = 0.02.
+    """
     lo, hi = bounds
-    return [lo + f * (hi - lo) for f in (0.001, 0.2 / 15, *(i / 7.5 for i in range(1, 8)))]
+    fractions = (1e-6, 0.001, 0.2 / 15, *(i / 7.5 for i in range(1, 8)))
+    return [lo + f * (hi - lo) for f in fractions]
 
 
 @dataclass(frozen=True)

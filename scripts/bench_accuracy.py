@@ -1,6 +1,6 @@
 """Accuracy against peers (issue 10 item 7, issue 11 item 5), under SPEC §5.3's protocol.
 
-Cases: every ``*.txt`` recording of the DaISy folder, the academic example (seed 1), and
+Cases: every ``*.txt`` recording of the DaISy folder, the academic example (seeds 1-5), and
 known-truth fractional systems over ``--seeds``: a Hammerstein with tanh(2u), α = 0.3 and
 random-level steps; a Hammerstein with an asymmetric saturation, α = 0.8 and filtered noise; a
 NARX with α = 0.5 and filtered noise (``torchfuzzy.fractional_hammerstein``/``fractional_narx``,
@@ -15,6 +15,8 @@ Methods:
                  state by least squares on the last 50 measured samples before the free run
     fuzzy        torchfuzzy.identify with its defaults, whatever they are when this runs
     fuzzy_1rule  identify(..., rules=1): the one-rule fractional ARX of the same orders
+    fuzzy_features  identify(..., input_features="auto"): the defaults plus input features
+                 before Δ^α, kept only where the held-out free run says they help (issue 11)
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -76,7 +78,8 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "flutter": ((0,), 1),
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
-METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule")
+METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_features")
+ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
 PEER_PACKAGES = {"frols_deg1": "sysidentpy", "frols_deg2": "sysidentpy", "n4sid": "nfoursid"}
 DIVERGENCE_FACTOR = 100.0
 HOLDOUT = 0.25
@@ -122,10 +125,12 @@ def recording_cases(folder: Path) -> list[Case]:
 
 
 def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
-    """The academic example (seed 1) and the known-truth suite over ``seeds``."""
-    u, y, _ = torchfuzzy.academic_example(1000, seed=1)
-    cases = [Case("academic_s1", "academic", u.numpy()[:, None], y.numpy(),
-                  {"true_alpha": 0.6, "seed": 1, "n": 1000})]
+    """The academic example (``ACADEMIC_SEEDS``) and the known-truth suite over ``seeds``."""
+    cases = []
+    for seed in ACADEMIC_SEEDS:
+        u, y, _ = torchfuzzy.academic_example(1000, seed=seed)
+        cases.append(Case(f"academic_s{seed}", "academic", u.numpy()[:, None], y.numpy(),
+                          {"true_alpha": 0.6, "seed": seed, "n": 1000}))
     suite = [
         ("hammerstein_tanh_a0.3_steps", torchfuzzy.fractional_hammerstein,
          {"alpha": 0.3, "nonlinearity": "tanh", "excitation": "steps"}),
@@ -365,7 +370,10 @@ def run_fuzzy(
     model, _history = torchfuzzy.identify(u_tr, y_tr, progress=False, **settings)
     seconds = time.perf_counter() - t0
     row: dict[str, Any] = {"fit_seconds": seconds, "alpha": float(model.alpha.detach()),
-                           "rules": model.n_rules, "choice": {"na": model.na, "nb": model.nb}}
+                           "rules": model.n_rules, "choice": {"na": model.na, "nb": model.nb,
+                                                          "nk": model.nk}}
+    if model.features is not None:
+        row["choice"]["features"] = model.features.basis
     try:
         with torch.no_grad():
             y_hat = model.simulate(torch.from_numpy(u_test), y_init=y_tr, u_init=u_tr)
@@ -411,6 +419,8 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
                                n4sid_fit)
             elif method == "fuzzy":
                 out = run_fuzzy(u_tr, y_tr, u_te, **grid["fuzzy"])
+            elif method == "fuzzy_features":
+                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "input_features": "auto"})
             else:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "rules": 1})
         except Exception as err:  # one method's failure is its row, never the whole benchmark

@@ -20,6 +20,10 @@ CONFIGS = {
     "siso": {"n_inputs": 1, "na": 2, "nb": 2},
     "miso_bias_memory": {"n_inputs": 2, "na": 1, "nb": (2, 1), "nk": (1, 0), "bias": True,
                          "per_dimension_width": True, "h": 0.5, "memory": 40},
+    # input features ride along in the model's buffers (issue 11)
+    "poly_features": {"n_inputs": 1, "na": 2, "nb": 2, "input_features": "poly"},
+    "partition_miso": {"n_inputs": 2, "na": 1, "nb": (2, 1), "nk": (1, 0),
+                       "input_features": "partition", "feature_sets": 3},
 }
 
 

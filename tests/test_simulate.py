@@ -74,6 +74,10 @@ FUZZY = {
     "u_lags_only": {"n_inputs": 1, "na": 2, "nb": 2, "antecedent": [3, 2],
                     "per_dimension_width": True},
     "no_output_lags": {"n_inputs": 1, "na": 0, "nb": 3, "nk": 0},
+    "poly_features": {"n_inputs": 1, "na": 2, "nb": 2, "input_features": "poly",
+                      "feature_degree": 3},
+    "partition_miso": {"n_inputs": 2, "na": 2, "nb": (2, 1), "nk": (0, 2),
+                       "input_features": "partition", "feature_sets": 2, "antecedent": [0, 3]},
 }
 
 

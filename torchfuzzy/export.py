@@ -75,7 +75,7 @@ class OneStepPredictor(nn.Module):
         m = self.model
         if not self.dynamic:
             return m._regressors(u, y)
-        x = torch.cat([y, u], dim=-1)
+        x = torch.cat([y, m._lift(u)], dim=-1)
         T = x.shape[1]
         w = m.gl.weights(T).to(x.dtype)
         if m.gl.memory is not None:
@@ -83,7 +83,7 @@ class OneStepPredictor(nn.Module):
         n = 2 * T  # >= 2T - 1: a linear, not circular, convolution
         spectrum = torch.fft.rfft(x, n=n, dim=1) * torch.fft.rfft(w, n=n)[None, :, None]
         d = torch.fft.irfft(spectrum, n=n, dim=1)[:, :T]
-        return lag_regressor(d[..., :1], d[..., 1:], m.na, m.nb, m.nk)
+        return lag_regressor(d[..., :1], d[..., 1:], m.na, m._channel_nb, m._channel_nk)
 
     def forward(self, u: Tensor, y: Tensor) -> Tensor:
         """ŷ(k) for k = max_lag … T-1, aligned with ``y[:, max_lag:]`` (paper eq 13)."""

@@ -34,6 +34,7 @@ from torch import Tensor, nn
 from ._checks import as_btc, as_tensor, check_finite, check_floating, check_int, per_input
 from ._io import load_envelope, save_envelope
 from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_consequents
+from .features import InputFeatures
 from .fractional import GLDifference
 from .regressors import lag_regressor, max_lag, regressor_names
 from .scheduler import GaussianScheduler
@@ -132,9 +133,14 @@ class FractionalTSModel(nn.Module):
         learn_centers: whether centres receive gradients (widths and α always do).
         h: sampling time.
         memory: short-memory window of the GL sums (``None``: the whole past, the default).
+        input_features: ``None`` (the paper's φ) or a basis of :mod:`torchfuzzy.features`
+            (``"poly"``, ``"partition"``) applied to each input before Δ^α; each feature gets
+            its input's ``nb`` and ``nk``. Its range is fitted by :meth:`fit_standardization`.
+        feature_degree, feature_sets: the basis' size (highest power; number of sets).
 
     Attributes:
         gl: the :class:`GLDifference` holding α.
+        features: the :class:`~torchfuzzy.features.InputFeatures` or ``None``.
         scheduler: :class:`GaussianScheduler` or ``None`` before :meth:`set_rules`.
         consequent: :class:`TSConsequent` or ``None`` before :meth:`set_rules`.
         z_mean, z_std: buffers, training statistics of the antecedent columns.
@@ -165,6 +171,9 @@ class FractionalTSModel(nn.Module):
         learn_centers: bool = False,
         h: float = 1.0,
         memory: int | None = None,
+        input_features: str | None = None,
+        feature_degree: int = 3,
+        feature_sets: int = 3,
     ) -> None:
         super().__init__()
         self.n_inputs = check_int(n_inputs, "n_inputs", 1)
@@ -172,7 +181,18 @@ class FractionalTSModel(nn.Module):
         self.nb = per_input(nb, n_inputs, "nb", minimum=0)
         self.nk = per_input(nk, n_inputs, "nk", minimum=0)
         self.max_lag = max_lag(self.na, self.nb, self.nk)  # also rejects an empty regressor
-        self.n_regressors = self.na + sum(self.nb)
+        self.features = (
+            None
+            if input_features is None
+            else InputFeatures(
+                self.n_inputs, input_features, degree=feature_degree, sets=feature_sets
+            )
+        )
+        # The lags of each channel that enters Δ^α: the inputs, or each input's features.
+        p = 1 if self.features is None else self.features.per_input
+        self._channel_nb = tuple(b for b in self.nb for _ in range(p))
+        self._channel_nk = tuple(k for k in self.nk for _ in range(p))
+        self.n_regressors = self.na + sum(self._channel_nb)
         if antecedent is None:
             antecedent_t = tuple(range(self.n_regressors))
         else:
@@ -218,7 +238,17 @@ class FractionalTSModel(nn.Module):
 
     @property
     def regressor_names(self) -> list[str]:
-        return regressor_names(self.na, self.nb, self.nk, n_inputs=self.n_inputs)
+        return regressor_names(
+            self.na, self._channel_nb, self._channel_nk, labels=self._channel_labels()
+        )
+
+    def _channel_labels(self) -> list[str]:
+        inputs = ["u"] if self.n_inputs == 1 else [f"u{j}" for j in range(1, self.n_inputs + 1)]
+        return inputs if self.features is None else self.features.names(inputs)
+
+    def _lift(self, u: Tensor) -> Tensor:
+        """The channels that enter Δ^α: u itself, or its features (deviation coordinates)."""
+        return u if self.features is None else self.features(u)
 
     @property
     def alpha(self) -> Tensor:
@@ -245,6 +275,15 @@ class FractionalTSModel(nn.Module):
             "learn_centers": self.learn_centers,
             "h": self.gl.h,
             "memory": self.gl.memory,
+            **(
+                {}
+                if self.features is None
+                else {
+                    "input_features": self.features.basis,
+                    "feature_degree": self.features.degree,
+                    "feature_sets": self.features.sets,
+                }
+            ),
         }
 
     @property
@@ -393,8 +432,8 @@ class FractionalTSModel(nn.Module):
 
     # -- the series-parallel path ---------------------------------------------------------------
     def _regressors(self, u: Tensor, y: Tensor) -> Tensor:
-        d = self.gl.difference(torch.cat([y, u], dim=-1))
-        return lag_regressor(d[..., :1], d[..., 1:], self.na, self.nb, self.nk)
+        d = self.gl.difference(torch.cat([y, self._lift(u)], dim=-1))
+        return lag_regressor(d[..., :1], d[..., 1:], self.na, self._channel_nb, self._channel_nk)
 
     def _standardise(self, phi: Tensor) -> Tensor:
         z = phi[..., list(self.antecedent)]
@@ -429,15 +468,22 @@ class FractionalTSModel(nn.Module):
 
     @torch.no_grad()
     def fit_standardization(self, u: Tensor, y: Tensor) -> FractionalTSModel:
-        """Store the training mean/std of the antecedent columns and the output range.
+        """Store the training mean/std of the antecedent columns and the output range (and,
+        first, the input features' range).
 
         The statistics are constants (buffers) computed at the current α: gradients do not flow
         through them. Batch and time are pooled; a constant column keeps std 1.
 
         Returns:
             ``self``.
+
+        Raises:
+            ValueError: with input features, an input constant on ``u`` or a partition finer
+                than the data allow.
         """
         u, y = self._check_io(u, y)
+        if self.features is not None:
+            self.features.fit(u)
         z = self._regressors(u, y)[..., list(self.antecedent)].reshape(-1, self.n_antecedents)
         mean = z.mean(0)
         std = z.std(0, correction=0) if z.shape[0] > 1 else torch.ones_like(mean)
@@ -591,11 +637,17 @@ class FractionalTSModel(nn.Module):
         theta = consequent.theta.detach()
         a = -theta[:, : self.na]
         b = theta[:, self.na : self.n_regressors]
-        if self.n_inputs == 1:
+        if self.n_inputs == 1 and self.features is None:
             b_names = tuple(f"b_l{j}" for j in range(1, self.nb[0] + 1))
-        else:
+        elif self.features is None:
             b_names = tuple(
                 f"b{m}_l{j}" for m, nb in enumerate(self.nb, start=1) for j in range(1, nb + 1)
+            )
+        else:  # one b per feature and lag: b[u^2]_l1
+            b_names = tuple(
+                f"b[{c}]_l{j}"
+                for c, nb in zip(self._channel_labels(), self._channel_nb)
+                for j in range(1, nb + 1)
             )
         return RuleBase(
             centers=scheduler.centers.detach().clone(),

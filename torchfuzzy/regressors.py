@@ -51,13 +51,25 @@ def _k0(na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> int:
 
 
 def regressor_names(
-    na: int, nb: int | Sequence[int], nk: int | Sequence[int] = 1, *, n_inputs: int = 1
+    na: int,
+    nb: int | Sequence[int],
+    nk: int | Sequence[int] = 1,
+    *,
+    n_inputs: int = 1,
+    labels: Sequence[str] | None = None,
 ) -> list[str]:
-    """Labels of φ's columns, e.g. ``["Δy(k-1)", …, "Δu1(k-1)", …]``, in φ's order."""
+    """Labels of φ's columns, e.g. ``["Δy(k-1)", …, "Δu1(k-1)", …]``, in φ's order.
+
+    ``labels`` names the input channels (e.g. input features ``["u", "u^2"]``); their number
+    sets ``n_inputs``.
+    """
+    if labels is not None:
+        n_inputs = len(labels)
     na_, nb_, nk_ = _orders(na, nb, nk, n_inputs)
+    if labels is None:
+        labels = ["u"] if n_inputs == 1 else [f"u{j}" for j in range(1, n_inputs + 1)]
     names = [f"Δy(k-{i})" for i in range(1, na_ + 1)]
-    for j, (b, k) in enumerate(zip(nb_, nk_), start=1):
-        label = "u" if n_inputs == 1 else f"u{j}"
+    for label, b, k in zip(labels, nb_, nk_):
         names += [f"Δ{label}(k-{lag})" if lag else f"Δ{label}(k)" for lag in range(k, k + b)]
     return names
 

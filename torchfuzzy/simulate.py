@@ -137,8 +137,10 @@ def _gl_weights(model: FractionalTSModel, n: int, dtype: torch.dtype) -> Tensor:
 
 def _input_regressors(model: FractionalTSModel, u: Tensor, u_init: Tensor) -> Tensor:
     """The input columns of φ(k) for every simulated step, ``(batch, horizon, Σ nb)``."""
-    du = model.gl.difference(torch.cat([u_init, u], dim=1))
-    phi = lag_regressor(du.new_zeros(*du.shape[:2], 1), du, model.na, model.nb, model.nk)
+    du = model.gl.difference(model._lift(torch.cat([u_init, u], dim=1)))
+    phi = lag_regressor(
+        du.new_zeros(*du.shape[:2], 1), du, model.na, model._channel_nb, model._channel_nk
+    )
     return phi[:, u_init.shape[1] - model.max_lag :, model.na :]
 
 

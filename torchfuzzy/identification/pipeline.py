@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import os
@@ -14,6 +15,7 @@ import torch
 from torch import Tensor
 
 from .._checks import as_io
+from ..features import BASES, InputFeatures
 from ..model import FractionalTSModel
 from .checkpoint import DONE, load_checkpoint, restore
 from .guard import Guard
@@ -194,6 +196,9 @@ def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSMode
         antecedent=s.antecedent,
         per_dimension_width=s.per_dimension_width,
         learn_centers=s.learn_centers,
+        input_features=structure.features,
+        feature_degree=s.feature_degree,
+        feature_sets=s.feature_sets,
     )
 
 
@@ -205,27 +210,72 @@ def _holdout_start(s: Settings, n_samples: int) -> int:
 def _structure_and_offset(
     s: Settings, u: Tensor, y: Tensor, given: tuple[Any, Any] | None, ckpt: dict | None
 ) -> tuple[Tensor, Tensor, Structure]:
-    """The operating point and the structure; with ``offset="auto"`` the structure search runs
-    around the training means and around zero, and the lower held-out free-run error wins (as
-    an ARX search tries each structure with and without a constant). A resumed fit takes both
-    from its checkpoint (the model's own offsets stay zero during a fit)."""
+    """The operating point, the input features and the structure.
+
+    With ``offset="auto"`` the structure search runs around the training means and around
+    zero, and the lower held-out free-run error wins (as an ARX search tries each structure with
+    and without a constant). With ``input_features="auto"`` each basis is then searched at that
+    operating point and kept only if it lowers the held-out error by ``FEATURE_MARGIN``. A
+    resumed fit takes all of it from its checkpoint (the model's own offsets stay zero during a
+    fit)."""
     if ckpt is not None:
         ms = ckpt["model_settings"]
         u0, y0 = (t.to(u) for t in ckpt["operating_point"])
-        return u0, y0, Structure(ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"])
+        return u0, y0, Structure(
+            ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
+            features=ms.get("input_features"),
+        )
     t0 = _holdout_start(s, u.shape[1])
     options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
+    first = None if s.input_features in ("none", "auto") else s.input_features
     best = None
     for offset in options:
         u0, y0 = _operating_point(offset, u, y, given)
-        structure = choose_structure(s, u - u0, y - y0, t0)
-        rmse = math.inf
+        structure = _search(s, u - u0, y - y0, t0, first)
         if structure.report is not None:
-            rmse = structure.report["best"]["rmse"] or math.inf
             structure.report["offset"] = "given" if given is not None else offset
-        if best is None or rmse < best[0]:
-            best = (rmse, u0, y0, structure)
-    return best[1], best[2], best[3]
+        if best is None or _rmse(structure) < _rmse(best[2]):
+            best = (u0, y0, structure)
+    u0, y0, structure = best
+    if s.input_features == "auto":
+        for basis in BASES:
+            try:
+                candidate = _search(s, u - u0, y - y0, t0, basis)
+            except ValueError:  # a basis the data cannot support (a constant input, too few
+                continue  # samples per set) is not a candidate; asked for by name, it raises
+            if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
+                structure = candidate
+        if structure.report is not None:
+            structure.report["offset"] = best[2].report["offset"]
+    return u0, y0, structure
+
+
+# input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:
+# more columns always fit the training rows better.
+FEATURE_MARGIN = 0.02
+
+
+def _search(s: Settings, u: Tensor, y: Tensor, t0: int, basis: str | None) -> Structure:
+    """choose_structure on the inputs' features (``basis``) or on the inputs themselves."""
+    if basis is None:
+        structure = choose_structure(s, u, y, t0)
+    else:
+        features = InputFeatures(
+            u.shape[-1], basis, degree=s.feature_degree, sets=s.feature_sets
+        ).to(u)
+        lifted = features.fit(u)(u)
+        structure = choose_structure(s, lifted, y, t0, repeats=features.per_input)
+        structure = dataclasses.replace(structure, features=basis)
+    if structure.report is not None:
+        structure.report["input_features"] = basis or "none"
+    return structure
+
+
+def _rmse(structure: Structure) -> float:
+    """The held-out free-run RMSE of a searched structure (``inf`` for a fixed one)."""
+    if structure.report is None:
+        return math.inf
+    return structure.report["best"]["rmse"] or math.inf
 
 
 def _operating_point(

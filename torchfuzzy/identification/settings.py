@@ -28,6 +28,9 @@ SOLVER_NAMES = ("lm", "adam", "lbfgs")
 FOCUSES = ("prediction", "simulation")
 RULE_SCORES = ("free_run", "one_step")
 OFFSETS = ("auto", "mean", "none")
+# "none" plus the bases of torchfuzzy.features.BASES (names only: no torch import here), plus
+# "auto"; a test keeps them equal.
+INPUT_FEATURES = ("none", "poly", "partition", "auto")
 GROUPS = {
     "structure": "model structure",
     "rules": "rules (SKFCM)",
@@ -264,6 +267,21 @@ class Settings:
         "operating point the model works around: 'mean' (the training means of each input and "
         "of the output), 'none' (the paper's model, which has no DC path for α > 0), or 'auto' "
         "(whichever gives the lower held-out free-run error in the structure search)",
+    )
+    input_features: str = _setting(
+        "none",
+        Choice(INPUT_FEATURES),
+        "structure",
+        "static basis of each input before Δ^α (fractional Hammerstein): 'none' (the paper's "
+        "φ), 'poly' (u, u², …, u^feature_degree), 'partition' (u·μ_i(u), feature_sets Gaussian "
+        "sets over the input's range), or 'auto' (a basis is kept only if it lowers the "
+        "held-out free-run error of the structure search by 2 %)",
+    )
+    feature_degree: int = _setting(
+        3, Int(1), "structure", "highest power of input_features='poly'"
+    )
+    feature_sets: int = _setting(
+        3, Int(2), "structure", "number of sets of input_features='partition'"
     )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")

@@ -257,13 +257,15 @@ def alpha_grid(bounds: tuple[float, float]) -> list[float]:
 
 @dataclass(frozen=True)
 class Structure:
-    """Orders, delays and the starting α of a fit, with how they were chosen."""
+    """Orders, delays (per input), the starting α and the input-feature basis (``None``: the
+    paper's φ) of a fit, with how they were chosen."""
 
     na: int
     nb: tuple[int, ...]
     nk: tuple[int, ...]
     alpha0: float
     report: dict | None = None
+    features: str | None = None
 
 
 def _check_length(
@@ -280,23 +282,34 @@ def _check_length(
         )
 
 
-def choose_structure(s: Settings, u: Tensor, y: Tensor, t0: int) -> Structure:
+def choose_structure(
+    s: Settings, u: Tensor, y: Tensor, t0: int, *, repeats: int = 1
+) -> Structure:
     """Resolve the ``"auto"`` entries of ``s`` (na, nb, nk, alpha0) on the held-out free run.
 
     Args:
         s: the :class:`~torchfuzzy.identification.settings.Settings`.
         u, y: training signals, centred on the operating point.
         t0: first sample of the held-out tail.
+        repeats: channels of ``u`` per input (its input features, input by input); each
+            input's channels share its nb and nk.
+
+    Returns:
+        the :class:`Structure`, with nb and nk per input.
     """
     m = u.shape[-1]
+    n_inputs = m // repeats
 
     def fixed(v):
-        return None if v == "auto" else (v,) * m if isinstance(v, int) else tuple(v)
+        if v == "auto":
+            return None
+        per = (v,) * n_inputs if isinstance(v, int) else tuple(v)
+        return tuple(x for x in per for _ in range(repeats))
 
     na = None if s.na == "auto" else s.na
     nb, nk = fixed(s.nb), fixed(s.nk)
     if na is not None and nb is not None and nk is not None and s.alpha0 != "auto":
-        return Structure(na, nb, nk, float(s.alpha0))
+        return Structure(na, nb[::repeats], nk[::repeats], float(s.alpha0))
     alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
     _check_length(y.shape[1], t0, na or 1, nb or (1,) * m, nk or (1,) * m)
     best, tried = search_structure(
@@ -332,4 +345,4 @@ def choose_structure(s: Settings, u: Tensor, y: Tensor, t0: int) -> Structure:
         "alpha_at_grid_end": at_bound,
         "holdout_start": t0,
     }
-    return Structure(best.na, best.nb, best.nk, best.alpha, report)
+    return Structure(best.na, best.nb[::repeats], best.nk[::repeats], best.alpha, report)

@@ -1,0 +1,140 @@
+"""Input features before Δ^α (issue 11): analytic values of each basis, gradients, bad input,
+persistence, and the identification recovering α of a fractional Hammerstein system that the
+features make exact."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchfuzzy
+from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy.datasets import fractional_hammerstein
+from torchfuzzy.features import BASES, InputFeatures
+from torchfuzzy.identification.settings import INPUT_FEATURES, Settings
+
+F64 = torch.float64
+
+
+def test_settings_name_every_basis():
+    assert INPUT_FEATURES == ("none", *BASES, "auto")
+
+
+def test_poly_features_are_scaled_powers():
+    """r = max |u| = 3: u, u²/3, u³/9 — each feature keeps u's units and size."""
+    u = torch.tensor([1.0, 2.0, -3.0], dtype=F64)[None, :, None]
+    f = InputFeatures(1, "poly", degree=3).fit(u)
+    expected = torch.stack([u[0, :, 0], u[0, :, 0] ** 2 / 3, u[0, :, 0] ** 3 / 9], -1)
+    torch.testing.assert_close(f(u)[0], expected, rtol=0, atol=1e-15)
+    assert f.names(["u"]) == ["u", "u^2", "u^3"]
+
+
+def test_partition_features_split_the_input_and_peak_at_their_centres():
+    """Σ_i u·μ_i(u) = u (the memberships are normalised); at the lowest training level the
+    first set dominates, at the highest the last."""
+    g = torch.Generator().manual_seed(0)
+    u = (torch.rand(1, 200, 2, generator=g, dtype=F64) - 0.3) * torch.tensor([1.0, 10.0])
+    f = InputFeatures(2, "partition", sets=4).fit(u)
+    out = f(u)
+    assert out.shape == (1, 200, 8)
+    torch.testing.assert_close(out.reshape(1, 200, 2, 4).sum(-1), u, rtol=0, atol=1e-14)
+    mu = f._memberships(torch.stack([f.low, f.high])[None].to(F64))[0]  # (2 levels, 2, 4)
+    assert bool((mu[0].argmax(-1) == 0).all()) and bool((mu[1].argmax(-1) == 3).all())
+    assert f.names(["u1", "u2"])[:2] == ["u1·μ1", "u1·μ2"]
+
+
+@pytest.mark.parametrize("basis", BASES)
+def test_gradcheck_wrt_the_input(basis):
+    g = torch.Generator().manual_seed(1)
+    u = torch.randn(1, 30, 2, generator=g, dtype=F64)
+    f = InputFeatures(2, basis, degree=3, sets=2).fit(u)
+    assert torch.autograd.gradcheck(f, (u.clone().requires_grad_(True),))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "data", "error", "match"),
+    [
+        ({"basis": "spline"}, None, ValueError, r"unknown basis 'spline'.*'poly', 'partition'"),
+        ({"degree": 0}, None, ValueError, r"degree must be an int >= 1"),
+        ({"degree": 2.0}, None, TypeError, r"degree must be an int"),
+        ({"basis": "partition", "sets": 1}, None, ValueError, r"sets must be an int >= 2"),
+        ({}, "constant", ValueError, r"input 2 is constant on the training data"),
+        ({"basis": "partition", "sets": 8}, "short", ValueError,
+         r"feature_sets=8 is finer than the data allow"),
+    ],
+)
+def test_bad_input_is_refused_with_what_to_do(kwargs, data, error, match):
+    def make():
+        f = InputFeatures(2, **kwargs)
+        if data == "constant":
+            u = torch.stack([torch.linspace(-1, 1, 50), torch.full((50,), 3.0)], -1)
+            f.fit(u[None].to(F64))
+        elif data == "short":
+            f.fit(torch.linspace(-1, 1, 40, dtype=F64)[None, :, None].expand(1, 40, 2))
+
+    with pytest.raises(error, match=match):
+        make()
+
+
+def test_identify_refuses_bad_feature_settings_by_name():
+    u, y, _ = fractional_hammerstein(200, alpha=0.5, nonlinearity="quadratic", seed=1)
+    with pytest.raises(ValueError, match=r"unknown input_features 'cubic'.*'auto'"):
+        identify(u, y, input_features="cubic")
+    with pytest.raises(ValueError, match=r"feature_degree must be an int >= 1"):
+        Settings(feature_degree=0)
+    with pytest.raises(ValueError, match=r"finer than the data allow"):
+        identify(u, y, input_features="partition", feature_sets=40, na=2, nb=2, nk=1,
+                 alpha0=0.5, progress=False)
+
+
+def _fitted_feature_model() -> tuple[FractionalTSModel, torch.Tensor, torch.Tensor]:
+    u, y, _ = fractional_hammerstein(300, alpha=0.5, nonlinearity="quadratic", seed=2)
+    u, y = u[None, :, None], y[None, :, None]
+    model = FractionalTSModel(1, 2, 2, 1, alpha=0.5, input_features="poly", feature_degree=2)
+    model.fit_standardization(u, y)
+    model.set_rules(torch.tensor([[0.0] * 6, [0.5] * 6], dtype=F64), widths=2.0)
+    model.fit_consequents(u, y)
+    return model, u, y
+
+
+def test_a_feature_model_saves_loads_and_names_its_columns(tmp_path):
+    model, u, y = _fitted_feature_model()
+    path = tmp_path / "m.pt"
+    model.save(path)
+    loaded = FractionalTSModel.load(path)
+    assert loaded.features is not None and loaded.features.degree == 2
+    assert torch.equal(loaded(u, y), model(u, y))
+    assert torch.equal(loaded.simulate(u[:, 10:], y[:, :10], u[:, :10]),
+                       model.simulate(u[:, 10:], y[:, :10], u[:, :10]))
+    assert model.regressor_names == ["Δy(k-1)", "Δy(k-2)", "Δu(k-1)", "Δu(k-2)",
+                                     "Δu^2(k-1)", "Δu^2(k-2)"]
+    assert model.rules().b_names == ("b[u]_l1", "b[u]_l2", "b[u^2]_l1", "b[u^2]_l2")
+
+
+def test_alpha_of_an_exact_fractional_hammerstein_is_recovered():
+    """v = u + u²/2 is in the span of the degree-2 features, so the one-rule model contains the
+    noise-free system: the fit finds α to 1e-3 and the free run is exact."""
+    u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="quadratic", noise=0.0,
+                                     seed=3)
+    model, history = identify(u[:400], y[:400], input_features="poly", feature_degree=2,
+                              rules=1, offset="none", progress=False)
+    assert model.features is not None and history.structure["input_features"] == "poly"
+    assert float(model.alpha) == pytest.approx(0.45, abs=1e-3)
+    with torch.no_grad():
+        y_sim = model.simulate(u[400:, None], y_init=y[:400, None], u_init=u[:400, None])
+    assert float(torchfuzzy.fit_percent(y[400:], y_sim[0, :, 0])) > 99.0
+
+
+def test_auto_features_are_kept_where_they_help_and_refused_where_not():
+    """auto picks a basis on a Hammerstein system and none on a linear fractional ARX."""
+    u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="quadratic", noise=0.01,
+                                     seed=4)
+    model, history = identify(u[:400], y[:400], input_features="auto", rules=1,
+                              max_order=3, max_delay=1, progress=False)
+    assert history.structure["input_features"] in BASES and model.features is not None
+    u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="identity", noise=0.01,
+                                     seed=4)
+    model, history = identify(u[:400], y[:400], input_features="auto", rules=1,
+                              max_order=3, max_delay=1, progress=False)
+    assert history.structure["input_features"] == "none" and model.features is None
+

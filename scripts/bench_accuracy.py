@@ -1,6 +1,7 @@
 """Accuracy against peers (issue 10 item 7, issue 11 item 5), under SPEC §5.3's protocol.
 
-Cases: every ``*.txt`` recording of the DaISy folder, the academic example (seeds 1-5), and
+Cases: every ``*.txt`` recording of the DaISy folder, the academic example (seeds 1-5, with the
+u² term inside Δ^α as the SPEC reads it and outside it, ``academic_outside_s*``), and
 known-truth fractional systems over ``--seeds``: a Hammerstein with tanh(2u), α = 0.3 and
 random-level steps; a Hammerstein with an asymmetric saturation, α = 0.8 and filtered noise; a
 NARX with α = 0.5 and filtered noise (``torchfuzzy.fractional_hammerstein``/``fractional_narx``,
@@ -127,10 +128,12 @@ def recording_cases(folder: Path) -> list[Case]:
 def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
     """The academic example (``ACADEMIC_SEEDS``) and the known-truth suite over ``seeds``."""
     cases = []
-    for seed in ACADEMIC_SEEDS:
-        u, y, _ = torchfuzzy.academic_example(1000, seed=seed)
-        cases.append(Case(f"academic_s{seed}", "academic", u.numpy()[:, None], y.numpy(),
-                          {"true_alpha": 0.6, "seed": seed, "n": 1000}))
+    for square in ("inside", "outside"):  # Δ^α[u²] (SPEC §5.1) and (Δ^α u)² (issue 11)
+        for seed in ACADEMIC_SEEDS:
+            u, y, _ = torchfuzzy.academic_example(1000, seed=seed, square=square)
+            name = f"academic_s{seed}" if square == "inside" else f"academic_outside_s{seed}"
+            cases.append(Case(name, "academic", u.numpy()[:, None], y.numpy(),
+                              {"true_alpha": 0.6, "seed": seed, "n": 1000, "square": square}))
     suite = [
         ("hammerstein_tanh_a0.3_steps", torchfuzzy.fractional_hammerstein,
          {"alpha": 0.3, "nonlinearity": "tanh", "excitation": "steps"}),

@@ -385,3 +385,17 @@ def test_non_utf8_header_is_one_clear_line(tmp_path):
     with pytest.raises(ValueError, match=r"l1.csv, line 2: byte 0xb0 is not UTF-8.*save") as e:
         load_table(tmp_path / "l1.csv")
     assert "\n" not in str(e.value) and "\ufffd" not in str(e.value)
+
+
+def test_academic_square_inside_or_outside_the_difference():
+    """The two readings of the paper's u² term (issue 11) first differ at k = 2, where
+    Δ^α[u²](1) = u1² - α u0² and (Δ^α u(1))² = (u1 - α u0)², weighted by p2·b1 = 0.2."""
+    alpha = 0.6
+    u, _, y0_in = academic_example(50, seed=4, noise_var=0.0, alpha=alpha)
+    _, _, y0_out = academic_example(50, seed=4, noise_var=0.0, alpha=alpha, square="outside")
+    torch.testing.assert_close(y0_in[:2], y0_out[:2], rtol=0, atol=1e-14)
+    u0, u1 = float(u[0]), float(u[1])
+    expected = 0.2 * ((u1 - alpha * u0) ** 2 - (u1**2 - alpha * u0**2))
+    assert float(y0_out[2] - y0_in[2]) == pytest.approx(expected, rel=1e-12)
+    with pytest.raises(ValueError, match=r"unknown square 'both'.*'inside', 'outside'"):
+        academic_example(50, square="both")

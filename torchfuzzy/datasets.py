@@ -49,6 +49,7 @@ def academic_example(
     noise_var: float = 0.01,
     *,
     alpha: float = 0.6,
+    square: str = "inside",
 ) -> tuple[Tensor, Tensor, Tensor]:
     """The paper's academic system (section 4.1, SPEC §5.1), simulated from rest.
 
@@ -63,12 +64,16 @@ def academic_example(
         seed: seed of the generator (``numpy.random.default_rng``): u is drawn first, then v.
         noise_var: variance of the output noise v (0 gives y = y0).
         alpha: the true fractional order.
+        square: where the paper's u² sits, which its notation leaves open: ``"inside"`` the
+            difference, Δ^α[u²] (SPEC §5.1's reading: a fractional Hammerstein term), or
+            ``"outside"``, (Δ^α u)² (a static nonlinearity after the fractional dynamics).
 
     Returns:
         ``(u, y, y0)``: 1-D float64 tensors of length ``n``.
 
     Raises:
-        ValueError: n < 3, a negative or non-finite noise variance, or α <= 0.
+        ValueError: n < 3, a negative or non-finite noise variance, α <= 0, or an unknown
+            ``square``.
     """
     _check_length(n)
     if not (math.isfinite(noise_var) and noise_var >= 0):
@@ -80,7 +85,10 @@ def academic_example(
     u = rng.standard_normal(n)
     v = rng.standard_normal(n) * math.sqrt(noise_var)
 
+    check_option(square, SQUARES, "square")
     du, du2 = _gl_difference(torch.from_numpy(np.stack([u, u**2])), _alpha(alpha)).numpy()
+    if square == "outside":
+        du2 = du**2
 
     def step(k: int, dy0: np.ndarray) -> float:
         d1 = dy0[k - 1] if k >= 1 else 0.0
@@ -97,6 +105,8 @@ def academic_example(
     return torch.from_numpy(u), torch.from_numpy(y), torch.from_numpy(y0)
 
 
+
+SQUARES = ("inside", "outside")
 
 # Static nonlinearities of the Hammerstein generator, applied to the input before the dynamics.
 NONLINEARITIES: dict[str, Callable[[np.ndarray], np.ndarray]] = {

@@ -133,6 +133,8 @@ def _baselines(
         for k, v in settings.items()
         if k not in ("rules", "logger", "progress", "checkpoint", "resume", "callback", *orders)
     }
+    # the model's own input features, not a fresh 'auto' choice the fixed orders cannot make
+    keep["input_features"] = "none" if model.features is None else model.features.basis
     farx, farx_hist = identify(u_tr, y_tr, **keep, **orders, rules=1, progress=False)
     for name, model in (("arx", arx), ("fractional_arx", farx)):
         metrics, _ = evaluate(model, u, y, n_train)
@@ -373,6 +375,8 @@ def run_academic(
     n: int = 1000,
     noise_var: float = 0.01,
     square_input: bool = False,
+    square: str = "inside",
+    input_features: str = "none",
     quick: bool = False,
     tensorboard: bool = False,
     progress: bool | None = None,
@@ -385,15 +389,26 @@ def run_academic(
         seed, n, noise_var: the data generator's settings.
         square_input: also feed u² as a second input channel, so that φ contains the
             Δ^α[u²] lags of the true system (an extension beyond the paper's φ).
+        square: the reading of the paper's u² term (:func:`~torchfuzzy.academic_example`):
+            ``"inside"`` Δ^α[u²] or ``"outside"`` (Δ^α u)².
+        input_features: the ``identify`` setting (``"poly"``: u, u², u³ before Δ^α, the
+            library's way to the Δ^α[u²] terms); the paper's pipeline otherwise.
         quick: tiny iteration counts (smoke tests).
         tensorboard, progress, plots: as in :func:`run_experiment`.
     """
     from .datasets import academic_example
 
-    u, y, _ = academic_example(n, seed=seed, noise_var=noise_var)
+    u, y, _ = academic_example(n, seed=seed, noise_var=noise_var, square=square)
     inputs = torch.stack([u, u * u], dim=-1) if square_input else u
-    settings = {**ACADEMIC_SETTINGS, "progress": progress, **(QUICK_SETTINGS if quick else {})}
+    settings = {
+        **ACADEMIC_SETTINGS,
+        "input_features": input_features,
+        "progress": progress,
+        **(QUICK_SETTINGS if quick else {}),
+    }
     name = "academic_example" + ("_u_and_u2" if square_input else "")
+    name += "" if square == "inside" else "_square_outside"
+    name += "" if input_features == "none" else f"_{input_features}_features"
     return run_experiment(
         inputs,
         y,
@@ -406,6 +421,12 @@ def run_academic(
         profile=[round(0.05 * i, 2) for i in range(1, 29)],
         extra={
             "true_alpha": 0.6,
-            "data": {"n": n, "seed": seed, "noise_var": noise_var, "square_input": square_input},
+            "data": {
+                "n": n,
+                "seed": seed,
+                "noise_var": noise_var,
+                "square_input": square_input,
+                "square": square,
+            },
         },
     )

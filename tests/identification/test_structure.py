@@ -140,3 +140,21 @@ def test_a_start_outside_the_raw_alpha_box_can_still_take_steps():
                           guard=False, progress=False, sim_max_iter=5)
     sim = [r for r in history.records if r["stage"] == "simulation" and "accepted" in r]
     assert sim and sim[0]["accepted"]
+
+
+def test_alpha_profile_reports_the_free_run_beside_the_one_step_cost():
+    """Noise-free fractional ARX: with θ re-solved at each α, both profiles vanish at the true
+    order, and the free run over the held-out rows reproduces the data there."""
+    from torchfuzzy.identification import alpha_profile
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    m = FractionalTSModel(1, 2, 2, 1, alpha=0.5).double()
+    m.fit_standardization(u, y)
+    m.set_rules(torch.zeros(1, 4, dtype=torch.float64), 1.0)
+    profile = alpha_profile(m, u, y, [0.4, 0.5, 0.6, 0.7, 0.8])
+    assert [set(r) for r in profile] == [{"alpha", "fit", "holdout", "free_run"}] * 5
+    best = min(profile, key=lambda r: r["free_run"])
+    assert best["alpha"] == 0.6 and best["free_run"] < 1e-14
+    assert min(profile, key=lambda r: r["holdout"])["alpha"] == 0.6
+    assert all(r["free_run"] > 1e-8 for r in profile if r["alpha"] != 0.6)

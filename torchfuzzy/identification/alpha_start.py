@@ -13,6 +13,7 @@ from torch import Tensor
 
 from ..consequent import _solve_consequents
 from ..model import FractionalTSModel
+from ..simulate import SimulationDivergedError, free_run
 
 __all__ = ["alpha_profile"]
 
@@ -27,14 +28,18 @@ def alpha_profile(
     holdout: float = 0.25,
     ridge: float = 1e-8,
 ) -> list[dict]:
-    """One-step cost against α with the model's rules fixed and θ re-solved at each α.
+    """One-step and free-run cost against α with the model's rules fixed and θ re-solved at
+    each α.
 
-    The consequents are refitted by least squares on the first ``1 - holdout`` of the rows and J
-    is reported there (``fit``) and on the rest (``holdout``). The model itself is left
-    unchanged; grid values outside the model's ``alpha_bounds`` are skipped.
+    The consequents are refitted by least squares on the first ``1 - holdout`` of the rows; the
+    one-step J is reported there (``fit``) and on the rest (``holdout``), and the free-run MSE
+    over the held-out rows, warmed up by the measured past (``free_run``; ``None`` where the run
+    diverges). Under white output noise the one-step profile's minimum is biased (the regressor
+    holds noisy outputs), the free-run one is not. The model itself is left unchanged; grid
+    values outside the model's ``alpha_bounds`` are skipped.
 
     Returns:
-        One dict ``{"alpha", "fit", "holdout"}`` per grid value.
+        One dict ``{"alpha", "fit", "holdout", "free_run"}`` per grid value.
     """
     probe = copy.deepcopy(model)
     u, y = probe._check_io(u, y)
@@ -57,6 +62,16 @@ def alpha_profile(
                 "alpha": float(a),
                 "fit": float(e[:, :n_fit].square().mean()),
                 "holdout": float(e[:, n_fit:].square().mean()),
+                "free_run": _held_out_free_run(probe, u, y, probe.max_lag + n_fit),
             }
         )
     return out
+
+
+def _held_out_free_run(model: FractionalTSModel, u: Tensor, y: Tensor, t0: int) -> float | None:
+    """Free-run MSE over samples t0… from the measured past (deviation coordinates)."""
+    try:
+        y_sim = free_run(model, u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
+    except SimulationDivergedError:
+        return None
+    return float((y[:, t0:] - y_sim).square().mean())

@@ -228,3 +228,17 @@ def test_no_warnings_beyond_known_ones(data, recwarn):
     ours = [w for w in recwarn if "torchfuzzy" in str(w.filename) or
             Path(str(w.filename)).name.startswith("test_")]
     assert not ours, [str(w.message) for w in ours]
+
+
+def test_progress_covers_the_structure_and_rule_searches(capsys):
+    """Issue 10/16: the phases before the stages (seconds to minutes on long data) show a
+    counter too; progress=False prints nothing."""
+    from torchfuzzy.datasets import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(240, alpha=0.5, seed=1)
+    settings = {"max_order": 2, "max_delay": 1, "max_iter": 1, "sim_max_iter": 1}
+    identify(u, y, progress=True, **settings)
+    err = capsys.readouterr().err
+    assert "structure search" in err and "candidates" in err and "rule search" in err
+    identify(u, y, progress=False, **settings)
+    assert capsys.readouterr().err == ""

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
 import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -113,8 +114,10 @@ def identify(
     u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
     ckpt = None if resume is None else load_checkpoint(resume)
     s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
+    show = _show_progress(progress)
     # The whole fit runs in deviations from the operating point; the model gets it at the end.
-    u0, y0, structure = _structure_and_offset(s, u_t, y_t, operating_point, ckpt)
+    with _phase(show, "structure search", "candidates") as tick:
+        u0, y0, structure = _structure_and_offset(s, u_t, y_t, operating_point, ckpt, tick)
     u_t, y_t = u_t - u0, y_t - y0
     val = None
     if validation is not None:
@@ -125,7 +128,8 @@ def identify(
     resolved = s.resolve(u_t.shape[0] * data.n_fit, model.n_regressors)
     torch.manual_seed(s.seed)
     if ckpt is None:
-        history = initialise(model, data, s, resolved)
+        with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
+            history = initialise(model, data, s, resolved, tick)
         history.structure = structure.report
         stage, stage_state = next(iter(STAGES)), None
     else:
@@ -140,7 +144,7 @@ def identify(
         checkpoint_every=checkpoint_every,
         logger=logger,
         callback=callback,
-        progress=_progress_bar(s, progress),
+        progress=_progress_bar(s, show),
         validation=val,
         operating_point=(u0, y0),
     )
@@ -208,7 +212,12 @@ def _holdout_start(s: Settings, n_samples: int) -> int:
 
 
 def _structure_and_offset(
-    s: Settings, u: Tensor, y: Tensor, given: tuple[Any, Any] | None, ckpt: dict | None
+    s: Settings,
+    u: Tensor,
+    y: Tensor,
+    given: tuple[Any, Any] | None,
+    ckpt: dict | None,
+    tick: Callable[[], None] | None = None,
 ) -> tuple[Tensor, Tensor, Structure]:
     """The operating point, the input features and the structure.
 
@@ -231,7 +240,7 @@ def _structure_and_offset(
     best = None
     for offset in options:
         u0, y0 = _operating_point(offset, u, y, given)
-        structure = _search(s, u - u0, y - y0, t0, first)
+        structure = _search(s, u - u0, y - y0, t0, first, tick)
         if structure.report is not None:
             structure.report["offset"] = "given" if given is not None else offset
         if best is None or _rmse(structure) < _rmse(best[2]):
@@ -240,7 +249,7 @@ def _structure_and_offset(
     if s.input_features == "auto":
         for basis in BASES:
             try:
-                candidate = _search(s, u - u0, y - y0, t0, basis)
+                candidate = _search(s, u - u0, y - y0, t0, basis, tick)
             except ValueError:  # a basis the data cannot support (a constant input, too few
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
@@ -255,16 +264,23 @@ def _structure_and_offset(
 FEATURE_MARGIN = 0.02
 
 
-def _search(s: Settings, u: Tensor, y: Tensor, t0: int, basis: str | None) -> Structure:
+def _search(
+    s: Settings,
+    u: Tensor,
+    y: Tensor,
+    t0: int,
+    basis: str | None,
+    tick: Callable[[], None] | None = None,
+) -> Structure:
     """choose_structure on the inputs' features (``basis``) or on the inputs themselves."""
     if basis is None:
-        structure = choose_structure(s, u, y, t0)
+        structure = choose_structure(s, u, y, t0, tick=tick)
     else:
         features = InputFeatures(
             u.shape[-1], basis, degree=s.feature_degree, sets=s.feature_sets
         ).to(u)
         lifted = features.fit(u)(u)
-        structure = choose_structure(s, lifted, y, t0, repeats=features.per_input)
+        structure = choose_structure(s, lifted, y, t0, repeats=features.per_input, tick=tick)
         structure = dataclasses.replace(structure, features=basis)
     if structure.report is not None:
         structure.report["input_features"] = basis or "none"
@@ -310,8 +326,27 @@ def _n_fit(s: Settings, n_samples: int, max_lag: int) -> int:
     return n_fit
 
 
-def _progress_bar(s: Settings, progress: bool | None) -> Any:
-    show = progress if progress is not None else bool(getattr(sys.stderr, "isatty", bool)())
+def _show_progress(progress: bool | None) -> bool:
+    return progress if progress is not None else bool(getattr(sys.stderr, "isatty", bool)())
+
+
+@contextlib.contextmanager
+def _phase(show: bool, desc: str, unit: str) -> Iterator[Callable[[], None] | None]:
+    """A tqdm counter for a phase whose length is not known ahead (the structure search, the
+    rule growth): yields its ``tick``, or ``None`` when progress is off."""
+    if not show:
+        yield None
+        return
+    from tqdm.auto import tqdm
+
+    bar = tqdm(desc=desc, unit=f" {unit}", leave=False)
+    try:
+        yield lambda: bar.update(1)
+    finally:
+        bar.close()
+
+
+def _progress_bar(s: Settings, show: bool) -> Any:
     if not show:
         return None
     from tqdm.auto import tqdm

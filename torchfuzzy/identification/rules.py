@@ -106,9 +106,14 @@ GROWTH_PATIENCE = 2
 
 
 def choose_rules(
-    model: FractionalTSModel, data: TrainingData, s: Settings, resolved: Resolved
+    model: FractionalTSModel,
+    data: TrainingData,
+    s: Settings,
+    resolved: Resolved,
+    tick: Callable[[], None] | None = None,
 ) -> tuple[Tensor, Tensor, list[dict], dict | None]:
-    """Centres and widths on the fitted rows; an automatic count is scored on the held-out rows.
+    """Centres and widths on the fitted rows; an automatic count is scored on the held-out rows
+    (``tick`` is called after each count grown from one: a progress bar).
 
     Returns:
         ``(centers, widths, rule_search, collapse)``: SKFCM's history and collapse report for an
@@ -125,7 +130,7 @@ def choose_rules(
 
     if s.rule_score == "free_run":
         score = free_run_scorer(model, data, s.ridge, s.stable_rules)
-        return (*_grow_from_one(Z_head, score, s, resolved), None)
+        return (*_grow_from_one(Z_head, score, s, resolved, tick), None)
     score = SCORERS[s.rule_score](model, data, s.ridge)
     sk = SKFCM(delta=s.delta, alpha_w=s.alpha_w, max_clusters=resolved.max_rules)
     with warnings.catch_warnings():
@@ -146,7 +151,11 @@ def _fixed_count(Z: Tensor, n_rules: int, alpha_w: float) -> tuple[Tensor, Tenso
 
 
 def _grow_from_one(
-    Z: Tensor, score: ScoreFn, s: Settings, resolved: Resolved
+    Z: Tensor,
+    score: ScoreFn,
+    s: Settings,
+    resolved: Resolved,
+    tick: Callable[[], None] | None = None,
 ) -> tuple[Tensor, Tensor, list[dict]]:
     """The rule count grown from one: c rules (candidates → K-means → FCM) replace the best so
     far only if they lower its held-out score by ``GROWTH_MARGIN``; growth ends after
@@ -159,6 +168,8 @@ def _grow_from_one(
         centers, widths = _fixed_count(Z, c, s.alpha_w)
         value = score(centers, widths)
         search.append({"n_clusters": c, "score": _plain(value)})
+        if tick is not None:
+            tick()
         if value < best_score * (1.0 - GROWTH_MARGIN):
             best, best_score, misses = (centers, widths), value, 0
         else:
@@ -173,11 +184,15 @@ def _plain(value: float) -> float | None:
 
 
 def initialise(
-    model: FractionalTSModel, data: TrainingData, s: Settings, resolved: Resolved
+    model: FractionalTSModel,
+    data: TrainingData,
+    s: Settings,
+    resolved: Resolved,
+    tick: Callable[[], None] | None = None,
 ) -> FitHistory:
     """Standardisation statistics, the rule base and θ by global least squares (eq 20)."""
     model.fit_standardization(data.u, data.y)
-    centers, widths, search, collapse = choose_rules(model, data, s, resolved)
+    centers, widths, search, collapse = choose_rules(model, data, s, resolved, tick)
     model.set_rules(centers, widths)
     model.fit_consequents(data.u, data.y, ridge=s.ridge)
     return FitHistory(rule_search=search, collapse=collapse)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -148,6 +148,7 @@ def search_structure(
     max_delay: int = 3,
     ridge: float = 1e-8,
     refine: int = 10,
+    tick: Callable[[], None] | None = None,
 ) -> tuple[Candidate, list[Candidate]]:
     """The structure with the lowest held-out free-run RMSE; ``None`` entries are searched.
 
@@ -156,6 +157,8 @@ def search_structure(
     each at every α of ``alphas``; then α is refined by golden section between its grid
     neighbours for the ``refine`` best structures. Fixed entries stay as given. Of the
     candidates within ``PARSIMONY`` of the lowest RMSE, the one with the fewest parameters wins.
+
+    ``tick`` is called after every candidate (a progress bar).
 
     Returns:
         ``(best, tried)``: the winner and every candidate evaluated, in order.
@@ -170,6 +173,8 @@ def search_structure(
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
         for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):
             tried.append(Candidate(na_, nb_, nk_, float(a), runs[a].rmse(na_, nb_, nk_)))
+            if tick is not None:
+                tick()
 
     evaluate(itertools.product(na_grid, nb_grid, nk_first))
     best = min(tried, key=lambda c: c.rmse)
@@ -189,7 +194,7 @@ def search_structure(
             if len(tops) == refine:
                 break
         for c in tops:
-            tried.extend(_refine_alpha(u, y, t0, c, sorted(alphas), ridge))
+            tried.extend(_refine_alpha(u, y, t0, c, sorted(alphas), ridge, tick))
     return _parsimonious(tried), tried
 
 
@@ -207,7 +212,13 @@ def _parsimonious(tried: list[Candidate]) -> Candidate:
 
 
 def _refine_alpha(
-    u: Tensor, y: Tensor, t0: int, start: Candidate, grid: list[float], ridge: float
+    u: Tensor,
+    y: Tensor,
+    t0: int,
+    start: Candidate,
+    grid: list[float],
+    ridge: float,
+    tick: Callable[[], None] | None = None,
 ) -> list[Candidate]:
     """Golden-section search of α between the grid neighbours of ``start``'s α."""
     i = grid.index(start.alpha)
@@ -224,6 +235,8 @@ def _refine_alpha(
             LinearFreeRun(u, y, a, t0, ridge=ridge).rmse(start.na, start.nb, start.nk),
         )
         out.append(c)
+        if tick is not None:
+            tick()
         return c.rmse
 
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
@@ -283,7 +296,13 @@ def _check_length(
 
 
 def choose_structure(
-    s: Settings, u: Tensor, y: Tensor, t0: int, *, repeats: int = 1
+    s: Settings,
+    u: Tensor,
+    y: Tensor,
+    t0: int,
+    *,
+    repeats: int = 1,
+    tick: Callable[[], None] | None = None,
 ) -> Structure:
     """Resolve the ``"auto"`` entries of ``s`` (na, nb, nk, alpha0) on the held-out free run.
 
@@ -293,6 +312,7 @@ def choose_structure(
         t0: first sample of the held-out tail.
         repeats: channels of ``u`` per input (its input features, input by input); each
             input's channels share its nb and nk.
+        tick: called after every candidate (a progress bar).
 
     Returns:
         the :class:`Structure`, with nb and nk per input.
@@ -323,6 +343,7 @@ def choose_structure(
         max_order=s.max_order,
         max_delay=s.max_delay,
         ridge=s.ridge,
+        tick=tick,
     )
     if not math.isfinite(best.rmse):
         raise ValueError(

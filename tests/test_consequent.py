@@ -78,6 +78,18 @@ def test_ridge_is_scale_invariant() -> None:
     assert not torch.allclose(a, solve_consequents(phi, mu, target, ridge=0.0))
 
 
+@pytest.mark.parametrize("spread", [1e12, 1e-12])
+def test_columns_twenty_four_decades_apart_are_all_alive(spread: float) -> None:
+    """Issue 16: y-lags in Pa beside u-lags in V. A column far smaller than another is not a
+    dead rule's column: θ stays equivariant (it was pinned to 0 when judged against the
+    largest diagonal)."""
+    phi, mu, target = _data(1, 40, 2, 2, seed=5)
+    scale = torch.tensor([spread, 1.0], dtype=torch.float64)
+    a = solve_consequents(phi, mu, target)
+    b = solve_consequents(phi * scale, mu, target)
+    torch.testing.assert_close(b, a / scale, rtol=1e-8, atol=0)
+
+
 def test_gradients_through_the_solve_match_finite_differences() -> None:
     phi, _, target = _data(1, 12, 2, 2, seed=5)
     phi = phi.requires_grad_(True)

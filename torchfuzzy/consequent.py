@@ -134,9 +134,14 @@ def _solve_consequents(
     if not bool(dmax > 0):  # no data at all: every column is dead
         return X.new_zeros(n_rules, m // n_rules)
     eps = torch.finfo(X.dtype).eps
-    # Dead columns (diag ≈ 0, a rule without membership mass) are scaled by the largest diagonal,
-    # so the ridge pins their θ_j to 0 instead of dividing by ~0.
-    d = torch.sqrt(torch.where(diag > dmax * eps, diag, dmax))
+    # Dead columns (a rule without membership mass) are scaled by their regressor's energy over
+    # all rules, so the ridge pins their θ_j to 0 instead of dividing by ~0. "Dead" is judged
+    # per regressor, never against another regressor's diagonal: φ mixes units (y-lags in Pa,
+    # u-lags in V), and a comparison across columns would call the small-unit ones dead.
+    per_rule = diag.reshape(n_rules, -1)
+    total = per_rule.sum(0, keepdim=True).expand_as(per_rule)
+    fallback = torch.where(total > 0, total, torch.ones_like(total))
+    d = torch.sqrt(torch.where(per_rule > total * eps, per_rule, fallback)).reshape(-1)
     eye = torch.eye(m, dtype=X.dtype, device=X.device)
     M = A / (d[:, None] * d[None, :]) + ridge * eye
     L, info = torch.linalg.cholesky_ex(M)

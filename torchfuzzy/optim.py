@@ -159,7 +159,11 @@ def levenberg_marquardt(
             break
         g = J.T @ r
         H = J.T @ J
-        scale = H.diagonal().clamp_min(1e-12 * float(H.diagonal().max().clamp_min(1e-300)))
+        # Marquardt's scaling, per parameter: the parameters have different units (θ of the
+        # y-lags, θ of the u-lags, raw α), so a floor relative to the largest diagonal would
+        # undamp the small-unit ones once y is in Pa. Only an exactly dead direction gets 1.
+        diag = H.diagonal()
+        scale = torch.where(diag > 0, diag, torch.ones_like(diag))
         accepted = False
         lam_now = state.lam
         while lam_now <= lam_max:

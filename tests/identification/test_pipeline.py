@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from torch import nn
 from torch.func import functional_call
 
@@ -242,3 +244,27 @@ def test_progress_covers_the_structure_and_rule_searches(capsys):
     assert "structure search" in err and "candidates" in err and "rule search" in err
     identify(u, y, progress=False, **settings)
     assert capsys.readouterr().err == ""
+
+
+@settings(max_examples=4, deadline=None, derandomize=True)
+@given(log_su=st.integers(-12, 12), log_sy=st.integers(-12, 12))
+def test_the_fit_does_not_depend_on_the_units_of_u_or_y(log_su, log_sy):
+    """Issue 16: scaling u or y by any factor in [1e-12, 1e12] gives the same fit % and α̂ (the
+    output in Pa instead of kPa once dropped the input part of φ as 'dead')."""
+    from torchfuzzy import fit_percent
+    from torchfuzzy.datasets import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(300, alpha=0.5, seed=1)
+    kw = {"max_order": 2, "max_delay": 1, "max_iter": 5, "sim_max_iter": 5, "progress": False}
+
+    def fit(su, sy):
+        uu, yy = u * su, y * sy
+        model, _ = identify(uu[:200], yy[:200], **kw)
+        with torch.no_grad():
+            ys = model.simulate(uu[200:, None], y_init=yy[:200, None], u_init=uu[:200, None])
+        return float(fit_percent(yy[200:], ys[0, :, 0])), float(model.alpha.detach())
+
+    base_fit, base_alpha = fit(1.0, 1.0)
+    got_fit, got_alpha = fit(10.0**log_su, 10.0**log_sy)
+    assert got_fit == pytest.approx(base_fit, rel=1e-6)
+    assert got_alpha == pytest.approx(base_alpha, rel=1e-6, abs=1e-9)

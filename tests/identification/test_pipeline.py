@@ -268,3 +268,24 @@ def test_the_fit_does_not_depend_on_the_units_of_u_or_y(log_su, log_sy):
     got_fit, got_alpha = fit(10.0**log_su, 10.0**log_sy)
     assert got_fit == pytest.approx(base_fit, rel=1e-6)
     assert got_alpha == pytest.approx(base_alpha, rel=1e-6, abs=1e-9)
+
+
+def test_with_the_mean_operating_point_offsets_do_not_change_the_fit():
+    """Issue 16, offsets: around the training means, 101325 + y (Pa) and 5 + u give the same
+    fit % and α̂. (offset='auto' also tries the units' own zero, which is information the user
+    gives — 0 V is the lamp off — so it may rightly choose differently on shifted data.)"""
+    from torchfuzzy import fit_percent
+    from torchfuzzy.datasets import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(300, alpha=0.5, seed=1)
+    kw = {"max_order": 2, "max_delay": 1, "max_iter": 5, "sim_max_iter": 5, "progress": False,
+          "offset": "mean"}
+    results = []
+    for cu, cy in ((0.0, 0.0), (5.0, 101325.0)):
+        uu, yy = u + cu, y + cy
+        model, _ = identify(uu[:200], yy[:200], **kw)
+        with torch.no_grad():
+            ys = model.simulate(uu[200:, None], y_init=yy[:200, None], u_init=uu[:200, None])
+        results.append((float(fit_percent(yy[200:], ys[0, :, 0])), float(model.alpha.detach())))
+    assert results[1][0] == pytest.approx(results[0][0], rel=1e-6)
+    assert results[1][1] == pytest.approx(results[0][1], rel=1e-6, abs=1e-9)

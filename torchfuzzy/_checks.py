@@ -116,6 +116,51 @@ def as_io(u: object, y: object, *, u_name: str = "u", y_name: str = "y") -> tupl
     return u_t, y_t
 
 
+# Magnitudes whose squares (normal equations, costs) stay normal float64 numbers, with room
+# for sums over a million samples and the products of two signals.
+_TINY, _HUGE = 1e-140, 1e140
+
+
+def check_excitation(u: Tensor, y: Tensor) -> None:
+    """Refuse training data that cannot identify anything, saying what to do: a signal that does
+    not vary (a constant input has no effect to estimate, a constant output nothing to explain)
+    or whose magnitude squares to under- or overflow in float64.
+
+    ``u`` ``(batch, time, n_inputs)``, ``y`` ``(batch, time, 1)``, finite.
+
+    Raises:
+        ValueError: naming the signal (``input j``, counted from 1, or ``the output``).
+    """
+    signals = [(f"input {j + 1}", u[..., j]) for j in range(u.shape[-1])]
+    for name, x in [*signals, ("the output", y[..., 0])]:
+        x = x.double()
+        top = float(x.abs().max())
+        if top > _HUGE:
+            raise ValueError(
+                f"{name} has values up to {top:.3g}: squares that large overflow float64 in the "
+                f"least-squares and cost computations; rescale it (the fit does not depend on "
+                f"the units), e.g. divide it by its largest magnitude, {top:.3g}"
+            )
+        spread = float(x.max() - x.min())
+        if top > 0 and top < _TINY and spread > 0:
+            raise ValueError(
+                f"{name} has values of at most {top:.3g}: squares that small underflow float64; "
+                f"rescale it (the fit does not depend on the units), e.g. divide it by its "
+                f"largest magnitude, {top:.3g}"
+            )
+        if spread <= 1e-12 * top or spread == 0.0:
+            what = "has no effect to estimate" if name != "the output" else "has nothing to explain"
+            raise ValueError(
+                f"{name} does not vary on the training data (range {spread:.3g} around "
+                f"{float(x.mean()):.6g}): it {what}. "
+                + (
+                    "Leave that input out, or train on data where it is excited."
+                    if name != "the output"
+                    else "Check the column and the units, or use data where the output moves."
+                )
+            )
+
+
 def check_int(value: Any, name: str, minimum: int, *, allow_none: bool = False) -> Any:
     """Return ``value`` if it is an int ``>= minimum`` (or ``None`` where allowed).
 

@@ -289,3 +289,20 @@ def test_with_the_mean_operating_point_offsets_do_not_change_the_fit():
         results.append((float(fit_percent(yy[200:], ys[0, :, 0])), float(model.alpha.detach())))
     assert results[1][0] == pytest.approx(results[0][0], rel=1e-6)
     assert results[1][1] == pytest.approx(results[0][1], rel=1e-6, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda u, y: (torch.stack([u, torch.full_like(u, 3.0)], -1), y),
+         r"input 2 does not vary on the training data \(range 0 around 3\)"),
+        (lambda u, y: (u, 1e5 + 1e-12 * y), r"the output does not vary"),
+        (lambda u, y: (u * 1e-310, y), r"input 1 has values of at most .*e-310.*underflow"),
+        (lambda u, y: (u, y * 1e300), r"the output has values up to .*e\+300.*overflow"),
+    ],
+)
+def test_data_that_cannot_identify_anything_is_refused_by_name(make, match):
+    """Issue 16: a constant input gave -223 793 % with exit 0, data x 1e-310 NaN metrics."""
+    u, y = fractional_arx(120, 0.5, (-0.4, 0.1), (0.5, 0.25))
+    with pytest.raises(ValueError, match=match):
+        identify(*make(u, y), progress=False)

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .._checks import as_io
+from .._checks import as_io, check_excitation
 from ..features import BASES, InputFeatures
 from ..model import FractionalTSModel
 from .checkpoint import DONE, load_checkpoint, restore
@@ -110,6 +110,7 @@ def identify(
                 rules than the data allow, a bad holdout.
     """
     u_t, y_t = as_io(u, y)
+    check_excitation(u_t, y_t)
     device = u_t.device if device is None else torch.device(device)
     u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
     ckpt = None if resume is None else load_checkpoint(resume)

@@ -64,7 +64,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import torchfuzzy  # noqa: E402
-from torchfuzzy.experiment import QUICK_SETTINGS  # noqa: E402
+from torchfuzzy.experiment import QUICK_SETTINGS, finite_json  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "daisy"
 
@@ -529,16 +529,16 @@ def environment(argv: Sequence[str]) -> dict[str, Any]:
 
 
 def _strict(obj: Any) -> Any:
-    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): _strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
-    if isinstance(obj, (np.generic,)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+    """JSON-safe copy: numpy scalars to Python, then a non-finite float to None with a reason."""
+
+    def plain(obj: Any) -> Any:
+        if isinstance(obj, dict):
+            return {str(k): plain(v) for k, v in obj.items()}
+        if isinstance(obj, (list, tuple)):
+            return [plain(v) for v in obj]
+        return obj.item() if isinstance(obj, np.generic) else obj
+
+    return finite_json(plain(obj))
 
 
 def _reject_constant(name: str) -> None:

@@ -12,7 +12,6 @@ Prints medians of repeats, the ratios, and checks that the answers agree.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import time
@@ -22,6 +21,7 @@ import numpy as np
 import torch
 
 from torchfuzzy import gl_difference, gl_weights
+from torchfuzzy.experiment import write_json_atomic
 
 
 def median_time(fn, repeats: int) -> float:
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.txt").write_text(text + "\n")
-    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+    write_json_atomic(args.out / "results.json", rows)
     return {"rows": rows, "agree": agree}
 
 

@@ -19,8 +19,6 @@ Writes ``<out>/metrics.json`` and ``<out>/clustering_study.png``.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import platform
 import time
 import warnings
@@ -38,6 +36,7 @@ from torchfuzzy.clustering import (
     satisfactory_candidates,
 )
 from torchfuzzy.datasets import academic_example
+from torchfuzzy.experiment import write_json_atomic
 from torchfuzzy.regressors import fractional_regressor, max_lag
 
 
@@ -260,17 +259,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         },
     }
     metrics["environment"]["seconds"] = round(time.perf_counter() - t0, 2)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    write_json_atomic(out / "metrics.json", metrics)
     plot(out / "clustering_study.png", metrics)
     return metrics
-
-
-def _json_default(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return str(o)
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(type(o).__name__)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ prints the RMS tracking error before (u = 0) and after.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ import torch
 from torch import Tensor
 
 from torchfuzzy import FractionalTSModel, academic_example, identify, save_figure
+from torchfuzzy.experiment import write_json_atomic
 
 
 def fit_plant(*, quick: bool, seed: int, device: str) -> FractionalTSModel:
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> dict:
         "iters": iters, "fit_seconds": fit_seconds, "design_seconds": design_seconds,
         "alpha": float(model.alpha), "n_rules": model.n_rules, "device": args.device,
     }
-    (args.out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out / "result.json", result)
     print(f"fitted α̂ = {result['alpha']:.3f}, {model.n_rules} rules in {fit_seconds:.1f} s")
     print(f"RMS tracking error: {before:.4f} before (u = 0), {after:.4f} after {iters} Adam "
           f"iterations ({design_seconds:.1f} s); figure in {args.out / 'tracking.png'}")

@@ -14,8 +14,10 @@ from pathlib import Path
 
 
 def _fit(block: dict, part: str, mode: str) -> str:
-    value = block[part][mode].get("fit")
-    return "diverged" if value is None else f"{value:.2f}"
+    m = block[part][mode]
+    if m.get("fit") is None:  # diverged, or undefined (metrics.json says why)
+        return "diverged" if m.get("diverged") else "n/a"
+    return f"{m['fit']:.2f}"
 
 
 def _range(block: dict, part: str, mode: str) -> str:
@@ -34,11 +36,12 @@ def table(run_dirs: list[Path]) -> str:
         rows = [("fuzzy", metrics), *metrics.get("baselines", {}).items()]
         for label, block in rows:
             mse = block["test"]["prediction"]["mse"]
+            mse_text = "n/a" if mse is None else f"{mse:.4g}"
             fit_time = f"{metrics['fit_seconds']:.1f} s" if label == "fuzzy" else ""
             lines.append(
                 f"| {run.name if label == 'fuzzy' else ''} | {label.replace('_', ' ')} "
                 f"| {block['alpha']:.3f} | {block['n_rules']} | {block['n_parameters']} "
-                f"| {mse:.4g} | {_range(block, 'test', 'prediction')} "
+                f"| {mse_text} | {_range(block, 'test', 'prediction')} "
                 f"| {_fit(block, 'train', 'prediction')} / {_fit(block, 'test', 'prediction')} "
                 f"| {_fit(block, 'train', 'simulation')} / {_fit(block, 'test', 'simulation')} "
                 f"| {fit_time} |"

@@ -11,6 +11,8 @@ import torch
 
 from torchfuzzy import FractionalTSModel, academic_example
 
+from . import strict_json
+
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "mpc_example.py"
 
 
@@ -40,7 +42,7 @@ def test_mpc_example_quick(tmp_path: Path) -> None:
     assert result["rmse_after"] < result["rmse_before"]
     assert result["cost_last"] < result["cost_first"]
     assert (tmp_path / "tracking.png").stat().st_size > 0
-    assert (tmp_path / "result.json").is_file()
+    assert strict_json.load(tmp_path / "result.json")["iters"] == result["iters"]
 
 
 def test_gradient_with_respect_to_u(device: torch.device) -> None:

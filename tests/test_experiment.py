@@ -21,6 +21,9 @@ from torchfuzzy import (
     read_tags,
     run_experiment,
 )
+from torchfuzzy.experiment import finite_json
+
+from . import strict_json
 
 SETTINGS = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rules": 2, "max_iter": 2, "sim_max_iter": 1,
             "offset": "none", "guard": False, "progress": False}
@@ -221,3 +224,48 @@ def test_run_experiment_rejects_bad_arguments(data, tmp_path):
     with pytest.raises(ValueError, match="same batch size and length"):
         run_experiment(u, y[:-1], tmp_path, name="x", settings=SETTINGS)
     assert not (tmp_path / "metrics.json").exists()
+
+
+def test_finite_json_writes_null_and_a_reason():
+    nan, inf = float("nan"), float("inf")
+    doc = {"a": nan, "b": [1.0, inf], "c": {"d": -inf, "e": 2.0}, "f": (1, 2), "g": None}
+    assert finite_json(doc) == {
+        "a": None, "a_reason": "not a finite number (nan)",
+        "b": [1.0, None], "b_reason": "holds numbers that are not finite",
+        "c": {"d": None, "d_reason": "not a finite number (-inf)", "e": 2.0},
+        "f": [1, 2], "g": None,
+    }
+    # A reason the producer gave is kept.
+    assert finite_json({"fit": nan, "fit_reason": "constant output"})["fit_reason"] == (
+        "constant output")
+
+
+def _metric_blocks(obj):
+    if isinstance(obj, dict):
+        if {"mse", "rmse", "fit", "error_range"} <= set(obj):
+            yield obj
+        for value in obj.values():
+            yield from _metric_blocks(value)
+
+
+@pytest.mark.filterwarnings("ignore:the prediction-stage model diverges:RuntimeWarning")
+def test_tiny_numbers_give_metrics_or_null_with_a_reason(data, tmp_path):
+    """Data ×1e-310 (subnormal): the squares underflow. The files stay strict JSON, and each
+    metric is a number or null with a reason (issue 16)."""
+    u, y = data
+    out = tmp_path / "tiny"
+    result = run_experiment(u * 1e-310, y * 1e-310, out, name="tiny", settings=SETTINGS,
+                            plots=False)
+    metrics = strict_json.load(out / "metrics.json")
+    strict_json.load(out / "history.json")
+    assert metrics == result
+    blocks = list(_metric_blocks(metrics))
+    assert len(blocks) == 12  # model and two baselines × train/test × one-step/free run
+    for block in blocks:
+        for key in ("mse", "rmse", "fit", "error_range"):
+            if block[key] is None:
+                assert block.get("reason") or block.get("diverged"), block
+    # The one-step RMSE is the size of these errors, not 0 from underflowed squares.
+    rmse = metrics["test"]["prediction"]["rmse"]
+    assert rmse is not None and 1e-313 < rmse < 1e-308
+    assert "n/a" in format_summary(result) or "diverged" in format_summary(result)

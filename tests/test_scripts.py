@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import json
 import math
 import subprocess
 import sys
@@ -12,6 +11,8 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+
+from . import strict_json
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -25,7 +26,7 @@ def load_script(name: str) -> ModuleType:
 
 
 def check_experiment_metrics(path: Path, name: str) -> dict:
-    metrics = json.loads(path.read_text())
+    metrics = strict_json.load(path)
     assert metrics["name"] == name
     assert 0.0 < metrics["alpha"] < 1.5 and metrics["n_rules"] >= 1
     for part in ("train", "test"):
@@ -73,7 +74,7 @@ def test_cli_demo_quick(tmp_path):
 def test_clustering_study_quick(tmp_path):
     out = tmp_path / "clustering"
     metrics = load_script("clustering_study").main(["--quick", "--out", str(out)])
-    on_disk = json.loads((out / "metrics.json").read_text())
+    on_disk = strict_json.load(out / "metrics.json")
     assert on_disk["skfcm"]["n_clusters"] == metrics["skfcm"]["n_clusters"] >= 1
     assert on_disk["skfcm"]["bit_identical_centres"] is True
     assert on_disk["skfcm"]["n_clusters_spread"] == 0
@@ -86,7 +87,7 @@ def test_bench_gl_tiny(tmp_path):
     out = tmp_path / "bench"
     result = load_script("bench_gl").main(["--sizes", "1000", "--repeats", "1", "--out", str(out)])
     assert result["agree"] is True
-    rows = json.loads((out / "results.json").read_text())
+    rows = strict_json.load(out / "results.json")
     assert [r["T"] for r in rows] == [1000]
     assert rows[0]["forward_s"] > 0 and rows[0]["max_rel_err_vs_loop"] < 1e-12
     assert "answers agree to 1e-12: True" in (out / "results.txt").read_text()
@@ -100,11 +101,7 @@ def _run_bench_accuracy(tmp_path: Path, methods: list[str]) -> tuple[dict, str]:
     out = tmp_path / "accuracy"
     returned = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--methods", *methods,
                            "--data", str(tmp_path / "no_recordings"), "--out", str(out)])
-
-    def reject(name: str) -> None:
-        raise AssertionError(f"results.json is not strict JSON: {name}")
-
-    on_disk = json.loads((out / "results.json").read_text(), parse_constant=reject)
+    on_disk = strict_json.load(out / "results.json")
     assert on_disk == returned
     assert (out / "results.md").read_text().startswith("| case | method | test fit % |")
     return on_disk, (out / "results.md").read_text()

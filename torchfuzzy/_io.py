@@ -3,6 +3,10 @@
 An atomic write goes to a temporary file in the same directory, then ``os.replace``: an
 interrupted or failing write leaves the previous file (or none) and no temporary behind.
 
+JSON files are strict (:func:`write_json_atomic`): a float that is not finite is written as
+``null`` with a ``"<key>_reason"`` beside it, never as the ``NaN``/``Infinity`` that strict readers
+reject.
+
 The envelope is a dict ``{"format": tag, "version": n, **payload}``, written by
 :func:`save_envelope` and read by :func:`load_envelope`, which tells a damaged file, a foreign one
 and one of another version apart, each with a ``ValueError`` that names the file.
@@ -11,6 +15,8 @@ and one of another version apart, each with a ``ValueError`` that names the file
 from __future__ import annotations
 
 import io
+import json
+import math
 import os
 import pickle
 from collections.abc import Callable, Mapping
@@ -19,7 +25,15 @@ from typing import Any
 
 import torch
 
-__all__ = ["atomic_write", "load_envelope", "save_atomic", "save_envelope", "write_text_atomic"]
+__all__ = [
+    "atomic_write",
+    "finite_json",
+    "load_envelope",
+    "save_atomic",
+    "save_envelope",
+    "write_json_atomic",
+    "write_text_atomic",
+]
 
 # What torch.load raises on files that are not torch checkpoints (a missing file stays OSError).
 _NOT_A_CHECKPOINT = (
@@ -52,6 +66,43 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any]) -> Path:
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write a UTF-8 text file atomically."""
     return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def _non_finite(value: Any) -> str | None:
+    """What a non-finite float (or a list holding one) is, or ``None`` when it is JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"not a finite number ({value})"
+    if isinstance(value, (list, tuple)) and any(_non_finite(v) for v in value):
+        return "holds numbers that are not finite"
+    return None
+
+
+def finite_json(obj: Any) -> Any:
+    """A copy of ``obj`` for strict JSON: each float that is not finite becomes ``None``.
+
+    In a dict, a key whose value was (or held) such a float gains ``"<key>_reason"`` saying so,
+    unless the dict already has one. Tuples become lists.
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    if not isinstance(obj, Mapping):
+        return obj
+    out = {}
+    for key, value in obj.items():
+        out[key] = finite_json(value)
+        reason = _non_finite(value)
+        if reason is not None and f"{key}_reason" not in obj:
+            out[f"{key}_reason"] = reason
+    return out
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int = 2) -> Any:
+    """Write ``finite_json(obj)`` as strict JSON, atomically; returns what was written."""
+    clean = finite_json(obj)
+    write_text_atomic(path, json.dumps(clean, indent=indent, allow_nan=False) + "\n")
+    return clean
 
 
 def save_atomic(obj: Any, path: str | os.PathLike) -> Path:

@@ -309,7 +309,13 @@ def _metrics(model: Any, u: Any, y: Any, warmup: int) -> dict[str, Any]:
     return {"prediction": pred, "simulation": sim}
 
 
+def _number(value: float | None, spec: str) -> str:
+    """A metric, or ``n/a`` where it is beyond float64 (its ``reason`` says why)."""
+    return "n/a" if value is None else format(value, spec)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
+    from ._io import finite_json
     from .datasets import load_table
 
     model = _load_model(args.model, _check_device(args.device))
@@ -331,7 +337,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         **_metrics(model, u_t, y_t, warmup),
     }
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(finite_json(result), indent=2, allow_nan=False))
         return 0
     print(
         f"torchfuzzy evaluate: {args.model} on {args.data} (output {output_name!r}); "
@@ -344,11 +350,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         if m.get("diverged"):
             print(f"{mode:<12} diverged at step {m['diverged_at_step']} after the warm-up")
             continue
-        lo, hi = m["error_range"]
+        span = "n/a" if m["error_range"] is None else "[{:.4g}, {:.4g}]".format(*m["error_range"])
         print(
-            f"{mode:<12} {m['fit']:>8.2f} {m['mse']:>11.4g} {m['rmse']:>11.4g}   "
-            f"[{lo:.4g}, {hi:.4g}]"
+            f"{mode:<12} {_number(m['fit'], '.2f'):>8} {_number(m['mse'], '.4g'):>11} "
+            f"{_number(m['rmse'], '.4g'):>11}   {span}"
         )
+        if m.get("reason"):
+            print(f"{'':<12} ({m['reason']})")
     return 0
 
 

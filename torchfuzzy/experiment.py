@@ -9,7 +9,6 @@ the model and the figures into one directory.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -22,7 +21,7 @@ import torch
 from torch import Tensor
 
 from ._checks import as_io
-from ._io import write_text_atomic
+from ._io import finite_json, write_json_atomic, write_text_atomic
 from .identification import FitHistory, alpha_profile, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -31,9 +30,11 @@ __all__ = [
     "alpha_profile",
     "count_parameters",
     "evaluate",
+    "finite_json",
     "format_summary",
     "run_academic",
     "run_experiment",
+    "write_json_atomic",
     "write_text_atomic",
 ]
 
@@ -188,7 +189,8 @@ def run_experiment(
             training data (``metrics.json["alpha_profile"]``).
 
     Returns:
-        The metrics dictionary written to ``out_dir/metrics.json``.
+        The metrics dictionary written to ``out_dir/metrics.json``: strict JSON (a number that
+        is not finite is ``None`` with a reason).
 
     Files:
         ``metrics.json``, ``history.json``, ``model.pt``, ``rules.md``, ``rules.csv``, and with
@@ -262,8 +264,8 @@ def run_experiment(
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
     model.save(out / "model.pt")
-    write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
-    write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")
+    write_json_atomic(out / "history.json", history.to_dict(), indent=1)
+    result = write_json_atomic(out / "metrics.json", result)
 
     if plots or logger is not None:
         figures = _figures(model, history, u_t, y_t, signals, n_train, input_names, extra)
@@ -328,8 +330,8 @@ def format_summary(result: dict) -> str:
 
     def cell(block: dict, part: str, mode: str, key: str) -> str:
         value = block[part][mode].get(key)
-        if value is None:
-            return "diverged"
+        if value is None:  # a diverged free run, or a metric beyond float64 (see its reason)
+            return "diverged" if block[part][mode].get("diverged") else "n/a"
         return f"{value:.2f}" if key == "fit" else f"{value:.4g}"
 
     rows = [("fuzzy model", result)]

@@ -269,3 +269,23 @@ def test_tiny_numbers_give_metrics_or_null_with_a_reason(data, tmp_path):
     rmse = metrics["test"]["prediction"]["rmse"]
     assert rmse is not None and 1e-313 < rmse < 1e-308
     assert "n/a" in format_summary(result) or "diverged" in format_summary(result)
+
+
+def test_figures_name_the_columns_and_state_the_kept_alpha(data, tmp_path, monkeypatch):
+    import torchfuzzy.plots as plots
+
+    saved = {}
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path, **kw: saved.update({
+        path.stem: fig}))
+    u, y = data
+    result = run_experiment(u, y, tmp_path / "named", name="named", settings=SETTINGS,
+                            baselines=False, input_names=["torque"], output_name="accel")
+    assert [ax.get_ylabel() for ax in saved["io"].axes] == ["torque", "accel"]
+    for name in ("prediction", "simulation"):
+        ax_fit, ax_err = saved[name].axes
+        assert ax_fit.get_ylabel() == "accel"
+        # The first max_lag samples are the measured past, not non-finite estimates.
+        assert "non-finite" not in ax_err.get_title(loc="left"), name
+    title = saved["alpha"].axes[0].get_title()
+    assert title.startswith(f"kept α = {result['alpha']:.6g} at iteration"), title
+    assert len(saved["alpha"].axes[1].get_lines()) == 2  # training and held-out J

@@ -79,8 +79,8 @@ def test_plot_fit_panels_lines_and_error_range() -> None:
     assert [t.get_text() for t in ax_fit.get_legend().get_texts()] == ["actual", "simulation"]
     error_line = ax_err.get_lines()[0]
     np.testing.assert_allclose(error_line.get_ydata(), (y - y_hat).numpy(), atol=1e-6)
-    notes = [t.get_text() for t in ax_err.texts]
-    assert notes == ["error range [-0.5, 0.25]"]
+    assert len(ax_err.texts) == 0  # in the title, where it hides no data
+    assert ax_err.get_title(loc="left") == "(b) error, range [-0.5, 0.25]"
 
 
 def test_plot_fit_split_annotates_train_and_test() -> None:
@@ -89,7 +89,7 @@ def test_plot_fit_split_annotates_train_and_test() -> None:
     y_hat[5] = 1.0  # train error -1
     y_hat[70] = -2.0  # test error +2
     fig = plot_fit(y, y_hat, split=50)
-    note = fig.axes[1].texts[0].get_text()
+    note = fig.axes[1].get_title(loc="left")
     assert "train [-1, 0]" in note and "test [0, 2]" in note
     # actual, estimate and the split line on the top panel.
     assert len(fig.axes[0].get_lines()) == 3
@@ -101,9 +101,84 @@ def test_plot_fit_survives_a_diverged_simulation() -> None:
     y_hat[40:] = float("inf")
     y_hat[:2] = float("nan")
     fig = plot_fit(y, y_hat)
-    assert "12 non-finite" in fig.axes[1].texts[0].get_text()
+    assert "12 non-finite" in fig.axes[1].get_title(loc="left")
     fig.canvas.draw()  # rendering must not raise on the gaps
     assert np.asarray(fig.canvas.buffer_rgba()).size > 0
+
+
+def test_plot_fit_warmup_is_not_non_finite_and_names_label_the_axes() -> None:
+    y = torch.randn(60)
+    y_hat = y + 0.1
+    y_hat[:3] = float("nan")  # the model's measured past: no estimate
+    y_hat[50] = float("nan")  # a real gap
+    fig = plot_fit(y, y_hat, split=30, warmup=3, output_name="accel")
+    ax_fit, ax_err = fig.axes
+    note = ax_err.get_title(loc="left")
+    assert "train [-0.1, -0.1]" in note and "test [-0.1, -0.1] (1 non-finite)" in note
+    assert ax_fit.get_ylabel() == "accel" and ax_err.get_ylabel() == "accel − ŷ"
+    with pytest.raises(ValueError, match="warmup must lie"):
+        plot_fit(y, y_hat, split=30, warmup=30)
+
+
+def _overlaps(a, b) -> bool:
+    return a.x0 < b.x1 - 1 and b.x0 < a.x1 - 1 and a.y0 < b.y1 - 1 and b.y0 < a.y1 - 1
+
+
+def test_legends_do_not_cover_the_axes() -> None:
+    y = torch.randn(200)
+    fit = plot_fit(y, y + 0.1)
+    alpha = plot_alpha(_history())
+    for fig, ax in ((fit, fit.axes[0]), (alpha, alpha.axes[0])):
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        legend = ax.get_legend() or fig.legends[0]
+        box = legend.get_window_extent(renderer)
+        for data_ax in fig.axes:
+            assert not _overlaps(box, data_ax.get_window_extent(renderer)), fig.get_suptitle()
+
+
+def _history_with_holdout() -> list[dict]:
+    """The held-out J is lowest at the simulation stage's second iterate, not at its last."""
+    h = _history()
+    holdouts = [0.3, 0.2, 0.15, 0.14, 0.12, 0.1, 0.11]
+    for rec, hold in zip(h, holdouts):
+        rec["holdout"] = hold
+    h[5]["alpha"] = 0.5912345678
+    return h
+
+
+def test_plot_alpha_title_is_the_kept_iterate_and_held_out_j_is_drawn() -> None:
+    fig = plot_alpha(_history_with_holdout())
+    ax, ax_cost = fig.axes
+    title = ax.get_title()
+    assert "kept α = 0.591235" in title and "held-out J = 0.1" in title, title
+    assert "iteration 5" in title
+    train, held = ax_cost.get_lines()
+    np.testing.assert_allclose(held.get_ydata(), [0.3, 0.2, 0.15, 0.14, 0.12, 0.1, 0.11])
+    np.testing.assert_allclose(train.get_ydata()[-1], 0.05 / 3)
+    assert "mean squared error" in ax_cost.get_ylabel()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == ["α", "kept iterate", "J, training rows", "J, held-out rows"]
+    star = ax.collections[0].get_offsets()
+    np.testing.assert_allclose(star, [[5.0, 0.5912345678]])
+
+
+def test_plot_alpha_reads_history_json_nulls() -> None:
+    # history.json writes a J that is not finite (a diverged free run) as null
+    history = _history_with_holdout()
+    history[6]["cost"] = history[6]["holdout"] = None
+    fig = plot_alpha(history)
+    train, held = fig.axes[1].get_lines()
+    assert np.isnan(train.get_ydata()[6]) and np.isnan(held.get_ydata()[6])
+    assert "iteration 5" in fig.axes[0].get_title()
+
+
+def test_plot_alpha_kept_alpha_given_wins() -> None:
+    # The returned model is what the title states, even where the guard kept another stage.
+    fig = plot_alpha(_history_with_holdout(), kept_alpha=0.54)
+    assert fig.axes[0].get_title().startswith("kept α = 0.54 at iteration 2:")
+    fig = plot_alpha(_history_with_holdout(), kept_alpha=0.123)
+    assert fig.axes[0].get_title() == "kept α = 0.123 (not an iterate of this history)"
 
 
 @pytest.mark.parametrize(

@@ -268,6 +268,7 @@ def _fit(args: argparse.Namespace) -> int:
         baselines=not args.no_baselines,
         tensorboard=args.tensorboard,
         input_names=input_names,
+        output_name=output_name,
         plots=not args.no_plots,
         extra={
             "data": {

@@ -167,6 +167,7 @@ def run_experiment(
     baselines: bool = True,
     tensorboard: bool = False,
     input_names: Sequence[str] | None = None,
+    output_name: str | None = None,
     extra: dict[str, Any] | None = None,
     plots: bool = True,
     profile: Sequence[float] | None = None,
@@ -183,6 +184,7 @@ def run_experiment(
         tensorboard: log the fit to ``out_dir/tensorboard`` (scalars each iteration, then
             histograms, figures, the rule table and hparams).
         input_names: labels of the input channels for the figures.
+        output_name: label of the output for the figures (default ``"y"``).
         extra: more entries for ``metrics.json`` (e.g. the true α of generated data).
         plots: write the PNG figures.
         profile: α values at which to record :func:`alpha_profile` of the fitted rules on the
@@ -268,7 +270,8 @@ def run_experiment(
     result = write_json_atomic(out / "metrics.json", result)
 
     if plots or logger is not None:
-        figures = _figures(model, history, u_t, y_t, signals, n_train, input_names, extra)
+        names = {"inputs": input_names, "output": output_name}
+        figures = _figures(model, history, u_t, y_t, signals, n_train, names, extra)
         if plots:
             from .plots import save_figure
 
@@ -279,26 +282,35 @@ def run_experiment(
     return result
 
 
-def _figures(model, history: FitHistory, u, y, signals, n_train, input_names, extra) -> dict:
+def _figures(model, history: FitHistory, u, y, signals, n_train, names, extra) -> dict:
     from .plots import plot_alpha, plot_fit, plot_io
 
+    output = names["output"] or "y"
+    fits = {
+        name: plot_fit(
+            y[0, :, 0],
+            signals[name][0, :, 0],
+            split=n_train,
+            warmup=model.max_lag,  # the measured past: no estimate there
+            output_name=output,
+            title=title,
+            label=label,
+        )
+        for name, title, label in (
+            ("prediction", "Actual and one-step predicted output", "one-step prediction"),
+            ("simulation", "Actual and simulated output (free run)", "simulation"),
+        )
+    }
     return {
-        "io": plot_io(u[0], y[0], input_names=input_names, split=n_train),
-        "prediction": plot_fit(
-            y[0, :, 0],
-            signals["prediction"][0, :, 0],
-            split=n_train,
-            title="Actual and one-step predicted output",
-            label="one-step prediction",
+        "io": plot_io(
+            u[0], y[0], input_names=names["inputs"], output_names=[output], split=n_train
         ),
-        "simulation": plot_fit(
-            y[0, :, 0],
-            signals["simulation"][0, :, 0],
-            split=n_train,
-            title="Actual and simulated output (free run)",
-            label="simulation",
+        **fits,
+        "alpha": plot_alpha(
+            history.records,
+            true_alpha=(extra or {}).get("true_alpha"),
+            kept_alpha=float(model.alpha.detach()),
         ),
-        "alpha": plot_alpha(history.records, true_alpha=(extra or {}).get("true_alpha")),
     }
 
 
@@ -405,6 +417,7 @@ def run_academic(
         tensorboard=tensorboard,
         plots=plots,
         input_names=["u", "u²"] if square_input else ["u"],
+        output_name="y",
         profile=[round(0.05 * i, 2) for i in range(1, 29)],
         extra={
             "true_alpha": 0.6,

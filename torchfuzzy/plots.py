@@ -17,12 +17,13 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from torch import Tensor
 
 from ._io import atomic_write
@@ -168,6 +169,17 @@ def _range_text(e: np.ndarray) -> str:
     return text
 
 
+def _check_warmup(warmup: int, first_test: int) -> int:
+    if isinstance(warmup, bool) or not isinstance(warmup, (int, np.integer)):
+        raise TypeError(f"warmup must be an int number of samples, got {warmup!r}")
+    if not 0 <= warmup < first_test:
+        raise ValueError(
+            f"warmup must lie in [0, {first_test}) (before the split, or the series' end), "
+            f"got {warmup}"
+        )
+    return int(warmup)
+
+
 def plot_fit(
     y: ArrayLike,
     y_hat: ArrayLike,
@@ -175,12 +187,14 @@ def plot_fit(
     title: str = "Actual and estimated output",
     label: str = "estimated",
     split: int | None = None,
+    warmup: int = 0,
+    output_name: str = "y",
 ) -> Figure:
     """Measured and estimated output, and the error y − ŷ with its range (paper Figs 4, 7, 9).
 
     One estimate per call: make one figure for the one-step prediction and another for the free
     simulation. Non-finite estimates (a diverged simulation) leave gaps and are counted in the
-    annotation instead of breaking the axes.
+    error panel's title instead of breaking the axes; the legend sits above the data.
 
     Args:
         y: measured output ``(time,)``, ``(time, 1)`` or ``(1, time, 1)``.
@@ -188,16 +202,19 @@ def plot_fit(
         title: figure title.
         label: legend entry of the estimate (e.g. ``"prediction"``, ``"simulation"``).
         split: optional first test sample: a dashed line separates train and test, and the error
-            range is annotated for each part.
+            range is given for each part.
+        warmup: the first samples, which have no estimate (the model's measured past, NaN in
+            ``y_hat``): left out of the error range and of the non-finite count.
+        output_name: the output's name, for the axis labels.
 
     Returns:
         A figure with two axes: ``axes[0]`` actual and estimated (two lines), ``axes[1]`` the
-        error (one line), sharing the x axis.
+        error (one line; its title holds the error range), sharing the x axis.
 
     Raises:
         TypeError: an argument is not a real tensor/array.
         ValueError: wrong dimensions, several channels or experiments, lengths differ, or
-            ``split`` is outside the series.
+            ``split`` or ``warmup`` is outside the series.
     """
     ya = _as_series(y, "y")
     yh = _as_series(y_hat, "y_hat")
@@ -213,6 +230,7 @@ def plot_fit(
             f"{yh.shape[0]}; pad the estimate's warm-up with NaN to keep the time axis aligned"
         )
     split = _check_split(split, ya.shape[0])
+    warmup = _check_warmup(warmup, ya.shape[0] if split is None else split)
     ya, yh = ya[:, 0], yh[:, 0]
     with np.errstate(invalid="ignore", over="ignore"):
         e = ya - yh
@@ -225,29 +243,22 @@ def plot_fit(
     k = np.arange(ya.shape[0])
     ax_fit.plot(k, ya, color="C0", linewidth=1.0, label="actual")
     ax_fit.plot(k, yh_plot, color="C1", linewidth=1.0, linestyle="--", label=label)
-    ax_fit.set_ylabel("y")
-    ax_fit.legend(loc="upper right")
-    ax_fit.set_title("(a) actual and estimated output", fontsize="medium")
+    ax_fit.set_ylabel(output_name)
+    # Above the panel, right of its title: a legend inside the axes hides the data.
+    ax_fit.legend(
+        loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=2, frameon=False, borderaxespad=0.1
+    )
+    ax_fit.set_title("(a) actual and estimated output", fontsize="medium", loc="left")
 
     ax_err.plot(k, e_plot, color="C3", linewidth=0.9)
     ax_err.axhline(0.0, color="0.5", linewidth=0.6)
-    ax_err.set_ylabel("y − ŷ")
+    ax_err.set_ylabel(f"{output_name} − ŷ")
     ax_err.set_xlabel("k (sample)")
-    ax_err.set_title("(b) error", fontsize="medium")
     if split is None:
-        note = f"error range {_range_text(e)}"
+        note = f"range {_range_text(e[warmup:])}"
     else:
-        note = f"error range: train {_range_text(e[:split])}, test {_range_text(e[split:])}"
-    ax_err.text(
-        0.01,
-        0.97,
-        note,
-        transform=ax_err.transAxes,
-        va="top",
-        ha="left",
-        fontsize="small",
-        bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
-    )
+        note = f"range: train {_range_text(e[warmup:split])}, test {_range_text(e[split:])}"
+    ax_err.set_title(f"(b) error, {note}", fontsize="medium", loc="left")
     for ax in (ax_fit, ax_err):
         ax.grid(True, alpha=0.3)
         _draw_split(ax, split)
@@ -255,9 +266,15 @@ def plot_fit(
     return fig
 
 
-def _history_arrays(
-    history: Sequence[Mapping[str, Any]],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str | None]]:
+class _History(NamedTuple):
+    x: np.ndarray  # iterations, continued across stages
+    alpha: np.ndarray
+    cost: np.ndarray
+    holdout: np.ndarray | None  # held-out J, where every record has one
+    stages: list[str | None]
+
+
+def _history_arrays(history: Sequence[Mapping[str, Any]]) -> _History:
     if isinstance(history, Mapping) or not isinstance(history, Sequence):
         raise TypeError(
             "history must be a list of dicts with 'iteration', 'alpha' and 'cost', "
@@ -265,7 +282,7 @@ def _history_arrays(
         )
     if len(history) == 0:
         raise ValueError("history is empty: nothing to plot")
-    its, alphas, costs, stages = [], [], [], []
+    its, alphas, costs, holdouts, stages = [], [], [], [], []
     for i, rec in enumerate(history):
         if not isinstance(rec, Mapping):
             raise TypeError(f"history[{i}] must be a dict, got {type(rec).__name__}")
@@ -273,12 +290,15 @@ def _history_arrays(
         if missing:
             raise ValueError(
                 f"history[{i}] lacks {missing}; each entry needs 'iteration', "
-                f"'alpha' and 'cost' (and optionally 'stage'), got keys {list(rec)}"
+                f"'alpha' and 'cost' (and optionally 'holdout' and 'stage'), got keys {list(rec)}"
             )
         try:
             its.append(float(rec["iteration"]))
             alphas.append(float(rec["alpha"]))
-            costs.append(float(rec["cost"]))
+            # history.json holds a J that is not finite as null
+            costs.append(math.nan if rec["cost"] is None else float(rec["cost"]))
+            hold = rec.get("holdout", math.nan)
+            holdouts.append(math.nan if hold is None else float(hold))
         except (TypeError, ValueError, RuntimeError) as err:
             raise ValueError(f"history[{i}] has a non-scalar entry: {err}") from None
         stage = rec.get("stage")
@@ -290,7 +310,34 @@ def _history_arrays(
         if its[i] + offset <= x[i - 1]:
             offset = x[i - 1] + 1.0 - its[i]
         x[i] = its[i] + offset
-    return x, np.asarray(alphas), np.asarray(costs), stages
+    has_holdout = all("holdout" in rec for rec in history)
+    return _History(
+        x,
+        np.asarray(alphas),
+        np.asarray(costs),
+        np.asarray(holdouts) if has_holdout else None,
+        stages,
+    )
+
+
+def _kept_index(h: _History, kept_alpha: float | None) -> int | None:
+    """The record of the kept iterate: the one at ``kept_alpha`` (latest first), else the first
+    lowest held-out J of the last stage (what identification keeps), else the last record."""
+    if kept_alpha is not None:
+        close = np.flatnonzero(np.abs(h.alpha - kept_alpha) <= 1e-12 * max(1.0, abs(kept_alpha)))
+        return int(close[-1]) if close.size else None
+    if h.holdout is None:
+        return len(h.x) - 1
+    last = [i for i, stage in enumerate(h.stages) if stage == h.stages[-1]]
+    hold = h.holdout[last]
+    if not np.isfinite(hold).any():
+        return last[-1]
+    return last[int(np.nanargmin(np.where(np.isfinite(hold), hold, np.nan)))]
+
+
+def _positive(values: np.ndarray) -> bool:
+    finite = values[np.isfinite(values)]
+    return bool(finite.size) and bool((finite > 0).all())
 
 
 def plot_alpha(
@@ -298,26 +345,36 @@ def plot_alpha(
     *,
     title: str = "Estimated fractional order α",
     true_alpha: float | None = None,
+    kept_alpha: float | None = None,
 ) -> Figure:
     """α over the iterations, with the cost J on a second, logarithmic axis (paper Figs 5, 8).
 
+    The title gives the kept iterate (a fit returns the iterate with the best held-out J, not
+    the last one), marked with a star; J on the training rows is drawn solid and, where the
+    records have it, J on the held-out rows dashed.
+
     Args:
         history: one dict per iteration with ``"iteration"``, ``"alpha"`` and ``"cost"``
-            (scalars or 0-d tensors), optionally ``"stage"`` (e.g. ``"prediction"``,
-            ``"simulation"``): a dotted line and the stage's name mark each change. Iteration
-            counters that restart in a new stage are continued from the previous stage.
+            (scalars or 0-d tensors), optionally ``"holdout"`` (held-out J) and ``"stage"``
+            (e.g. ``"prediction"``, ``"simulation"``): a dotted line and the stage's name mark
+            each change. Iteration counters that restart in a new stage are continued from the
+            previous stage.
         title: figure title.
         true_alpha: optional known α (the academic example's 0.6), drawn as a horizontal line.
+        kept_alpha: the fitted model's α (``float(model.alpha)``); default: the record with
+            the lowest held-out J in the last stage, or the last record without held-out J.
 
     Returns:
         A figure with two axes: ``axes[0]`` α (one line, two with ``true_alpha``) and ``axes[1]``
-        its twin on the right with J (one line; log scale when every J is positive).
+        its twin on the right with J (one line, two with held-out J; log scale when every J is
+        positive).
 
     Raises:
         TypeError: ``history`` is not a list of dicts.
         ValueError: it is empty, or an entry lacks a key or holds a non-scalar.
     """
-    x, alpha, cost, stages = _history_arrays(history)
+    h = _history_arrays(history)
+    x, alpha, cost = h.x, h.alpha, h.cost
     fig = _new_figure(1, row_height=3.6)
     ax = fig.subplots()
     ax.plot(x, alpha, color="C0", marker="o", markersize=3, linewidth=1.2, label="α")
@@ -330,18 +387,35 @@ def plot_alpha(
             label=f"true α = {float(true_alpha):g}",
         )
     ax.set_xlabel("iteration")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("α", color="C0")
     ax.grid(True, alpha=0.3)
 
     ax_cost = ax.twinx()
-    ax_cost.plot(x, np.where(np.isfinite(cost), cost, np.nan), color="C1", linewidth=1.0, label="J")
-    finite = cost[np.isfinite(cost)]
-    if finite.size and bool((finite > 0).all()):
+    ax_cost.plot(
+        x,
+        np.where(np.isfinite(cost), cost, np.nan),
+        color="C1",
+        linewidth=1.0,
+        label="J, training rows",
+    )
+    series = [cost]
+    if h.holdout is not None:
+        ax_cost.plot(
+            x,
+            np.where(np.isfinite(h.holdout), h.holdout, np.nan),
+            color="C2",
+            linestyle="--",
+            linewidth=1.0,
+            label="J, held-out rows",
+        )
+        series.append(h.holdout)
+    if all(_positive(v) for v in series):
         ax_cost.set_yscale("log")
-    ax_cost.set_ylabel("J", color="C1")
+    ax_cost.set_ylabel("J (mean squared error)")
 
     previous = None
-    for i, stage in enumerate(stages):
+    for i, stage in enumerate(h.stages):
         if stage is not None and stage != previous:
             if previous is not None:
                 ax.axvline(x[i] - 0.5, color="0.4", linestyle=":", linewidth=1.0)
@@ -356,10 +430,30 @@ def plot_alpha(
                 color="0.3",
             )
         previous = stage
-    handles = ax.get_legend_handles_labels()
-    handles_cost = ax_cost.get_legend_handles_labels()
-    ax.legend(handles[0] + handles_cost[0], handles[1] + handles_cost[1], loc="center right")
-    ax.set_title(f"final α = {alpha[-1]:.4g}, J = {cost[-1]:.3g}", fontsize="medium")
+
+    kept = _kept_index(h, kept_alpha)
+    shown = alpha[kept] if kept_alpha is None else kept_alpha
+    if kept is not None:
+        ax.scatter(
+            [x[kept]], [alpha[kept]], marker="*", s=120, color="C3", zorder=3, label="kept iterate"
+        )
+        at = f" at iteration {x[kept]:g}: J = {cost[kept]:.4g}"
+        if h.holdout is not None:
+            at += f", held-out J = {h.holdout[kept]:.4g}"
+    else:
+        at = " (not an iterate of this history)"
+    handles, labels = ax.get_legend_handles_labels()
+    handles_cost, labels_cost = ax_cost.get_legend_handles_labels()
+    # Below the axes: inside, the legend hides the traces.
+    fig.legend(
+        handles + handles_cost,
+        labels + labels_cost,
+        loc="outside lower center",
+        ncols=5,
+        frameon=False,
+        fontsize="small",
+    )
+    ax.set_title(f"kept α = {shown:.6g}{at}", fontsize="medium")
     fig.suptitle(title)
     return fig
 
@@ -419,7 +513,13 @@ def plot_memberships(
     return fig
 
 
-def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) -> Path:
+def save_figure(
+    fig: Figure,
+    path: str | os.PathLike[str],
+    *,
+    dpi: int = 150,
+    metadata: Mapping[str, str] | None = None,
+) -> Path:
     """Write ``fig`` as a PNG, atomically: a temporary file beside ``path``, then a rename.
 
     A reader never sees a half-written file, and a failure leaves any earlier file in place.
@@ -429,6 +529,7 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) ->
         fig: the figure (any canvas: its own is left in place).
         path: destination, ending in ``.png``.
         dpi: resolution in dots per inch.
+        metadata: PNG text chunks (e.g. ``{"Comment": "torchfuzzy run …"}``).
 
     Returns:
         The path written.
@@ -444,4 +545,5 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) ->
         raise ValueError(f"save_figure writes PNG; give a path ending in .png, got {str(path)!r}")
     if not dpi > 0:
         raise ValueError(f"dpi must be positive, got {dpi!r}")
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
+    meta = dict(metadata or {})
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi, metadata=meta))

@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchfuzzy import academic_example
+
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 ROBOT_ARM = PROJECT_ROOT.parent / "shared" / "data" / "daisy" / "robot_arm.txt"
 
@@ -38,3 +40,12 @@ def robot_arm_path() -> Path:
             "project; see torchfuzzy.datasets.DAISY_ROBOT_ARM_HINT)"
         )
     return ROBOT_ARM
+
+
+@pytest.fixture(scope="session")
+def data_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny recording for command-line fits: 160 samples of the academic example, ``u,y``."""
+    u, y, _ = academic_example(160, seed=1)
+    path = tmp_path_factory.mktemp("data") / "academic160.csv"
+    path.write_text("u,y\n" + "".join(f"{a!r},{b!r}\n" for a, b in zip(u.tolist(), y.tolist())))
+    return path

@@ -59,6 +59,7 @@ def test_fit_writes_every_result(fitted: Path, data_csv: Path) -> None:
                  "io.png", "prediction.png", "simulation.png", "alpha.png"):
         assert (fitted / name).is_file(), name
     assert not list(fitted.glob(".*tmp*")), "a temporary file was left behind"
+    assert [p.name for p in fitted.parent.iterdir()] == ["run"], "no staging folder, no lock"
     metrics = json.loads((fitted / "metrics.json").read_text())
     assert metrics["n_rules"] == 2 and 0 < metrics["alpha"] < 1.5
     assert metrics["n_train"] == N // 2 and metrics["n_test"] == N - N // 2

@@ -18,6 +18,8 @@ import torch
 from torchfuzzy import academic_example
 
 WALL_TIME = {"fit_seconds"}
+# Which run wrote a file, and the hashes of files that hold it (history.json) or the wall time.
+RUN_IDENTITY = {"run_id", "files"}
 FIT = [
     "--na",
     "2",
@@ -40,7 +42,7 @@ FIT = [
 
 def _strip(obj: object) -> object:
     if isinstance(obj, dict):
-        return {k: _strip(v) for k, v in obj.items() if k not in WALL_TIME}
+        return {k: _strip(v) for k, v in obj.items() if k not in WALL_TIME | RUN_IDENTITY}
     if isinstance(obj, list):
         return [_strip(v) for v in obj]
     return obj
@@ -67,7 +69,8 @@ def test_fit_is_bit_identical_across_processes(tmp_path: Path) -> None:
         assert p.returncode == 0, stderr
 
     m1, m2 = (json.loads((o / "metrics.json").read_text()) for o in outs)
-    assert m1["fit_seconds"] >= 0  # the field exists and is the only one ignored
+    assert m1["fit_seconds"] >= 0  # the field exists and, with the run's identity, is ignored
+    assert m1["run_id"] != m2["run_id"] and m1["files"]["model.pt"] == m2["files"]["model.pt"]
     assert _strip(m1) == _strip(m2)  # floats compared exactly: α̂, rules, every metric
     h1, h2 = (json.loads((o / "history.json").read_text()) for o in outs)
     assert _strip(h1) == _strip(h2)

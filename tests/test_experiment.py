@@ -3,9 +3,11 @@ TensorBoard records, reload of model.pt, and divergence reported rather than rai
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 
+import PIL.Image
 import pytest
 import torch
 
@@ -224,6 +226,20 @@ def test_run_experiment_rejects_bad_arguments(data, tmp_path):
     with pytest.raises(ValueError, match="same batch size and length"):
         run_experiment(u, y[:-1], tmp_path, name="x", settings=SETTINGS)
     assert not (tmp_path / "metrics.json").exists()
+
+
+# -- what the files say: strict JSON, one run id ------------------------------------------------
+def test_written_files_are_strict_json_and_carry_the_run_id(experiment_dir):
+    out, result = experiment_dir
+    metrics = strict_json.load(out / "metrics.json")
+    history = strict_json.load(out / "history.json")
+    assert metrics["run_id"] == history["run_id"] == result["run_id"]
+    assert set(metrics["files"]) == set(FILES) - {"metrics.json"}
+    for name, digest in metrics["files"].items():
+        assert hashlib.sha256((out / name).read_bytes()).hexdigest() == digest, name
+    for name in ("io.png", "alpha.png"):
+        with PIL.Image.open(out / name) as png:
+            assert png.text["Comment"] == f"torchfuzzy run {result['run_id']}"
 
 
 def test_finite_json_writes_null_and_a_reason():

@@ -358,14 +358,6 @@ FIT = [
 ]
 
 
-@pytest.fixture(scope="module")
-def data_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    u, y, _ = academic_example(160, seed=1)
-    path = tmp_path_factory.mktemp("cli") / "data.csv"
-    path.write_text("u,y\n" + "".join(f"{a!r},{b!r}\n" for a, b in zip(u.tolist(), y.tolist())))
-    return path
-
-
 def _one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("torchfuzzy: error: "), err
@@ -380,7 +372,7 @@ def test_cli_output_under_a_regular_file(data_csv, tmp_path, capsys) -> None:
     blocker = tmp_path / "not_a_dir"
     blocker.write_text("x")
     assert main(["fit", str(data_csv), "--out", str(blocker / "run"), *FIT]) == 2
-    assert "Not a directory" in _one_error_line(capsys)
+    assert f"{blocker} is not a directory" in _one_error_line(capsys)
     assert blocker.read_text() == "x"
 
 

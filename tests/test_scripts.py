@@ -12,6 +12,8 @@ from types import ModuleType
 import numpy as np
 import pytest
 
+from torchfuzzy.cli import main
+
 from . import strict_json
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -60,10 +62,17 @@ def test_robot_arm_script(tmp_path, robot_arm_path, capsys):
     assert "error range" in capsys.readouterr().out
 
 
-def test_cli_demo_quick(tmp_path):
+def test_cli_demo_quick(tmp_path, capsys):
+    # demo treats an earlier run in --out as fit does: refused, replaced with --force.
     out = tmp_path / "demo"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")
+    assert main(["demo", "--quick", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--force" in err
+    assert (out / "metrics.json").read_text() == "{}"
     proc = subprocess.run(
-        [sys.executable, "-m", "torchfuzzy", "demo", "--quick", "--out", str(out)],
+        [sys.executable, "-m", "torchfuzzy", "demo", "--quick", "--out", str(out), "--force"],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]

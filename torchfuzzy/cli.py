@@ -9,8 +9,9 @@
 Data files are whatever :func:`torchfuzzy.load_table` reads (text/CSV with or without a header,
 ``.npz``, ``.mat``); columns are chosen by index or header name. Bad arguments, unreadable files
 and bad columns end with one line ``torchfuzzy: error: …`` on stderr and exit status 2; a free
-run that diverges in ``simulate`` exits with 1. Results are never overwritten without ``--force``,
-and every file is written through a temporary file and a rename.
+run that diverges in ``simulate`` exits with 1. Results are never replaced without ``--force``.
+``fit`` and ``demo`` stage their folder beside ``--out`` and swap it in whole at the end (one
+writer at a time); other files go through a temporary file and a rename.
 """
 
 from __future__ import annotations
@@ -226,7 +227,13 @@ def _demo(args: argparse.Namespace) -> int:
         "torchfuzzy demo: the paper's academic example (section 4.1), 1000 generated samples, "
         "the first 500 train, the last 500 test"
     )
-    result = run_academic(args.out, seed=args.seed, tensorboard=args.tensorboard, quick=args.quick)
+    result = run_academic(
+        args.out,
+        seed=args.seed,
+        tensorboard=args.tensorboard,
+        quick=args.quick,
+        overwrite=args.force,
+    )
     print(format_summary(result))
     print(
         f"α̂ = {result['alpha']:.4f} (true 0.6), {result['n_rules']} rules, fit in "
@@ -246,9 +253,6 @@ def _fit(args: argparse.Namespace) -> int:
     from .experiment import format_summary, run_experiment
 
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out {out} exists and is not a directory")
-    _refuse_overwrite([out / "metrics.json", out / "model.pt"], args.force)
     device = _check_device(args.device)
     table = load_table(args.data, key=args.key)
     u, y, input_names, output_name = _select(table, args.inputs, args.output)
@@ -270,6 +274,7 @@ def _fit(args: argparse.Namespace) -> int:
         input_names=input_names,
         output_name=output_name,
         plots=not args.no_plots,
+        overwrite=args.force,
         extra={
             "data": {
                 "path": str(args.data),
@@ -463,6 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=1, help="seed of the data generator (default: 1)")
     demo.add_argument("--tensorboard", action="store_true", help="log the fit to OUT/tensorboard")
     demo.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test)")
+    demo.add_argument("--force", action="store_true", help="replace an earlier run in OUT")
     demo.set_defaults(func=_demo)
 
     fit = sub.add_parser(
@@ -503,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     fit.add_argument(
-        "--force", action="store_true", help="overwrite the results of an earlier fit in DIR"
+        "--force", action="store_true", help="replace the results of an earlier fit in DIR"
     )
     fit.set_defaults(func=_fit)
 

@@ -9,6 +9,8 @@ the model and the figures into one directory.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import math
 import os
 import platform
@@ -22,6 +24,7 @@ from torch import Tensor
 
 from ._checks import as_io
 from ._io import finite_json, write_json_atomic, write_text_atomic
+from ._rundir import RunDir
 from .identification import FitHistory, alpha_profile, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -156,6 +159,21 @@ def _machine() -> str:
     )
 
 
+# What a run writes into its folder; a folder holding anything else is never replaced.
+RUN_FILES = (
+    "metrics.json",
+    "history.json",
+    "model.pt",
+    "rules.md",
+    "rules.csv",
+    "io.png",
+    "prediction.png",
+    "simulation.png",
+    "alpha.png",
+    "tensorboard",
+)
+
+
 def run_experiment(
     u: Tensor,
     y: Tensor,
@@ -171,12 +189,18 @@ def run_experiment(
     extra: dict[str, Any] | None = None,
     plots: bool = True,
     profile: Sequence[float] | None = None,
+    overwrite: bool = True,
 ) -> dict:
     """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
 
+    The run is written into a hidden sibling folder and swapped in for ``out_dir`` at the end
+    (see :class:`torchfuzzy._rundir.RunDir`): ``out_dir`` holds the earlier run or the whole new
+    one, never a mix, even if the process is killed; an error or an interrupt leaves it as it
+    was. A second process writing the same ``out_dir`` meanwhile is refused.
+
     Args:
         u, y: the whole recording; ``(time,)``, ``(time, ch)`` or ``(batch, time, ch)``.
-        out_dir: output directory (created).
+        out_dir: output directory (created with its parents).
         name: a label written into ``metrics.json``.
         train_fraction: the first part trains, the rest tests (SPEC §5: never random).
         settings: keywords for :func:`torchfuzzy.identify` (orders, rules, solver, …).
@@ -189,18 +213,23 @@ def run_experiment(
         plots: write the PNG figures.
         profile: α values at which to record :func:`alpha_profile` of the fitted rules on the
             training data (``metrics.json["alpha_profile"]``).
+        overwrite: replace an earlier run in ``out_dir``; with ``False`` it is refused.
 
     Returns:
         The metrics dictionary written to ``out_dir/metrics.json``: strict JSON (a number that
-        is not finite is ``None`` with a reason).
+        is not finite is ``None`` with a reason), with the ``run_id`` that ``history.json`` and
+        the figures carry too, and the SHA-256 of every other file of the run (``files``).
+
+    Raises:
+        FileExistsError: ``out_dir`` holds a run and ``overwrite`` is false, or holds files that
+            a run does not write.
+        BlockingIOError: another process is writing ``out_dir``.
 
     Files:
         ``metrics.json``, ``history.json``, ``model.pt``, ``rules.md``, ``rules.csv``, and with
         ``plots``: ``io.png``, ``prediction.png``, ``simulation.png``, ``alpha.png``.
     """
     settings = dict(settings or {})
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     u_t, y_t = as_io(u, y)
     if not 0.0 < train_fraction < 1.0:
         raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction!r}")
@@ -208,11 +237,30 @@ def run_experiment(
     n_train = round(T * train_fraction)
     u_tr, y_tr = u_t[:, :n_train], y_t[:, :n_train]
 
-    logger = None
-    if tensorboard:
-        from .monitoring import TensorBoardLogger
+    # The logger is closed, even on an error, before the folder is swapped in or removed.
+    with (
+        RunDir(out_dir, overwrite=overwrite, run_files=RUN_FILES) as run,
+        _logger(run.tmp, tensorboard) as logger,
+    ):
+        model, history, u_t, y_t, signals, result = _fit_and_score(
+            u_t, y_t, n_train, name, settings, baselines, profile, extra, logger
+        )
+        result = {"run_id": run.run_id, **result}
+        figures = {}
+        if plots or logger is not None:
+            names = {"inputs": input_names, "output": output_name}
+            figures = _figures(model, history, u_t, y_t, signals, n_train, names, extra)
+        result = _write_run(run.tmp, run.run_id, model, history, result, figures if plots else {})
+        if logger is not None:
+            _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings)
+    return result
 
-        logger = TensorBoardLogger(out / "tensorboard")
+
+def _fit_and_score(u_t, y_t, n_train, name, settings, baselines, profile, extra, logger) -> tuple:
+    """Fit on the training part; the model, its history, the data in its dtype, the signals
+    and the metrics dictionary."""
+    T = u_t.shape[1]
+    u_tr, y_tr = u_t[:, :n_train], y_t[:, :n_train]
     started = time.perf_counter()
     model, history = identify(u_tr, y_tr, logger=logger, **settings)
     fit_seconds = time.perf_counter() - started
@@ -261,25 +309,33 @@ def run_experiment(
             holdout=settings.get("holdout", 0.25),
             ridge=settings.get("ridge", 1e-8),
         )
+    return model, history, u_t, y_t, signals, result
+
+
+def _logger(out: Path, tensorboard: bool) -> Any:
+    if not tensorboard:
+        return contextlib.nullcontext()
+    from .monitoring import TensorBoardLogger
+
+    return TensorBoardLogger(out / "tensorboard")
+
+
+def _write_run(
+    out: Path, run_id: str, model, history: FitHistory, result: dict, figures: dict
+) -> dict:
+    """Every file of the run; ``metrics.json`` last, with the SHA-256 of the others."""
+    from .plots import save_figure
 
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
     model.save(out / "model.pt")
-    write_json_atomic(out / "history.json", history.to_dict(), indent=1)
-    result = write_json_atomic(out / "metrics.json", result)
-
-    if plots or logger is not None:
-        names = {"inputs": input_names, "output": output_name}
-        figures = _figures(model, history, u_t, y_t, signals, n_train, names, extra)
-        if plots:
-            from .plots import save_figure
-
-            for fname, fig in figures.items():
-                save_figure(fig, out / f"{fname}.png")
-        if logger is not None:
-            _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings)
-    return result
+    write_json_atomic(out / "history.json", {"run_id": run_id, **history.to_dict()}, indent=1)
+    for fname, fig in figures.items():
+        save_figure(fig, out / f"{fname}.png", metadata={"Comment": f"torchfuzzy run {run_id}"})
+    files = sorted(p.name for p in out.iterdir() if p.is_file())
+    result["files"] = {f: hashlib.sha256((out / f).read_bytes()).hexdigest() for f in files}
+    return write_json_atomic(out / "metrics.json", result)
 
 
 def _figures(model, history: FitHistory, u, y, signals, n_train, names, extra) -> dict:
@@ -391,6 +447,7 @@ def run_academic(
     tensorboard: bool = False,
     progress: bool | None = None,
     plots: bool = True,
+    overwrite: bool = True,
 ) -> dict:
     """The academic example end to end: generate, split 50/50, fit, evaluate, write.
 
@@ -400,7 +457,7 @@ def run_academic(
         square_input: also feed u² as a second input channel, so that φ contains the
             Δ^α[u²] lags of the true system (an extension beyond the paper's φ).
         quick: tiny iteration counts (smoke tests).
-        tensorboard, progress, plots: as in :func:`run_experiment`.
+        tensorboard, progress, plots, overwrite: as in :func:`run_experiment`.
     """
     from .datasets import academic_example
 
@@ -418,6 +475,7 @@ def run_academic(
         plots=plots,
         input_names=["u", "u²"] if square_input else ["u"],
         output_name="y",
+        overwrite=overwrite,
         profile=[round(0.05 * i, 2) for i in range(1, 29)],
         extra={
             "true_alpha": 0.6,

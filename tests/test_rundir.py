@@ -3,7 +3,8 @@
 The folder-level tests drive :class:`RunDir` with a fake run (a few small files). The process-level
 ones kill real fits: forked from this process (torch already imported, so each costs a fit, not
 an interpreter start) and killed with SIGKILL right before or after each rename a fit makes (every
-file it commits and the final swap), then two fits race for one folder.
+file it commits and the final swap), then two fits race for one folder, and a ``python -m
+torchfuzzy fit`` gets SIGTERM and SIGINT.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ import json
 import os
 import signal
 import socket
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -270,3 +273,27 @@ def test_two_concurrent_fits_one_wins_the_other_is_told_who(
     err = logs[loser].read_text().strip().splitlines()
     assert len(err) == 1 and err[0].startswith("torchfuzzy: error: "), err
     assert f"being written by another torchfuzzy run (pid {pids[winner]} on" in err[0]
+
+
+@POSIX
+@pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGTERM, 143, "terminated"),
+                                                    (signal.SIGINT, 130, "interrupted")])
+def test_a_signal_ends_a_cli_fit_with_one_line_and_nothing_left(
+    data_csv: Path, tmp_path: Path, sig: int, code: int, word: str
+) -> None:
+    # The default settings search structures and rules: long enough to be caught mid-fit.
+    out = tmp_path / "sub" / "run"
+    cmd = [sys.executable, "-m", "torchfuzzy", "fit", str(data_csv), "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lock = out.parent / ".run.lock"
+    deadline = time.monotonic() + 120
+    while not (lock.exists() and lock.stat().st_size) and proc.poll() is None:
+        assert time.monotonic() < deadline, "the fit never took its lock"
+        time.sleep(0.02)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    lines = err.strip().splitlines()
+    assert lines == [f"torchfuzzy: {word}; nothing was left half-written (an output keeps what it "
+                     "held before)"], err
+    assert not (tmp_path / "sub").exists()  # no folder, no staging, no lock

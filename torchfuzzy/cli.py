@@ -11,7 +11,8 @@ Data files are whatever :func:`torchfuzzy.load_table` reads (text/CSV with or wi
 and bad columns end with one line ``torchfuzzy: error: …`` on stderr and exit status 2; a free
 run that diverges in ``simulate`` exits with 1. Results are never replaced without ``--force``.
 ``fit`` and ``demo`` stage their folder beside ``--out`` and swap it in whole at the end (one
-writer at a time); other files go through a temporary file and a rename.
+writer at a time); other files go through a temporary file and a rename. SIGTERM ends like
+Ctrl-C (one line, temporary files removed), with exit status 143.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -551,21 +554,35 @@ def _one_line(err: BaseException) -> str:
     return text or type(err).__name__
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that it cleans up as after Ctrl-C."""
+
+
+def _terminate(signum: int, frame: Any) -> NoReturn:
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (2 for usage and data errors)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
     try:
         return int(args.func(args))
     except (CLIError, ValueError, OSError, ImportError) as err:
         print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        what = "terminated" if isinstance(err, _Terminated) else "interrupted"
         print(
-            f"{PROG}: interrupted; files already written are complete, the others were not written",
+            f"{PROG}: {what}; nothing was left half-written (an output keeps what it held before)",
             file=sys.stderr,
         )
-        return 130
+        return 143 if isinstance(err, _Terminated) else 130
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 if __name__ == "__main__":

@@ -3,9 +3,11 @@ TensorBoard records, reload of model.pt, and divergence reported rather than rai
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 
+import PIL.Image
 import pytest
 import torch
 
@@ -21,6 +23,9 @@ from torchfuzzy import (
     read_tags,
     run_experiment,
 )
+from torchfuzzy.experiment import finite_json
+
+from . import strict_json
 
 SETTINGS = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rules": 2, "max_iter": 2, "sim_max_iter": 1,
             "offset": "none", "guard": False, "progress": False}
@@ -221,3 +226,82 @@ def test_run_experiment_rejects_bad_arguments(data, tmp_path):
     with pytest.raises(ValueError, match="same batch size and length"):
         run_experiment(u, y[:-1], tmp_path, name="x", settings=SETTINGS)
     assert not (tmp_path / "metrics.json").exists()
+
+
+# -- what the files say: strict JSON, one run id ------------------------------------------------
+def test_written_files_are_strict_json_and_carry_the_run_id(experiment_dir):
+    out, result = experiment_dir
+    metrics = strict_json.load(out / "metrics.json")
+    history = strict_json.load(out / "history.json")
+    assert metrics["run_id"] == history["run_id"] == result["run_id"]
+    assert set(metrics["files"]) == set(FILES) - {"metrics.json"}
+    for name, digest in metrics["files"].items():
+        assert hashlib.sha256((out / name).read_bytes()).hexdigest() == digest, name
+    for name in ("io.png", "alpha.png"):
+        with PIL.Image.open(out / name) as png:
+            assert png.text["Comment"] == f"torchfuzzy run {result['run_id']}"
+
+
+def test_finite_json_writes_null_and_a_reason():
+    nan, inf = float("nan"), float("inf")
+    doc = {"a": nan, "b": [1.0, inf], "c": {"d": -inf, "e": 2.0}, "f": (1, 2), "g": None}
+    assert finite_json(doc) == {
+        "a": None, "a_reason": "not a finite number (nan)",
+        "b": [1.0, None], "b_reason": "holds numbers that are not finite",
+        "c": {"d": None, "d_reason": "not a finite number (-inf)", "e": 2.0},
+        "f": [1, 2], "g": None,
+    }
+    # A reason the producer gave is kept.
+    assert finite_json({"fit": nan, "fit_reason": "constant output"})["fit_reason"] == (
+        "constant output")
+
+
+def _metric_blocks(obj):
+    if isinstance(obj, dict):
+        if {"mse", "rmse", "fit", "error_range"} <= set(obj):
+            yield obj
+        for value in obj.values():
+            yield from _metric_blocks(value)
+
+
+@pytest.mark.filterwarnings("ignore:the prediction-stage model diverges:RuntimeWarning")
+def test_tiny_numbers_give_metrics_or_null_with_a_reason(data, tmp_path):
+    """Data ×1e-310 (subnormal): the squares underflow. The files stay strict JSON, and each
+    metric is a number or null with a reason (issue 16)."""
+    u, y = data
+    out = tmp_path / "tiny"
+    result = run_experiment(u * 1e-310, y * 1e-310, out, name="tiny", settings=SETTINGS,
+                            plots=False)
+    metrics = strict_json.load(out / "metrics.json")
+    strict_json.load(out / "history.json")
+    assert metrics == result
+    blocks = list(_metric_blocks(metrics))
+    assert len(blocks) == 12  # model and two baselines × train/test × one-step/free run
+    for block in blocks:
+        for key in ("mse", "rmse", "fit", "error_range"):
+            if block[key] is None:
+                assert block.get("reason") or block.get("diverged"), block
+    # The one-step RMSE is the size of these errors, not 0 from underflowed squares.
+    rmse = metrics["test"]["prediction"]["rmse"]
+    assert rmse is not None and 1e-313 < rmse < 1e-308
+    assert "n/a" in format_summary(result) or "diverged" in format_summary(result)
+
+
+def test_figures_name_the_columns_and_state_the_kept_alpha(data, tmp_path, monkeypatch):
+    import torchfuzzy.plots as plots
+
+    saved = {}
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path, **kw: saved.update({
+        path.stem: fig}))
+    u, y = data
+    result = run_experiment(u, y, tmp_path / "named", name="named", settings=SETTINGS,
+                            baselines=False, input_names=["torque"], output_name="accel")
+    assert [ax.get_ylabel() for ax in saved["io"].axes] == ["torque", "accel"]
+    for name in ("prediction", "simulation"):
+        ax_fit, ax_err = saved[name].axes
+        assert ax_fit.get_ylabel() == "accel"
+        # The first max_lag samples are the measured past, not non-finite estimates.
+        assert "non-finite" not in ax_err.get_title(loc="left"), name
+    title = saved["alpha"].axes[0].get_title()
+    assert title.startswith(f"kept α = {result['alpha']:.6g} at iteration"), title
+    assert len(saved["alpha"].axes[1].get_lines()) == 2  # training and held-out J

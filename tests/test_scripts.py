@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import json
 import math
 import subprocess
 import sys
@@ -12,6 +11,10 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+
+from torchfuzzy.cli import main
+
+from . import strict_json
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -25,7 +28,7 @@ def load_script(name: str) -> ModuleType:
 
 
 def check_experiment_metrics(path: Path, name: str) -> dict:
-    metrics = json.loads(path.read_text())
+    metrics = strict_json.load(path)
     assert metrics["name"] == name
     assert 0.0 < metrics["alpha"] < 1.5 and metrics["n_rules"] >= 1
     for part in ("train", "test"):
@@ -59,10 +62,17 @@ def test_robot_arm_script(tmp_path, robot_arm_path, capsys):
     assert "error range" in capsys.readouterr().out
 
 
-def test_cli_demo_quick(tmp_path):
+def test_cli_demo_quick(tmp_path, capsys):
+    # demo treats an earlier run in --out as fit does: refused, replaced with --force.
     out = tmp_path / "demo"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")
+    assert main(["demo", "--quick", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--force" in err
+    assert (out / "metrics.json").read_text() == "{}"
     proc = subprocess.run(
-        [sys.executable, "-m", "torchfuzzy", "demo", "--quick", "--out", str(out)],
+        [sys.executable, "-m", "torchfuzzy", "demo", "--quick", "--out", str(out), "--force"],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -73,7 +83,7 @@ def test_cli_demo_quick(tmp_path):
 def test_clustering_study_quick(tmp_path):
     out = tmp_path / "clustering"
     metrics = load_script("clustering_study").main(["--quick", "--out", str(out)])
-    on_disk = json.loads((out / "metrics.json").read_text())
+    on_disk = strict_json.load(out / "metrics.json")
     assert on_disk["skfcm"]["n_clusters"] == metrics["skfcm"]["n_clusters"] >= 1
     assert on_disk["skfcm"]["bit_identical_centres"] is True
     assert on_disk["skfcm"]["n_clusters_spread"] == 0
@@ -86,7 +96,7 @@ def test_bench_gl_tiny(tmp_path):
     out = tmp_path / "bench"
     result = load_script("bench_gl").main(["--sizes", "1000", "--repeats", "1", "--out", str(out)])
     assert result["agree"] is True
-    rows = json.loads((out / "results.json").read_text())
+    rows = strict_json.load(out / "results.json")
     assert [r["T"] for r in rows] == [1000]
     assert rows[0]["forward_s"] > 0 and rows[0]["max_rel_err_vs_loop"] < 1e-12
     assert "answers agree to 1e-12: True" in (out / "results.txt").read_text()
@@ -100,11 +110,7 @@ def _run_bench_accuracy(tmp_path: Path, methods: list[str]) -> tuple[dict, str]:
     out = tmp_path / "accuracy"
     returned = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--methods", *methods,
                            "--data", str(tmp_path / "no_recordings"), "--out", str(out)])
-
-    def reject(name: str) -> None:
-        raise AssertionError(f"results.json is not strict JSON: {name}")
-
-    on_disk = json.loads((out / "results.json").read_text(), parse_constant=reject)
+    on_disk = strict_json.load(out / "results.json")
     assert on_disk == returned
     assert (out / "results.md").read_text().startswith("| case | method | test fit % |")
     return on_disk, (out / "results.md").read_text()

@@ -9,8 +9,10 @@
 Data files are whatever :func:`torchfuzzy.load_table` reads (text/CSV with or without a header,
 ``.npz``, ``.mat``); columns are chosen by index or header name. Bad arguments, unreadable files
 and bad columns end with one line ``torchfuzzy: error: …`` on stderr and exit status 2; a free
-run that diverges in ``simulate`` exits with 1. Results are never overwritten without ``--force``,
-and every file is written through a temporary file and a rename.
+run that diverges in ``simulate`` exits with 1. Results are never replaced without ``--force``.
+``fit`` and ``demo`` stage their folder beside ``--out`` and swap it in whole at the end (one
+writer at a time); other files go through a temporary file and a rename. SIGTERM ends like
+Ctrl-C (one line, temporary files removed), with exit status 143.
 """
 
 from __future__ import annotations
@@ -18,7 +20,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -226,7 +230,13 @@ def _demo(args: argparse.Namespace) -> int:
         "torchfuzzy demo: the paper's academic example (section 4.1), 1000 generated samples, "
         "the first 500 train, the last 500 test"
     )
-    result = run_academic(args.out, seed=args.seed, tensorboard=args.tensorboard, quick=args.quick)
+    result = run_academic(
+        args.out,
+        seed=args.seed,
+        tensorboard=args.tensorboard,
+        quick=args.quick,
+        overwrite=args.force,
+    )
     print(format_summary(result))
     print(
         f"α̂ = {result['alpha']:.4f} (true 0.6), {result['n_rules']} rules, fit in "
@@ -246,9 +256,6 @@ def _fit(args: argparse.Namespace) -> int:
     from .experiment import format_summary, run_experiment
 
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out {out} exists and is not a directory")
-    _refuse_overwrite([out / "metrics.json", out / "model.pt"], args.force)
     device = _check_device(args.device)
     table = load_table(args.data, key=args.key)
     u, y, input_names, output_name = _select(table, args.inputs, args.output)
@@ -268,7 +275,9 @@ def _fit(args: argparse.Namespace) -> int:
         baselines=not args.no_baselines,
         tensorboard=args.tensorboard,
         input_names=input_names,
+        output_name=output_name,
         plots=not args.no_plots,
+        overwrite=args.force,
         extra={
             "data": {
                 "path": str(args.data),
@@ -309,7 +318,13 @@ def _metrics(model: Any, u: Any, y: Any, warmup: int) -> dict[str, Any]:
     return {"prediction": pred, "simulation": sim}
 
 
+def _number(value: float | None, spec: str) -> str:
+    """A metric, or ``n/a`` where it is beyond float64 (its ``reason`` says why)."""
+    return "n/a" if value is None else format(value, spec)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
+    from ._io import finite_json
     from .datasets import load_table
 
     model = _load_model(args.model, _check_device(args.device))
@@ -331,7 +346,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         **_metrics(model, u_t, y_t, warmup),
     }
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(finite_json(result), indent=2, allow_nan=False))
         return 0
     print(
         f"torchfuzzy evaluate: {args.model} on {args.data} (output {output_name!r}); "
@@ -344,11 +359,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         if m.get("diverged"):
             print(f"{mode:<12} diverged at step {m['diverged_at_step']} after the warm-up")
             continue
-        lo, hi = m["error_range"]
+        span = "n/a" if m["error_range"] is None else "[{:.4g}, {:.4g}]".format(*m["error_range"])
         print(
-            f"{mode:<12} {m['fit']:>8.2f} {m['mse']:>11.4g} {m['rmse']:>11.4g}   "
-            f"[{lo:.4g}, {hi:.4g}]"
+            f"{mode:<12} {_number(m['fit'], '.2f'):>8} {_number(m['mse'], '.4g'):>11} "
+            f"{_number(m['rmse'], '.4g'):>11}   {span}"
         )
+        if m.get("reason"):
+            print(f"{'':<12} ({m['reason']})")
     return 0
 
 
@@ -454,6 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=1, help="seed of the data generator (default: 1)")
     demo.add_argument("--tensorboard", action="store_true", help="log the fit to OUT/tensorboard")
     demo.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test)")
+    demo.add_argument("--force", action="store_true", help="replace an earlier run in OUT")
     demo.set_defaults(func=_demo)
 
     fit = sub.add_parser(
@@ -494,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     fit.add_argument(
-        "--force", action="store_true", help="overwrite the results of an earlier fit in DIR"
+        "--force", action="store_true", help="replace the results of an earlier fit in DIR"
     )
     fit.set_defaults(func=_fit)
 
@@ -536,21 +554,35 @@ def _one_line(err: BaseException) -> str:
     return text or type(err).__name__
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that it cleans up as after Ctrl-C."""
+
+
+def _terminate(signum: int, frame: Any) -> NoReturn:
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (2 for usage and data errors)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
     try:
         return int(args.func(args))
     except (CLIError, ValueError, OSError, ImportError) as err:
         print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        what = "terminated" if isinstance(err, _Terminated) else "interrupted"
         print(
-            f"{PROG}: interrupted; files already written are complete, the others were not written",
+            f"{PROG}: {what}; nothing was left half-written (an output keeps what it held before)",
             file=sys.stderr,
         )
-        return 130
+        return 143 if isinstance(err, _Terminated) else 130
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ the model and the figures into one directory.
 
 from __future__ import annotations
 
-import json
+import contextlib
+import hashlib
 import math
 import os
 import platform
@@ -22,7 +23,8 @@ import torch
 from torch import Tensor
 
 from ._checks import as_io
-from ._io import write_text_atomic
+from ._io import finite_json, write_json_atomic, write_text_atomic
+from ._rundir import RunDir
 from .identification import FitHistory, alpha_profile, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -31,9 +33,11 @@ __all__ = [
     "alpha_profile",
     "count_parameters",
     "evaluate",
+    "finite_json",
     "format_summary",
     "run_academic",
     "run_experiment",
+    "write_json_atomic",
     "write_text_atomic",
 ]
 
@@ -157,6 +161,21 @@ def _machine() -> str:
     )
 
 
+# What a run writes into its folder; a folder holding anything else is never replaced.
+RUN_FILES = (
+    "metrics.json",
+    "history.json",
+    "model.pt",
+    "rules.md",
+    "rules.csv",
+    "io.png",
+    "prediction.png",
+    "simulation.png",
+    "alpha.png",
+    "tensorboard",
+)
+
+
 def run_experiment(
     u: Tensor,
     y: Tensor,
@@ -168,15 +187,22 @@ def run_experiment(
     baselines: bool = True,
     tensorboard: bool = False,
     input_names: Sequence[str] | None = None,
+    output_name: str | None = None,
     extra: dict[str, Any] | None = None,
     plots: bool = True,
     profile: Sequence[float] | None = None,
+    overwrite: bool = True,
 ) -> dict:
     """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
 
+    The run is written into a hidden sibling folder and swapped in for ``out_dir`` at the end
+    (see :class:`torchfuzzy._rundir.RunDir`): ``out_dir`` holds the earlier run or the whole new
+    one, never a mix, even if the process is killed; an error or an interrupt leaves it as it
+    was. A second process writing the same ``out_dir`` meanwhile is refused.
+
     Args:
         u, y: the whole recording; ``(time,)``, ``(time, ch)`` or ``(batch, time, ch)``.
-        out_dir: output directory (created).
+        out_dir: output directory (created with its parents).
         name: a label written into ``metrics.json``.
         train_fraction: the first part trains, the rest tests (SPEC §5: never random).
         settings: keywords for :func:`torchfuzzy.identify` (orders, rules, solver, …).
@@ -184,21 +210,28 @@ def run_experiment(
         tensorboard: log the fit to ``out_dir/tensorboard`` (scalars each iteration, then
             histograms, figures, the rule table and hparams).
         input_names: labels of the input channels for the figures.
+        output_name: label of the output for the figures (default ``"y"``).
         extra: more entries for ``metrics.json`` (e.g. the true α of generated data).
         plots: write the PNG figures.
         profile: α values at which to record :func:`alpha_profile` of the fitted rules on the
             training data (``metrics.json["alpha_profile"]``).
+        overwrite: replace an earlier run in ``out_dir``; with ``False`` it is refused.
 
     Returns:
-        The metrics dictionary written to ``out_dir/metrics.json``.
+        The metrics dictionary written to ``out_dir/metrics.json``: strict JSON (a number that
+        is not finite is ``None`` with a reason), with the ``run_id`` that ``history.json`` and
+        the figures carry too, and the SHA-256 of every other file of the run (``files``).
+
+    Raises:
+        FileExistsError: ``out_dir`` holds a run and ``overwrite`` is false, or holds files that
+            a run does not write.
+        BlockingIOError: another process is writing ``out_dir``.
 
     Files:
         ``metrics.json``, ``history.json``, ``model.pt``, ``rules.md``, ``rules.csv``, and with
         ``plots``: ``io.png``, ``prediction.png``, ``simulation.png``, ``alpha.png``.
     """
     settings = dict(settings or {})
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     u_t, y_t = as_io(u, y)
     if not 0.0 < train_fraction < 1.0:
         raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction!r}")
@@ -206,11 +239,30 @@ def run_experiment(
     n_train = round(T * train_fraction)
     u_tr, y_tr = u_t[:, :n_train], y_t[:, :n_train]
 
-    logger = None
-    if tensorboard:
-        from .monitoring import TensorBoardLogger
+    # The logger is closed, even on an error, before the folder is swapped in or removed.
+    with (
+        RunDir(out_dir, overwrite=overwrite, run_files=RUN_FILES) as run,
+        _logger(run.tmp, tensorboard) as logger,
+    ):
+        model, history, u_t, y_t, signals, result = _fit_and_score(
+            u_t, y_t, n_train, name, settings, baselines, profile, extra, logger
+        )
+        result = {"run_id": run.run_id, **result}
+        figures = {}
+        if plots or logger is not None:
+            names = {"inputs": input_names, "output": output_name}
+            figures = _figures(model, history, u_t, y_t, signals, n_train, names, extra)
+        result = _write_run(run.tmp, run.run_id, model, history, result, figures if plots else {})
+        if logger is not None:
+            _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings)
+    return result
 
-        logger = TensorBoardLogger(out / "tensorboard")
+
+def _fit_and_score(u_t, y_t, n_train, name, settings, baselines, profile, extra, logger) -> tuple:
+    """Fit on the training part; the model, its history, the data in its dtype, the signals
+    and the metrics dictionary."""
+    T = u_t.shape[1]
+    u_tr, y_tr = u_t[:, :n_train], y_t[:, :n_train]
     started = time.perf_counter()
     model, history = identify(u_tr, y_tr, logger=logger, **settings)
     fit_seconds = time.perf_counter() - started
@@ -259,46 +311,64 @@ def run_experiment(
             holdout=settings.get("holdout", 0.25),
             ridge=settings.get("ridge", 1e-8),
         )
+    return model, history, u_t, y_t, signals, result
+
+
+def _logger(out: Path, tensorboard: bool) -> Any:
+    if not tensorboard:
+        return contextlib.nullcontext()
+    from .monitoring import TensorBoardLogger
+
+    return TensorBoardLogger(out / "tensorboard")
+
+
+def _write_run(
+    out: Path, run_id: str, model, history: FitHistory, result: dict, figures: dict
+) -> dict:
+    """Every file of the run; ``metrics.json`` last, with the SHA-256 of the others."""
+    from .plots import save_figure
 
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
     model.save(out / "model.pt")
-    write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
-    write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")
-
-    if plots or logger is not None:
-        figures = _figures(model, history, u_t, y_t, signals, n_train, input_names, extra)
-        if plots:
-            from .plots import save_figure
-
-            for fname, fig in figures.items():
-                save_figure(fig, out / f"{fname}.png")
-        if logger is not None:
-            _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings)
-    return result
+    write_json_atomic(out / "history.json", {"run_id": run_id, **history.to_dict()}, indent=1)
+    for fname, fig in figures.items():
+        save_figure(fig, out / f"{fname}.png", metadata={"Comment": f"torchfuzzy run {run_id}"})
+    files = sorted(p.name for p in out.iterdir() if p.is_file())
+    result["files"] = {f: hashlib.sha256((out / f).read_bytes()).hexdigest() for f in files}
+    return write_json_atomic(out / "metrics.json", result)
 
 
-def _figures(model, history: FitHistory, u, y, signals, n_train, input_names, extra) -> dict:
+def _figures(model, history: FitHistory, u, y, signals, n_train, names, extra) -> dict:
     from .plots import plot_alpha, plot_fit, plot_io
 
+    output = names["output"] or "y"
+    fits = {
+        name: plot_fit(
+            y[0, :, 0],
+            signals[name][0, :, 0],
+            split=n_train,
+            warmup=model.max_lag,  # the measured past: no estimate there
+            output_name=output,
+            title=title,
+            label=label,
+        )
+        for name, title, label in (
+            ("prediction", "Actual and one-step predicted output", "one-step prediction"),
+            ("simulation", "Actual and simulated output (free run)", "simulation"),
+        )
+    }
     return {
-        "io": plot_io(u[0], y[0], input_names=input_names, split=n_train),
-        "prediction": plot_fit(
-            y[0, :, 0],
-            signals["prediction"][0, :, 0],
-            split=n_train,
-            title="Actual and one-step predicted output",
-            label="one-step prediction",
+        "io": plot_io(
+            u[0], y[0], input_names=names["inputs"], output_names=[output], split=n_train
         ),
-        "simulation": plot_fit(
-            y[0, :, 0],
-            signals["simulation"][0, :, 0],
-            split=n_train,
-            title="Actual and simulated output (free run)",
-            label="simulation",
+        **fits,
+        "alpha": plot_alpha(
+            history.records,
+            true_alpha=(extra or {}).get("true_alpha"),
+            kept_alpha=float(model.alpha.detach()),
         ),
-        "alpha": plot_alpha(history.records, true_alpha=(extra or {}).get("true_alpha")),
     }
 
 
@@ -330,8 +400,8 @@ def format_summary(result: dict) -> str:
 
     def cell(block: dict, part: str, mode: str, key: str) -> str:
         value = block[part][mode].get(key)
-        if value is None:
-            return "diverged"
+        if value is None:  # a diverged free run, or a metric beyond float64 (see its reason)
+            return "diverged" if block[part][mode].get("diverged") else "n/a"
         return f"{value:.2f}" if key == "fit" else f"{value:.4g}"
 
     rows = [("fuzzy model", result)]
@@ -381,6 +451,7 @@ def run_academic(
     tensorboard: bool = False,
     progress: bool | None = None,
     plots: bool = True,
+    overwrite: bool = True,
 ) -> dict:
     """The academic example end to end: generate, split 50/50, fit, evaluate, write.
 
@@ -394,7 +465,7 @@ def run_academic(
         input_features: the ``identify`` setting (``"poly"``: u, u², u³ before Δ^α, the
             library's way to the Δ^α[u²] terms); the paper's pipeline otherwise.
         quick: tiny iteration counts (smoke tests).
-        tensorboard, progress, plots: as in :func:`run_experiment`.
+        tensorboard, progress, plots, overwrite: as in :func:`run_experiment`.
     """
     from .datasets import academic_example
 
@@ -418,6 +489,8 @@ def run_academic(
         tensorboard=tensorboard,
         plots=plots,
         input_names=["u", "u²"] if square_input else ["u"],
+        output_name="y",
+        overwrite=overwrite,
         profile=[round(0.05 * i, 2) for i in range(1, 29)],
         extra={
             "true_alpha": 0.6,

@@ -265,26 +265,15 @@ def _metric_blocks(obj):
 
 
 @pytest.mark.filterwarnings("ignore:the prediction-stage model diverges:RuntimeWarning")
-def test_tiny_numbers_give_metrics_or_null_with_a_reason(data, tmp_path):
-    """Data ×1e-310 (subnormal): the squares underflow. The files stay strict JSON, and each
-    metric is a number or null with a reason (issue 16)."""
+def test_tiny_numbers_are_refused_before_anything_is_written(data, tmp_path):
+    """Data ×1e-310 (subnormal): the squares underflow, so identify says so and what to do, and
+    no half run folder is left (issue 16; the metrics themselves stay finite or null with a
+    reason on such values: test_metrics)."""
     u, y = data
     out = tmp_path / "tiny"
-    result = run_experiment(u * 1e-310, y * 1e-310, out, name="tiny", settings=SETTINGS,
-                            plots=False)
-    metrics = strict_json.load(out / "metrics.json")
-    strict_json.load(out / "history.json")
-    assert metrics == result
-    blocks = list(_metric_blocks(metrics))
-    assert len(blocks) == 12  # model and two baselines × train/test × one-step/free run
-    for block in blocks:
-        for key in ("mse", "rmse", "fit", "error_range"):
-            if block[key] is None:
-                assert block.get("reason") or block.get("diverged"), block
-    # The one-step RMSE is the size of these errors, not 0 from underflowed squares.
-    rmse = metrics["test"]["prediction"]["rmse"]
-    assert rmse is not None and 1e-313 < rmse < 1e-308
-    assert "n/a" in format_summary(result) or "diverged" in format_summary(result)
+    with pytest.raises(ValueError, match=r"underflow float64; rescale it"):
+        run_experiment(u * 1e-310, y * 1e-310, out, name="tiny", settings=SETTINGS, plots=False)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
 def test_figures_name_the_columns_and_state_the_kept_alpha(data, tmp_path, monkeypatch):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -77,6 +78,18 @@ def test_academic_example_bad_arguments():
         academic_example(2)
     with pytest.raises(ValueError, match="noise_var"):
         academic_example(10, noise_var=-1.0)
+
+
+@pytest.mark.parametrize(("n", "seed", "escape"), [(3000, 3, 1975), (6000, 1, 4920)])
+def test_academic_example_refuses_a_run_that_blows_up(n, seed, escape):
+    # The product term is only locally stable: seed 3 overflowed from sample 1989 with nothing
+    # but a RuntimeWarning. Now a clear error says where, and what length works.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow RuntimeWarning escapes either
+        with pytest.raises(ValueError, match=rf"blows up at sample {escape} .*n <= {escape}"):
+            academic_example(n, seed=seed)
+        _, _, y0 = academic_example(escape, seed=seed)
+    assert bool(torch.isfinite(y0).all()) and y0.abs().max() < 10
 
 
 

@@ -58,6 +58,13 @@ def academic_example(
     with a = (0.1, 0.2), b = (0.4, 0.2), p2 = 0.5, u ~ N(0, 1) and v ~ N(0, noise_var) white,
     zero initial history (y0(k) = u(k) = 0 for k < 0).
 
+    Lengths: the product term makes the system only locally stable. A long enough white input
+    eventually drives it out of its basin, and y0 then overflows within about ten samples; such
+    a run raises ``ValueError`` (at the first |y0| > 10; bounded runs stay below 6), so every
+    returned sequence is the bounded system. At α = 0.6, seed 1 (the default) is bounded for
+    n <= 4920, every seed of 0–99 for n <= 700, and 30 of them (0, 4, 5, 8, 12, …) to
+    n = 20 000; larger α escapes sooner (at α = 0.8, seed 1 at sample 296).
+
     Args:
         n: number of samples.
         seed: seed of the generator (``numpy.random.default_rng``): u is drawn first, then v.
@@ -68,7 +75,9 @@ def academic_example(
         ``(u, y, y0)``: 1-D float64 tensors of length ``n``.
 
     Raises:
-        ValueError: n < 3, a negative or non-finite noise variance, or α <= 0.
+        ValueError: n < 3, a negative or non-finite noise variance, α <= 0, or a run whose
+            product term blows up before sample ``n`` (the message says where, and which
+            lengths work with that seed).
     """
     _check_length(n)
     if not (math.isfinite(noise_var) and noise_var >= 0):
@@ -92,9 +101,25 @@ def academic_example(
             value += b2 * du[k - 2] + p2 * b2 * du2[k - 2]
         return value
 
-    y0, _ = _gl_feedback(n, alpha, step)
+    with np.errstate(over="ignore", invalid="ignore"):  # an escape is reported below
+        y0, _ = _gl_feedback(n, alpha, step)
+    escaped = np.flatnonzero(~(np.abs(y0) < _ACADEMIC_ESCAPE))
+    if escaped.size:
+        k = int(escaped[0])
+        raise ValueError(
+            f"academic_example(n={n}, seed={seed}, alpha={alpha}): the product term "
+            f"a2·Δ^α y0(k-2)·Δ^α y0(k-1) blows up at sample {k} (|y0| > {_ACADEMIC_ESCAPE:g}, "
+            "then overflow): this input drives the locally stable system out of its basin. "
+            f"Use n <= {k} with this seed, or another seed (at alpha=0.6 every seed is bounded "
+            "for n <= 700, seed 1 for n <= 4920, and seeds 0, 4, 5, 8 to n = 20000)"
+        )
     y = y0 + v
     return torch.from_numpy(u), torch.from_numpy(y), torch.from_numpy(y0)
+
+
+# |y0| beyond this has left the academic system's basin: bounded runs stay below 6 (seeds 0-99,
+# α <= 0.8), and an escaping one overflows a few samples after passing it.
+_ACADEMIC_ESCAPE = 10.0
 
 
 

@@ -22,6 +22,7 @@ from torchfuzzy import (
     load_table,
     time_split,
 )
+from torchfuzzy.datasets import Table
 
 
 def test_academic_example_is_the_specified_system():
@@ -398,3 +399,39 @@ def test_non_utf8_header_is_one_clear_line(tmp_path):
     with pytest.raises(ValueError, match=r"l1.csv, line 2: byte 0xb0 is not UTF-8.*save") as e:
         load_table(tmp_path / "l1.csv")
     assert "\n" not in str(e.value) and "\ufffd" not in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("name", "is_time"),
+    [("time", True), ("t", True), ("Time [s]", True), ("TIMESTAMP", True), ("t_ms", True),
+     ("time (min)", True), ("temp", False), ("u", False), ("timer", False), ("t_out", False)],
+)
+def test_time_column_is_a_leading_increasing_column_named_like_time(name, is_time):
+    data = torch.tensor([[0.0, 1.0], [0.5, 2.0], [1.0, 0.0]], dtype=torch.float64)
+    assert Table(data, [name, "y"]).time_column() == (0 if is_time else None)
+    assert Table(data.flip(0), [name, "y"]).time_column() is None  # decreasing: a signal
+    assert Table(data[:, [1, 0]], ["y", name]).time_column() is None  # not leading
+    assert Table(data).time_column() is None  # no header, no names
+
+
+def test_load_io_leaves_the_time_axis_out_of_the_inputs(tmp_path):
+    (tmp_path / "d.csv").write_text("time,voltage,current\n0,1,2\n1,3,4\n2,5,7\n")
+    u, y = load_io(tmp_path / "d.csv")
+    assert u[:, 0].tolist() == [1.0, 3.0, 5.0] and u.shape == (3, 1)
+    assert y.tolist() == [2.0, 4.0, 7.0]
+
+
+def test_a_workspace_archive_with_scalars_and_named_signals(tmp_path):
+    u, y = np.arange(6.0), np.arange(6.0) ** 2
+    # A scalar (the sampling time) is never a column.
+    np.savez(tmp_path / "ws.npz", Ts=np.array(0.01), u=u, y=y, gain=np.array([[2.0]]))
+    t = load_table(tmp_path / "ws.npz")
+    assert t.columns == ["u", "y"] and t.data[:, 1].tolist() == y.tolist()
+    # Vectors of another length (parameters) need the signals named.
+    np.savez(tmp_path / "ws2.npz", p=np.array([1.0, 2.0, 3.0]), u=u, y=y)
+    with pytest.raises(ValueError, match=r"p \(3,\), u \(6,\), y \(6,\).*signals=.*--inputs"):
+        load_table(tmp_path / "ws2.npz")
+    t = load_table(tmp_path / "ws2.npz", signals=["u"])
+    assert t.columns == ["u", "y"]
+    u_io, y_io = load_io(tmp_path / "ws2.npz", inputs="u", output="y")
+    assert u_io[:, 0].tolist() == u.tolist() and y_io.tolist() == y.tolist()

@@ -29,6 +29,7 @@ __all__ = [
     "academic_example",
     "fractional_hammerstein",
     "fractional_narx",
+    "is_time_name",
     "load_daisy",
     "load_io",
     "load_table",
@@ -371,22 +372,52 @@ class Table:
             f"use an index 0..{n - 1}{names}"
         )
 
+    def time_column(self) -> int | None:
+        """The index of the time axis: a first column named like ``time``, ``t`` or
+        ``timestamp`` (any case, with or without a unit: ``time [s]``, ``t_ms``) whose values
+        strictly increase; ``None`` if there is none. It is not a signal: loaders and the command
+        line leave it out of the default inputs."""
+        if not self.columns or not is_time_name(self.columns[0]) or self.data.shape[0] < 2:
+            return None
+        return 0 if bool((self.data[1:, 0] > self.data[:-1, 0]).all()) else None
 
-def load_table(path: str | Path, *, key: str | None = None) -> Table:
+
+_TIME_NAME = re.compile(
+    r"(t|time|timestamp)(\s*[\[(]\s*[a-zµμ]*\s*[\])]|_(s|ms|us|sec|min|h))?", re.IGNORECASE
+)
+
+
+def is_time_name(name: str) -> bool:
+    """Whether a column name reads as a time axis (see :meth:`Table.time_column`)."""
+    return _TIME_NAME.fullmatch(name.strip()) is not None
+
+
+def load_table(
+    path: str | Path, *, key: str | None = None, signals: Sequence[int | str] | None = None
+) -> Table:
     """Read a numeric table from a text/CSV file, a ``.npz`` or (with scipy) a ``.mat`` file.
 
     Text files: UTF-8, whitespace, comma, semicolon or tab separated, an optional header line of
     column names (quotes around a name are dropped), blank lines and lines starting with ``#`` or
     ``%`` skipped; a gzip-compressed text file (``.gz``) is read as the text inside.
-    ``.npz``/``.mat``: the only 2-D numeric array, or several 1-D arrays of one length (columns
-    in stored order), or the array named ``key``.
+    ``.npz``/``.mat``: the array named ``key``; else the only 2-D numeric array; else the vectors
+    (1-D, ``n×1`` or ``1×n`` arrays) as columns named by their variables, in stored order. Scalars
+    (a sampling time ``Ts``, a gain) are never columns; if the vectors differ in length, the
+    table holds those as long as the variables named in ``signals``.
+
+    Args:
+        path: the file.
+        key: the array to read inside an archive.
+        signals: names of variables that hold signals (say the inputs and the output), which
+            decide the table of a workspace ``.mat``/``.npz`` whose vectors differ in length;
+            indices and names an archive does not hold are ignored. Text files ignore it.
 
     Raises:
         FileNotFoundError: the file does not exist.
         ValueError: a non-numeric or non-finite cell (its line and column are named, counting
             from 1), numbers with a decimal comma, ragged rows, fewer than one row, text that is
             not UTF-8, a spreadsheet or other binary file, a MATLAB v7.3 (HDF5) ``.mat`` file, or
-            an ambiguous archive without ``key``.
+            an archive whose table neither ``key`` nor ``signals`` decides.
         ImportError: a ``.mat`` file without scipy installed.
     """
     path = Path(path)
@@ -396,7 +427,7 @@ def load_table(path: str | Path, *, key: str | None = None) -> Table:
     if suffix == ".npz":
         with np.load(path, allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
-        data, columns = _from_arrays(arrays, key, path)
+        data, columns = _from_arrays(arrays, key, signals, path)
     elif suffix == ".mat":
         try:
             from scipy.io import loadmat
@@ -410,7 +441,7 @@ def load_table(path: str | Path, *, key: str | None = None) -> Table:
         except NotImplementedError:  # scipy's answer to v7.3 files the header check missed
             raise ValueError(_MAT_V73.format(path=path)) from None
         arrays = {k: v for k, v in raw.items() if not k.startswith("__")}
-        data, columns = _from_arrays(arrays, key, path)
+        data, columns = _from_arrays(arrays, key, signals, path)
     else:
         data, columns, lines = _parse_text(path)
     if data.ndim != 2 or data.shape[0] < 1:
@@ -440,21 +471,23 @@ def load_io(
 
     Args:
         path: any file :func:`load_table` reads.
-        inputs: the input columns (indices or header names); one name or index alone is a
-            one-column list; default: every column but ``output``.
+        inputs: the input columns (indices or header names, or variables of an archive); one
+            name or index alone is a one-column list; default: every column but ``output`` and
+            the time axis (:meth:`Table.time_column`).
         output: the output column (default: the last).
         key: the array name inside a ``.npz``/``.mat`` archive.
 
     Returns:
         ``u`` of shape ``(time, n_inputs)`` and ``y`` of shape ``(time,)``, float64.
     """
-    table = load_table(path, key=key)
+    if isinstance(inputs, (str, int)):
+        inputs = [inputs]  # a lone "voltage" is one column, not the columns 'v', 'o', ...
+    table = load_table(path, key=key, signals=[*(inputs or ()), output])
     out_index = table.index(output)
     y = table.column(out_index)
     if inputs is None:
-        inputs = [i for i in range(table.data.shape[1]) if i != out_index]
-    elif isinstance(inputs, (str, int)):
-        inputs = [inputs]  # a lone "voltage" is one column, not the columns 'v', 'o', ...
+        time = table.time_column()
+        inputs = [i for i in range(table.data.shape[1]) if i not in (out_index, time)]
     if not inputs:
         raise ValueError(f"{path}: needs at least one input column besides the output")
     u = torch.stack([table.column(c) for c in inputs], dim=-1)
@@ -509,7 +542,10 @@ def time_split(
 
 
 def _from_arrays(
-    arrays: dict[str, np.ndarray], key: str | None, path: Path
+    arrays: dict[str, np.ndarray],
+    key: str | None,
+    signals: Sequence[int | str] | None,
+    path: Path,
 ) -> tuple[np.ndarray, list[str]]:
     numeric = {
         k: np.asarray(v)
@@ -524,11 +560,23 @@ def _from_arrays(
     two_d = {k: v for k, v in numeric.items() if v.ndim == 2 and min(v.shape) > 1}
     if len(two_d) == 1:
         return next(iter(two_d.values())).astype(np.float64), []
-    vectors = {k: v.reshape(-1) for k, v in numeric.items() if v.ndim == 1 or min(v.shape) == 1}
-    if not two_d and vectors and len({v.size for v in vectors.values()}) == 1:
-        return np.stack(list(vectors.values()), axis=1).astype(np.float64), list(vectors)
+    vectors = {
+        k: v.reshape(-1)
+        for k, v in numeric.items()
+        if (v.ndim == 1 or (v.ndim == 2 and min(v.shape) == 1)) and v.size > 1
+    }
+    lengths = {v.size for k, v in vectors.items() if k in (signals or ())}
+    if not lengths and not two_d:
+        lengths = {v.size for v in vectors.values()}
+    if len(lengths) == 1:
+        n = lengths.pop()
+        chosen = {k: v for k, v in vectors.items() if v.size == n}
+        return np.stack(list(chosen.values()), axis=1).astype(np.float64), list(chosen)
+    held = ", ".join(f"{k} {tuple(np.shape(v))}" for k, v in arrays.items())
     raise ValueError(
-        f"{path}: cannot tell which array holds the data (found {sorted(arrays)}); pass key=NAME"
+        f"{path}: cannot tell which arrays hold the data (it holds {held}); name the signals "
+        "(signals=[...]; on the command line --inputs/--output) or the one array (key=NAME, "
+        "--key)"
     )
 
 

@@ -275,3 +275,47 @@ def test_python_dash_m(fitted: Path, data_csv: Path, tmp_path: Path) -> None:
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 2
     assert "no such data file" in one_error_line(done.stderr)
+
+
+# -- a fast front door -------------------------------------------------------------------------
+def python(code: str) -> subprocess.CompletedProcess[str]:
+    """Run ``code`` in a fresh interpreter (nothing imported yet); it must succeed."""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["simulate", "--help"]])
+def test_help_does_not_import_torch(argv: list[str]) -> None:
+    code = (
+        "import runpy, sys\n"
+        f"sys.argv = ['torchfuzzy', *{argv!r}]\n"
+        "try:\n"
+        "    runpy.run_module('torchfuzzy', run_name='__main__', alter_sys=True)\n"
+        "except SystemExit as exit:\n"
+        "    assert exit.code == 0, exit.code\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numpy')),"
+        " file=sys.stderr)\n"
+    )
+    done = python(code)
+    assert done.stderr.strip() == "[]"
+    assert "torchfuzzy" in done.stdout
+
+
+def test_the_package_loads_its_names_on_first_use() -> None:
+    code = (
+        "import sys, torchfuzzy\n"
+        "assert 'torch' not in sys.modules\n"
+        "assert callable(torchfuzzy.identify) and 'torch' in sys.modules\n"
+        "from torchfuzzy import FractionalTSModel, load_io\n"
+        "assert all(getattr(torchfuzzy, name) is not None for name in torchfuzzy.__all__)\n"
+        "assert torchfuzzy.experiment.PAPER_SETTINGS['nk'] == 1\n"
+        "try:\n"
+        "    torchfuzzy.no_such_name\n"
+        "except AttributeError as err:\n"
+        "    assert 'no_such_name' in str(err)\n"
+        "else:\n"
+        "    raise AssertionError('no AttributeError')\n"
+    )
+    python(code)

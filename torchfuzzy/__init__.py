@@ -3,121 +3,86 @@
 The public API is listed here; everything else lives in modules a user never has to open.
 """
 
-from .clustering import (
-    SKFCM,
-    SatisfactoryFCM,
-    fcm,
-    fcm_membership,
-    fuzzy_widths,
-    kmeans,
-    satisfactory_candidates,
-)
-from .consequent import IllConditionedWarning, TSConsequent, solve_consequents
-from .constraints import Interval, Positive
-from .datasets import (
-    EXCITATIONS,
-    NONLINEARITIES,
-    Table,
-    academic_example,
-    fractional_hammerstein,
-    fractional_narx,
-    load_daisy,
-    load_io,
-    load_table,
-    time_split,
-)
-from .experiment import evaluate, format_summary, run_academic, run_experiment
-from .fractional import GLDifference
-from .functional import gl_difference, gl_weights
-from .identification import (
-    FOCUSES,
-    SOLVERS,
-    FitHistory,
-    FractionalTSRegressor,
-    Settings,
-    identify,
-)
-from .metrics import error_range, fit_percent, mse, report, rmse
-from .model import FractionalTSModel, NotFittedError, RuleBase, SimulationDivergedError
-from .monitoring import Logger, NullLogger, TensorBoardLogger, make_logger, read_scalars, read_tags
-from .regressors import fractional_regressor, lag_regressor, max_lag, regressor_names
-from .scheduler import GaussianScheduler
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-# Figures need matplotlib, which costs more to import than the rest of the package: they are
-# loaded on first use, so a model embedded in a controller never pays for them.
-_LAZY = {name: "plots" for name in
-         ("plot_alpha", "plot_fit", "plot_io", "plot_memberships", "save_figure")}
+# Where each public name lives. Nothing is imported until it is first used, so that
+# `torchfuzzy --help` answers without importing torch, and a model embedded in a controller never
+# pays for matplotlib (the figures).
+_EXPORTS: dict[str, tuple[str, ...]] = {
+    "clustering": (
+        "SKFCM",
+        "SatisfactoryFCM",
+        "fcm",
+        "fcm_membership",
+        "fuzzy_widths",
+        "kmeans",
+        "satisfactory_candidates",
+    ),
+    "consequent": ("IllConditionedWarning", "TSConsequent", "solve_consequents"),
+    "constraints": ("Interval", "Positive"),
+    "datasets": (
+        "EXCITATIONS",
+        "NONLINEARITIES",
+        "Table",
+        "academic_example",
+        "fractional_hammerstein",
+        "fractional_narx",
+        "load_daisy",
+        "load_io",
+        "load_table",
+        "time_split",
+    ),
+    "experiment": ("evaluate", "format_summary", "run_academic", "run_experiment"),
+    "fractional": ("GLDifference",),
+    "functional": ("gl_difference", "gl_weights"),
+    "identification": (
+        "FOCUSES",
+        "SOLVERS",
+        "FitHistory",
+        "FractionalTSRegressor",
+        "Settings",
+        "identify",
+    ),
+    "metrics": ("error_range", "fit_percent", "mse", "report", "rmse"),
+    "model": ("FractionalTSModel", "NotFittedError", "RuleBase", "SimulationDivergedError"),
+    "monitoring": (
+        "Logger",
+        "NullLogger",
+        "TensorBoardLogger",
+        "make_logger",
+        "read_scalars",
+        "read_tags",
+    ),
+    "plots": ("plot_alpha", "plot_fit", "plot_io", "plot_memberships", "save_figure"),
+    "regressors": ("fractional_regressor", "lag_regressor", "max_lag", "regressor_names"),
+    "scheduler": ("GaussianScheduler",),
+}
+_HOME = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(["__version__", *_HOME])
 
 
-def __getattr__(name: str) -> object:
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+def __getattr__(name: str) -> Any:
+    module = _HOME.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(f".{module}", __name__), name)
+        globals()[name] = value  # later lookups skip this hook
+        return value
+    # `torchfuzzy.experiment.PAPER_SETTINGS` after a bare `import torchfuzzy` worked while this
+    # file imported every module; it still does.
+    try:
+        return importlib.import_module(f".{name}", __name__)
+    except ModuleNotFoundError as err:
+        if err.name != f"{__name__}.{name}":
+            raise
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-__all__ = [
-    "EXCITATIONS",
-    "FOCUSES",
-    "NONLINEARITIES",
-    "SKFCM",
-    "SOLVERS",
-    "FitHistory",
-    "FractionalTSModel",
-    "FractionalTSRegressor",
-    "GLDifference",
-    "GaussianScheduler",
-    "IllConditionedWarning",
-    "Interval",
-    "Logger",
-    "NotFittedError",
-    "NullLogger",
-    "Positive",
-    "RuleBase",
-    "SatisfactoryFCM",
-    "Settings",
-    "SimulationDivergedError",
-    "TSConsequent",
-    "Table",
-    "TensorBoardLogger",
-    "__version__",
-    "academic_example",
-    "error_range",
-    "evaluate",
-    "fcm",
-    "fcm_membership",
-    "fit_percent",
-    "format_summary",
-    "fractional_hammerstein",
-    "fractional_narx",
-    "fractional_regressor",
-    "fuzzy_widths",
-    "gl_difference",
-    "gl_weights",
-    "identify",
-    "kmeans",
-    "lag_regressor",
-    "load_daisy",
-    "load_io",
-    "load_table",
-    "make_logger",
-    "max_lag",
-    "mse",
-    "plot_alpha",
-    "plot_fit",
-    "plot_io",
-    "plot_memberships",
-    "read_scalars",
-    "read_tags",
-    "regressor_names",
-    "report",
-    "rmse",
-    "run_academic",
-    "run_experiment",
-    "satisfactory_candidates",
-    "save_figure",
-    "solve_consequents",
-    "time_split",
-]
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})
+

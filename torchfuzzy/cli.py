@@ -428,8 +428,14 @@ class _Formatter(argparse.HelpFormatter):
         return text
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every command (``torchfuzzy COMMAND --help`` lists the options)."""
+def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
+    """The argument parser of every command (``torchfuzzy COMMAND --help`` lists the options).
+
+    Args:
+        fit_settings: add ``fit``'s identification flags, generated from
+            :mod:`torchfuzzy.identification.settings`, which imports torch; :func:`main` leaves
+            them out unless the command is ``fit``, so that ``torchfuzzy --help`` answers fast.
+    """
     from . import __version__
 
     parser = _Parser(
@@ -472,7 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     _add_columns(fit)
-    _add_settings(fit)
+    if fit_settings:
+        _add_settings(fit)
     fit.add_argument(
         "--train-fraction",
         type=_fraction,
@@ -536,9 +543,16 @@ def _one_line(err: BaseException) -> str:
     return text or type(err).__name__
 
 
+def _command(argv: Sequence[str]) -> str | None:
+    """The command word: the first argument that is not an option (the top level has none
+    that take a value)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (2 for usage and data errors)."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(fit_settings=_command(argv) == "fit")
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

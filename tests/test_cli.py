@@ -67,7 +67,7 @@ def test_fit_writes_every_result(fitted: Path, data_csv: Path) -> None:
             assert math.isfinite(metrics[part][mode]["fit"])
     assert set(metrics["baselines"]) == {"arx", "fractional_arx"}
     assert metrics["data"] == {"path": str(data_csv), "inputs": ["u"], "output": "y",
-                               "n_samples": N}
+                               "time": None, "n_samples": N}
     assert metrics["settings"]["na"] == 2 and metrics["settings"]["max_iter"] == 2
     model = FractionalTSModel.load(fitted / "model.pt")
     assert model.n_rules == 2 and model.na == 2 and model.nb == (2,)
@@ -253,6 +253,9 @@ def test_bad_files(fitted: Path, data_csv: Path, tmp_path: Path,
     three = tmp_path / "three.csv"
     three.write_text("a,b,c\n" + "\n".join("1.0,2.0,3.0" for _ in range(20)) + "\n")
     assert run(["evaluate", model, three]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "has no column 'u', an input the model was fitted on" in line and "--inputs" in line
+    assert run(["evaluate", model, three, "--inputs", "a,b", "--output", "c"]) == 2
     assert "the model has 1 input(s) but 2" in one_error_line(capsys.readouterr().err)
 
 
@@ -275,6 +278,152 @@ def test_python_dash_m(fitted: Path, data_csv: Path, tmp_path: Path) -> None:
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 2
     assert "no such data file" in one_error_line(done.stderr)
+
+
+# -- columns: recorded names, the time axis, workspaces ----------------------------------------
+def write_csv(path: Path, header: list[str], columns: list[list[float]]) -> Path:
+    rows = [",".join(header), *(",".join(repr(v) for v in row) for row in zip(*columns))]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def tiny_model(path: Path, n_inputs: int, signals: dict | None) -> FractionalTSModel:
+    """A one-rule model of the academic data, built without a fit (milliseconds), saved."""
+    u, y, _ = academic_example(120, seed=2)
+    u = torch.stack([u * (j + 1) for j in range(n_inputs)], dim=-1)
+    model = FractionalTSModel(n_inputs, 1, 1, 1, alpha=0.5)
+    model.set_rules(torch.zeros(1, model.n_antecedents))
+    model.fit_standardization(u, y).fit_consequents(u, y)
+    model.signals = signals
+    model.save(path)
+    return model
+
+
+def test_fit_records_the_column_names_in_the_model(fitted: Path) -> None:
+    model = FractionalTSModel.load(fitted / "model.pt")
+    assert model.signals == {"inputs": ["u"], "output": "y", "time": None, "sampling_time": None}
+
+
+def test_evaluate_and_simulate_find_the_recorded_columns(
+    fitted: Path, data_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The same recording, columns reordered and one more: read by name, nothing to choose.
+    u, y, _ = academic_example(N, seed=1)
+    other = write_csv(tmp_path / "other.csv", ["y", "temperature", "u"],
+                      [y.tolist(), [20.0 + 0.01 * k for k in range(N)], u.tolist()])
+    model = fitted / "model.pt"
+    assert run(["evaluate", model, other, "--json"]) == 0
+    moved = json.loads(capsys.readouterr().out)
+    assert run(["evaluate", model, data_csv, "--json"]) == 0
+    original = json.loads(capsys.readouterr().out)
+    assert (moved["inputs"], moved["output"]) == (["u"], "y")
+    assert moved["prediction"] == original["prediction"]
+    assert run(["simulate", model, other, "--out", tmp_path / "s.csv"]) == 0
+    assert (tmp_path / "s.csv").read_text().splitlines()[0] == "k,u,y,y_sim"
+
+
+def test_simulate_on_time_and_inputs_starts_at_rest_and_keeps_the_time(
+    fitted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u = np.linspace(-1, 1, 40).tolist()
+    data = write_csv(tmp_path / "tu.csv", ["time", "u"], [[0.5 * k for k in range(40)], u])
+    out = tmp_path / "sim.csv"
+    assert run(["simulate", fitted / "model.pt", data, "--out", out]) == 0
+    text = capsys.readouterr().out
+    assert "no measured output" in text and "time axis 'time' (step 0.5)" in text
+    table = np.genfromtxt(out, delimiter=",", names=True)
+    assert table.dtype.names == ("k", "time", "u", "y_sim")
+    np.testing.assert_array_equal(table["time"], 0.5 * np.arange(40))
+    np.testing.assert_array_equal(table["u"], u)
+    assert np.isfinite(table["y_sim"]).all()
+
+
+def test_simulate_never_takes_the_output_for_an_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Issue 16: a 2-input model on a u,y file took y as u2 and simulated "at rest".
+    u, y, _ = academic_example(60, seed=1)
+    uy = write_csv(tmp_path / "uy.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    headerless = tmp_path / "uy.txt"
+    headerless.write_text("\n".join(f"{a!r} {b!r}" for a, b in zip(u.tolist(), y.tolist())))
+    out = tmp_path / "sim.csv"
+    recorded = {"inputs": ["u1", "u2"], "output": "y", "time": None, "sampling_time": None}
+    tiny_model(tmp_path / "named.pt", 2, recorded)
+    tiny_model(tmp_path / "old.pt", 2, None)  # saved before models recorded names
+    cases = [
+        ("named.pt", uy, "has no column 'u1', an input the model was fitted on"),
+        ("old.pt", uy, "the model records no column names"),
+        ("old.pt", headerless, "the file has no header"),
+        ("named.pt", headerless, "the file has no header"),
+    ]
+    for model, data, needle in cases:
+        assert run(["simulate", tmp_path / model, data, "--out", out]) == 2, (model, data)
+        line = one_error_line(capsys.readouterr().err)
+        assert needle in line and "--inputs" in line, line
+        assert not out.exists()
+    # Told which columns are the inputs, it does what it is told.
+    assert run(["simulate", tmp_path / "old.pt", uy, "--out", out, "--inputs", "u,y"]) == 0
+
+
+def test_fit_reads_a_time_column_as_the_time_axis(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u, y, _ = academic_example(N, seed=1)
+    data = write_csv(tmp_path / "tuy.csv", ["Time [s]", "voltage", "speed"],
+                     [[0.01 * k for k in range(N)], u.tolist(), y.tolist()])
+    out = tmp_path / "run"
+    argv = ["fit", data, "--out", out, *FAST, "--no-plots", "--no-baselines"]
+    assert run(argv) == 0
+    text = capsys.readouterr().out
+    assert "inputs ['voltage'], output 'speed', time axis 'Time [s]' (step 0.01)" in text
+    data_record = json.loads((out / "metrics.json").read_text())["data"]
+    assert data_record["inputs"] == ["voltage"] and data_record["output"] == "speed"
+    assert data_record["time"]["name"] == "Time [s]"
+    assert data_record["time"]["sampling_time"] == pytest.approx(0.01)
+    assert (data_record["time"]["start"], data_record["time"]["end"]) == (0.0, 0.01 * (N - 1))
+    model = FractionalTSModel.load(out / "model.pt")
+    assert model.n_inputs == 1
+    assert model.signals["time"] == "Time [s]"
+    assert model.signals["sampling_time"] == pytest.approx(0.01)
+
+
+def test_uneven_time_and_another_sampling_time_are_warned(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recorded = {"inputs": ["u"], "output": "y", "time": "t", "sampling_time": 0.1}
+    tiny_model(tmp_path / "m.pt", 1, recorded)
+    u, y, _ = academic_example(50, seed=1)
+    uneven = write_csv(tmp_path / "uneven.csv", ["t", "u", "y"],
+                       [[k + 0.3 * (k % 2) for k in range(50)], u.tolist(), y.tolist()])
+    assert run(["evaluate", tmp_path / "m.pt", uneven, "--json"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("torchfuzzy: warning: ") and "evenly" in err[0]
+    slow = write_csv(tmp_path / "slow.csv", ["t", "u", "y"],
+                     [[0.2 * k for k in range(50)], u.tolist(), y.tolist()])
+    assert run(["evaluate", tmp_path / "m.pt", slow, "--json"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "sampled every 0.2" in err[0] and "0.1 apart" in err[0]
+
+
+def test_a_workspace_mat_file_with_a_sampling_time_and_parameters(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scipy_io = pytest.importorskip("scipy.io")
+    u, y, _ = academic_example(50, seed=1)
+    workspace = tmp_path / "workspace.mat"
+    scipy_io.savemat(workspace, {"Ts": 0.01, "u": u.numpy()[:, None], "y": y.numpy()[:, None],
+                                 "p": np.array([1.0, 2.0, 3.0])})
+    tiny_model(tmp_path / "old.pt", 1, None)
+    assert run(["evaluate", tmp_path / "old.pt", workspace]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "Ts (1, 1)" in line and "p (1, 3)" in line and "--inputs/--output" in line
+    assert run(["evaluate", tmp_path / "old.pt", workspace, "--inputs", "u", "--output", "y",
+                "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n_samples"] == 50
+    # A model fitted on those variables finds them by itself.
+    recorded = {"inputs": ["u"], "output": "y", "time": None, "sampling_time": None}
+    tiny_model(tmp_path / "named.pt", 1, recorded)
+    assert run(["evaluate", tmp_path / "named.pt", workspace, "--json"]) == 0
 
 
 # -- a fast front door -------------------------------------------------------------------------

@@ -206,6 +206,17 @@ def test_to_float32_moves_parameters_and_buffers() -> None:
     torch.testing.assert_close(sim.double(), ref_sim, rtol=1e-3, atol=1e-3)
 
 
+def test_column_names_survive_save_and_load(tmp_path) -> None:
+    model, u, y = _fitted_model()
+    model.save(tmp_path / "old.pt")
+    assert FractionalTSModel.load(tmp_path / "old.pt").signals is None
+    model.signals = {"inputs": ["voltage"], "output": "speed", "time": "t", "sampling_time": 0.01}
+    model.save(tmp_path / "named.pt")
+    loaded = FractionalTSModel.load(tmp_path / "named.pt")
+    assert loaded.signals == model.signals
+    assert torch.equal(loaded(u, y), model(u, y))
+
+
 # -- errors ----------------------------------------------------------------------------------------
 def test_bad_inputs_are_reported() -> None:
     model, u, y = _fitted_model()

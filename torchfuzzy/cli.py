@@ -7,10 +7,13 @@
 - ``simulate MODEL DATA --out FILE`` writes the free-run output as CSV.
 
 Data files are whatever :func:`torchfuzzy.load_table` reads (text/CSV with or without a header,
-``.npz``, ``.mat``); columns are chosen by index or header name. Bad arguments, unreadable files
-and bad columns end with one line ``torchfuzzy: error: …`` on stderr and exit status 2; a free
-run that diverges in ``simulate`` exits with 1. Results are never overwritten without ``--force``,
-and every file is written through a temporary file and a rename.
+``.npz``, ``.mat``); columns are chosen by index or header name (variables of a ``.mat``/``.npz``
+workspace by name). A leading, strictly increasing column named like ``time``/``t``/``timestamp``
+is the time axis, not an input. ``fit`` saves the column names in the model, and ``evaluate`` and
+``simulate`` read new files by them. Bad arguments, unreadable files and bad columns end with one
+line ``torchfuzzy: error: …`` on stderr and exit status 2; a free run that diverges in
+``simulate`` exits with 1. Results are never overwritten without ``--force``, and every file is
+written through a temporary file and a rename.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, NamedTuple, NoReturn
 
 __all__ = ["build_parser", "main"]
 
@@ -66,6 +69,10 @@ def _fraction(text: str) -> float:
 
 
 # -- shared helpers --------------------------------------------------------------------------
+def _warn(text: str) -> None:
+    print(f"{PROG}: warning: {text}", file=sys.stderr)
+
+
 def _check_device(name: str) -> str:
     import torch
 
@@ -82,58 +89,217 @@ def _refuse_overwrite(paths: Sequence[Path], force: bool) -> None:
         )
 
 
-def _select(
+class _Selection(NamedTuple):
+    """The columns a command uses: ``u`` ``(time, n_inputs)`` and ``y`` ``(time,)`` (``None``:
+    no measured output) as float64, their names, and the time axis (``None``: none)."""
+
+    u: Any
+    y: Any
+    inputs: list[str]
+    output: str | None
+    time: dict[str, Any] | None
+    t: Any
+
+    def describe(self) -> str:
+        output = "no measured output" if self.output is None else f"output {self.output!r}"
+        text = f"inputs {self.inputs}, {output}"
+        if self.time is not None:
+            step = self.time["sampling_time"]
+            spacing = "uneven steps" if step is None else f"step {step:g}"
+            text += f", time axis {self.time['name']!r} ({spacing})"
+        return text
+
+
+def _named(table: Any) -> bool:
+    """Whether every column of the table has a name (a header, or an archive's variables)."""
+    return bool(table.columns) and len(table.columns) == table.data.shape[1]
+
+
+def _time_index(table: Any, in_idx: list[int] | None, out_idx: int | None) -> int | None:
+    """The table's time axis, unless the user chose that column as a signal (``in_idx``
+    ``None``: the inputs are to be every other column)."""
+    from .datasets import is_time_name
+
+    chosen = [*(in_idx or []), *([] if out_idx is None else [out_idx])]
+    index = table.time_column()
+    if index is None and in_idx is None and _named(table) and is_time_name(table.columns[0]):
+        _warn(
+            f"{table.path}: column {table.columns[0]!r} is named like a time axis but does not "
+            "strictly increase, so it is read as a signal; choose the columns with --inputs"
+        )
+    return None if index in chosen else index
+
+
+def _time_info(table: Any, index: int) -> dict[str, Any]:
+    t = table.data[:, index]
+    steps = t.diff()
+    step = float(t[-1] - t[0]) / (t.shape[0] - 1)
+    even = float(steps.max() - steps.min()) <= 0.01 * step
+    if not even:
+        _warn(
+            f"{table.path}: the time column {table.columns[index]!r} is not evenly spaced "
+            f"(steps from {float(steps.min()):g} to {float(steps.max()):g}); the model treats "
+            "the samples as equally spaced"
+        )
+    return {
+        "name": table.columns[index],
+        "start": float(t[0]),
+        "end": float(t[-1]),
+        "sampling_time": step if even else None,
+    }
+
+
+def _free(table: Any, *taken: int | None) -> list[int]:
+    return [i for i in range(table.data.shape[1]) if i not in taken]
+
+
+def _last_free(table: Any, in_idx: list[int] | None, time_idx: int | None) -> int:
+    """The default output: the last column that is neither an input nor the time axis."""
+    free = [i for i in _free(table, time_idx) if i not in (in_idx or [])]
+    if not free:
+        raise CLIError(f"{table.path}: every column is an input; name the output with --output")
+    return free[-1]
+
+
+def _selection(
     table: Any,
-    inputs: list[str] | None,
-    output: str | None,
+    in_idx: list[int],
+    out_idx: int | None,
+    time_idx: int | None,
     *,
     n_inputs: int | None = None,
-    output_optional: bool = False,
-) -> tuple[Any, Any, list[str], str | None]:
-    """The input and output columns of a table as ``(u, y, input_names, output_name)``.
-
-    The output defaults to the last column that is not an input. With ``output_optional`` and a
-    table of exactly ``n_inputs`` columns (and no ``--output``), there is no output (y ``None``).
-    """
+) -> _Selection:
+    """Check the chosen columns (against a saved model's ``n_inputs``) and take them out."""
     import torch
 
     n_cols = table.data.shape[1]
-    in_idx = None if inputs is None else [table.index(c) for c in inputs]
-    if output is not None:
-        out_idx: int | None = table.index(output)
-    elif output_optional and n_inputs is not None and n_cols == n_inputs and in_idx is None:
-        out_idx = None
-    else:
-        free = [i for i in range(n_cols) if in_idx is None or i not in in_idx]
-        if not free:
-            raise CLIError(f"{table.path}: every column is an input; name the output with --output")
-        out_idx = free[-1]
-    if in_idx is None:
-        in_idx = [i for i in range(n_cols) if i != out_idx]
     if len(set(in_idx)) != len(in_idx):
-        raise CLIError(f"--inputs names a column twice: {inputs}")
+        raise CLIError(f"--inputs names a column twice: {in_idx}")
     if out_idx is not None and out_idx in in_idx:
         raise CLIError(
             f"column {out_idx} is both an input and the output; change --inputs or --output"
         )
     if not in_idx:
         raise CLIError(
-            f"{table.path}: needs at least one input column besides the output "
-            f"(it has {n_cols} column(s))"
+            f"{table.path}: needs at least one input column besides the output and the time "
+            f"axis (it has {n_cols} column(s))"
         )
     if n_inputs is not None and len(in_idx) != n_inputs:
         raise CLIError(
-            f"the model has {n_inputs} input(s) but {len(in_idx)} input column(s) were selected "
-            f"from {table.path} (columns {in_idx}); choose them with --inputs"
+            f"the model has {n_inputs} input(s) but {len(in_idx)} input column(s) were "
+            f"selected from {table.path} (columns {in_idx}); choose them with --inputs "
+            "(and the measured output with --output)"
         )
 
     def name(i: int, default: str) -> str:
-        return table.columns[i] if len(table.columns) == n_cols else default
+        return table.columns[i] if _named(table) else default
 
-    u = table.data[:, in_idx]
-    y = None if out_idx is None else table.data[:, out_idx]
-    names = [name(i, "u" if len(in_idx) == 1 else f"u{j + 1}") for j, i in enumerate(in_idx)]
-    return u.to(torch.float64), y, names, None if out_idx is None else name(out_idx, "y")
+    return _Selection(
+        u=table.data[:, in_idx].to(torch.float64),
+        y=None if out_idx is None else table.data[:, out_idx],
+        inputs=[name(i, "u" if len(in_idx) == 1 else f"u{j + 1}") for j, i in enumerate(in_idx)],
+        output=None if out_idx is None else name(out_idx, "y"),
+        time=None if time_idx is None else _time_info(table, time_idx),
+        t=None if time_idx is None else table.data[:, time_idx],
+    )
+
+
+def _select_for_fit(table: Any, inputs: list[str] | None, output: str | None) -> _Selection:
+    """``--inputs``/``--output``; by default the output is the last column that is neither an
+    input nor the time axis, and the inputs are the other columns but the time axis."""
+    in_idx = None if inputs is None else [table.index(c) for c in inputs]
+    out_idx = None if output is None else table.index(output)
+    time_idx = _time_index(table, in_idx, out_idx)
+    if out_idx is None:
+        out_idx = _last_free(table, in_idx, time_idx)
+    if in_idx is None:
+        in_idx = _free(table, out_idx, time_idx)
+    return _selection(table, in_idx, out_idx, time_idx)
+
+
+def _select_for_model(
+    table: Any, args: argparse.Namespace, model: Any, *, need_output: bool
+) -> _Selection:
+    """The columns of a saved model's new data: ``--inputs``/``--output``, else the names the
+    model recorded when it was fitted. A file whose columns cannot be told apart by name (no
+    header, or a model saved before models recorded names) is read by position only where that
+    cannot mistake the output for an input."""
+    recorded = model.signals or {}
+    named = _named(table)
+    rec_in = recorded.get("inputs") if named else None
+    rec_out = recorded.get("output") if named else None
+    columns = f"its columns: {', '.join(table.columns)}"
+
+    in_idx = None if args.inputs is None else [table.index(c) for c in args.inputs]
+    if in_idx is None and rec_in:
+        missing = [c for c in rec_in if c not in table.columns]
+        if missing:
+            raise CLIError(
+                f"{table.path} has no column {missing[0]!r}, an input the model was fitted on "
+                f"({columns}); name the input column(s) with --inputs"
+            )
+        in_idx = [table.columns.index(c) for c in rec_in]
+    if args.output is not None:
+        out_idx: int | None = table.index(args.output)
+    elif rec_out in table.columns:
+        out_idx = table.columns.index(rec_out)
+    elif need_output and rec_out:
+        raise CLIError(
+            f"{table.path} has no column {rec_out!r}, the output the model was fitted on "
+            f"({columns}); name the measured output with --output"
+        )
+    else:
+        out_idx = None  # simulate: only a named or recorded output is the measured one
+    time_idx = _time_index(table, in_idx, out_idx)
+    if out_idx is None and need_output:
+        out_idx = _last_free(table, in_idx, time_idx)
+    if in_idx is None:
+        if not need_output and model.n_inputs > 1:
+            why = (
+                "the model records no column names (it was saved before torchfuzzy recorded them)"
+                if named
+                else "the file has no header of column names"
+            )
+            raise CLIError(
+                f"{table.path}: cannot tell which columns are the model's {model.n_inputs} "
+                f"inputs and which is a measured output ({why}); name the inputs with --inputs"
+            )
+        in_idx = _free(table, out_idx, time_idx)
+    selection = _selection(table, in_idx, out_idx, time_idx, n_inputs=model.n_inputs)
+    _compare_sampling(selection, recorded, table.path)
+    return selection
+
+
+def _compare_sampling(selection: _Selection, recorded: dict[str, Any], path: str) -> None:
+    fitted = recorded.get("sampling_time")
+    now = None if selection.time is None else selection.time["sampling_time"]
+    if fitted and now and abs(now - fitted) > 0.01 * fitted:
+        _warn(
+            f"{path} is sampled every {now:g} but the model was fitted on samples {fitted:g} "
+            "apart; resample the data to the model's step"
+        )
+
+
+def _signals(selection: _Selection, table: Any) -> dict[str, Any]:
+    """What ``fit`` records in the model: names only where the file had them."""
+    named = _named(table)
+    time = selection.time
+    return {
+        "inputs": selection.inputs if named else None,
+        "output": selection.output if named else None,
+        "time": None if time is None else time["name"],
+        "sampling_time": None if time is None else time["sampling_time"],
+    }
+
+
+def _load_data(args: argparse.Namespace, model: Any = None) -> Any:
+    """The table of ``args.data``; the named columns pick the signals of a workspace archive."""
+    from .datasets import load_table
+
+    recorded = (model.signals or {}) if model is not None else {}
+    names = [*(args.inputs or []), args.output, *(recorded.get("inputs") or []),
+             recorded.get("output")]
+    return load_table(args.data, key=args.key, signals=[c for c in names if c is not None])
 
 
 def _load_model(path: Path, device: str) -> Any:
@@ -161,19 +327,25 @@ def _warmup(args: argparse.Namespace, model: Any, n: int, default: int, *, allow
     return w
 
 
-def _add_columns(p: argparse.ArgumentParser) -> None:
+def _add_columns(p: argparse.ArgumentParser, *, saved_model: bool = False) -> None:
+    recorded = "the names the model was fitted on, else " if saved_model else ""
     p.add_argument(
         "--inputs",
         type=_columns,
         metavar="COLS",
-        help="input columns, a comma list of indices (from 0) or header names "
-        "(default: every column but the output)",
+        help="input columns, a comma list of indices (from 0), header names or a workspace's "
+        f"variables (default: {recorded}every column but the output and the time axis)",
+    )
+    output = (
+        "the model's output name if the file has it; evaluate: else the last column that is "
+        "neither an input nor the time axis"
+        if saved_model
+        else "the last column that is neither an input nor the time axis"
     )
     p.add_argument(
         "--output",
         metavar="COL",
-        help="output column, an index or a header name (default: the last column "
-        "that is not an input)",
+        help=f"output column, an index, a header name or a variable (default: {output})",
     )
     p.add_argument(
         "--key",
@@ -213,7 +385,7 @@ def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
     """The arguments 'evaluate' and 'simulate' share: a saved model, data, columns, warm-up."""
     p.add_argument("model", type=Path, metavar="MODEL", help="a model.pt written by 'fit'")
     p.add_argument("data", type=Path, metavar="DATA", help="data file, as for 'fit'")
-    _add_columns(p)
+    _add_columns(p, saved_model=True)
     p.add_argument("--warmup", type=_nonneg_int, metavar="N", help=warmup_help)
     p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="where to run the model")
 
@@ -242,7 +414,6 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from .datasets import load_table
     from .experiment import format_summary, run_experiment
 
     out: Path = args.out
@@ -250,31 +421,33 @@ def _fit(args: argparse.Namespace) -> int:
         raise CLIError(f"--out {out} exists and is not a directory")
     _refuse_overwrite([out / "metrics.json", out / "model.pt"], args.force)
     device = _check_device(args.device)
-    table = load_table(args.data, key=args.key)
-    u, y, input_names, output_name = _select(table, args.inputs, args.output)
+    table = _load_data(args)
+    sel = _select_for_fit(table, args.inputs, args.output)
     settings: dict[str, Any] = {name: getattr(args, name) for name in _setting_names()}
     settings["device"] = device
     print(
-        f"torchfuzzy fit: {args.data} ({u.shape[0]} samples), inputs {input_names}, output "
-        f"{output_name!r}; the first {args.train_fraction:g} trains, the rest tests"
+        f"torchfuzzy fit: {args.data} ({sel.u.shape[0]} samples), {sel.describe()}; the first "
+        f"{args.train_fraction:g} trains, the rest tests"
     )
     result = run_experiment(
-        u,
-        y,
+        sel.u,
+        sel.y,
         out,
         name=Path(args.data).stem,
         train_fraction=args.train_fraction,
         settings=settings,
         baselines=not args.no_baselines,
         tensorboard=args.tensorboard,
-        input_names=input_names,
+        input_names=sel.inputs,
         plots=not args.no_plots,
+        signal_names=_signals(sel, table),
         extra={
             "data": {
                 "path": str(args.data),
-                "inputs": input_names,
-                "output": output_name,
-                "n_samples": int(u.shape[0]),
+                "inputs": sel.inputs,
+                "output": sel.output,
+                "time": sel.time,
+                "n_samples": int(sel.u.shape[0]),
             }
         },
     )
@@ -310,18 +483,18 @@ def _metrics(model: Any, u: Any, y: Any, warmup: int) -> dict[str, Any]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .datasets import load_table
-
     model = _load_model(args.model, _check_device(args.device))
-    table = load_table(args.data, key=args.key)
-    u, y, _, output_name = _select(table, args.inputs, args.output, n_inputs=model.n_inputs)
-    n = u.shape[0]
+    sel = _select_for_model(_load_data(args, model), args, model, need_output=True)
+    n = sel.u.shape[0]
     warmup = _warmup(args, model, n, model.max_lag, allow_rest=False)
     like = {"dtype": model.dtype, "device": model.device}
-    u_t, y_t = u[None].to(**like), y[None, :, None].to(**like)
+    u_t, y_t = sel.u[None].to(**like), sel.y[None, :, None].to(**like)
     result = {
         "model": str(args.model),
         "data": str(args.data),
+        "inputs": sel.inputs,
+        "output": sel.output,
+        "time": sel.time,
         "n_samples": n,
         "warmup": warmup,
         "n_evaluated": n - warmup,
@@ -334,7 +507,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
         return 0
     print(
-        f"torchfuzzy evaluate: {args.model} on {args.data} (output {output_name!r}); "
+        f"torchfuzzy evaluate: {args.model} on {args.data} ({sel.describe()}); "
         f"{n} samples, the first {warmup} are warm-up, metrics on the last {n - warmup}"
     )
     print(f"α̂ = {result['alpha']:.4f}, {result['n_rules']} rules")
@@ -355,29 +528,25 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _simulate(args: argparse.Namespace) -> int:
     import torch
 
-    from .datasets import load_table
     from .experiment import write_text_atomic
     from .model import SimulationDivergedError
 
     _refuse_overwrite([args.out], args.force)
     model = _load_model(args.model, _check_device(args.device))
-    table = load_table(args.data, key=args.key)
-    u, y, input_names, output_name = _select(
-        table, args.inputs, args.output, n_inputs=model.n_inputs, output_optional=True
-    )
-    n = u.shape[0]
-    warmup = _warmup(args, model, n, model.max_lag if y is not None else 0, allow_rest=True)
-    if warmup and y is None:
+    sel = _select_for_model(_load_data(args, model), args, model, need_output=False)
+    n = sel.u.shape[0]
+    warmup = _warmup(args, model, n, model.max_lag if sel.y is not None else 0, allow_rest=True)
+    if warmup and sel.y is None:
         raise CLIError(
             f"--warmup {warmup} needs the measured output in the file; it has only "
             "the inputs (use --warmup 0 to start at rest, or name it with --output)"
         )
     like = {"dtype": model.dtype, "device": model.device}
-    u_t = u[None].to(**like)
+    u_t = sel.u[None].to(**like)
     try:
         with torch.no_grad():
             if warmup:
-                y_t = y[None, :, None].to(**like)
+                y_t = sel.y[None, :, None].to(**like)
                 y_sim = model.simulate(u_t[:, warmup:], y_t[:, :warmup], u_t[:, :warmup])
             else:
                 y_sim = model.simulate(u_t)
@@ -385,20 +554,26 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     sim = [math.nan] * warmup + y_sim[0, :, 0].cpu().tolist()
-    y_name = output_name or "y"
-    header = ["k", *input_names, *([y_name] if y is not None else []), f"{y_name}_sim"]
+    y_name = sel.output or (model.signals or {}).get("output") or "y"
+    time_name = [] if sel.time is None else [sel.time["name"]]
+    header = ["k", *time_name, *sel.inputs, *([y_name] if sel.y is not None else []),
+              f"{y_name}_sim"]
+    columns = [
+        *([] if sel.t is None else [sel.t[:, None]]),
+        sel.u,
+        *([] if sel.y is None else [sel.y[:, None]]),
+    ]
     rows = [",".join(header)]
-    u_rows = u.tolist()
-    y_rows = y.tolist() if y is not None else None
-    for k in range(n):
-        cells = [str(k), *(repr(v) for v in u_rows[k])]
-        if y_rows is not None:
-            cells.append(repr(y_rows[k]))
+    for k, values in enumerate(torch.cat(columns, dim=1).tolist()):
+        cells = [str(k), *(repr(v) for v in values)]
         cells.append("NaN" if math.isnan(sim[k]) else repr(sim[k]))
         rows.append(",".join(cells))
     write_text_atomic(args.out, "\n".join(rows) + "\n")
     start = "at rest" if not warmup else f"after a {warmup}-sample measured warm-up"
-    print(f"torchfuzzy simulate: {n - warmup} free-run samples {start} written to {args.out}")
+    print(
+        f"torchfuzzy simulate: {args.data} ({sel.describe()}); {n - warmup} free-run samples "
+        f"{start} written to {args.out}"
+    )
     return 0
 
 
@@ -524,8 +699,9 @@ def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
         formatter_class=defaults,
         help="write a saved model's free-run output as CSV",
         description="Free-run simulation of MODEL on the inputs of DATA, written to FILE as CSV "
-        "with columns k, the inputs, the measured output (if DATA has one) and <output>_sim "
-        "(NaN during the warm-up). A file with only the model's input columns starts at rest.",
+        "with columns k, the time axis (if DATA has one), the inputs, the measured output (if "
+        "DATA has it under the name the model was fitted on, or --output names it) and "
+        "<output>_sim (NaN during the warm-up). Without a measured output it starts at rest.",
     )
     _add_saved_model_io(
         sim,

@@ -169,6 +169,7 @@ def run_experiment(
     extra: dict[str, Any] | None = None,
     plots: bool = True,
     profile: Sequence[float] | None = None,
+    signal_names: dict[str, Any] | None = None,
 ) -> dict:
     """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
 
@@ -186,6 +187,8 @@ def run_experiment(
         plots: write the PNG figures.
         profile: α values at which to record :func:`alpha_profile` of the fitted rules on the
             training data (``metrics.json["alpha_profile"]``).
+        signal_names: the data's column names and time axis, saved in ``model.pt`` as
+            :attr:`FractionalTSModel.signals`.
 
     Returns:
         The metrics dictionary written to ``out_dir/metrics.json``.
@@ -261,6 +264,7 @@ def run_experiment(
     rules = model.rules()
     write_text_atomic(out / "rules.md", rules.to_markdown())
     write_text_atomic(out / "rules.csv", rules.to_csv())
+    model.signals = signal_names
     model.save(out / "model.pt")
     write_text_atomic(out / "history.json", json.dumps(history.to_dict(), indent=1) + "\n")
     write_text_atomic(out / "metrics.json", json.dumps(result, indent=2) + "\n")

@@ -611,14 +611,21 @@ class FractionalTSModel(nn.Module):
         )
 
     # -- persistence ----------------------------------------------------------------------------
+    #: What the data's columns were, saved with the model so that new data can be read the same
+    #: way: ``{"inputs": [names], "output": name, "time": name, "sampling_time": seconds}``, each
+    #: entry ``None`` where unknown (``torchfuzzy fit`` records it); ``None`` for a model saved
+    #: before models recorded it.
+    signals: dict | None = None
+
     def save(self, path: str | os.PathLike | io.BufferedIOBase) -> None:
-        """Write settings and state (parameters and buffers) to ``path`` with ``torch.save``.
+        """Write settings, state (parameters and buffers) and :attr:`signals` to ``path`` with
+        ``torch.save``.
 
         A path is written atomically (a failed write leaves the previous file); a binary file
         object is written in place.
         """
         save_envelope(
-            {"settings": self.settings(), "state_dict": self.state_dict()},
+            {"settings": self.settings(), "state_dict": self.state_dict(), "signals": self.signals},
             path,
             format=CHECKPOINT_FORMAT,
             version=CHECKPOINT_VERSION,
@@ -661,4 +668,5 @@ class FractionalTSModel(nn.Module):
                 f"{path}: the checkpoint's settings do not match its tensors (a file edited or "
                 f"written by another configuration?): {err}"
             ) from err
+        model.signals = obj.get("signals")
         return model

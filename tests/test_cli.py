@@ -5,14 +5,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+import torchfuzzy.cli as cli
 from torchfuzzy import FractionalTSModel, academic_example
 from torchfuzzy.cli import build_parser, main
 
@@ -81,6 +84,9 @@ def test_fit_prints_the_summary(data_csv: Path, tmp_path: Path,
     assert run(argv) == 0
     text = capsys.readouterr().out
     assert "fuzzy model" in text and "fit% pred tr" in text and "α̂ =" in text
+    assert re.search(r"fit in [0-9.]+ s \([0-9.]+ s in all, with the baselines and figures\)",
+                     text)
+    assert "tensorboard --logdir" not in text
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["n_train"] == round(0.6 * N)
     assert not (out / "io.png").exists() and "baselines" not in metrics
@@ -372,10 +378,11 @@ def test_fit_reads_a_time_column_as_the_time_axis(
     data = write_csv(tmp_path / "tuy.csv", ["Time [s]", "voltage", "speed"],
                      [[0.01 * k for k in range(N)], u.tolist(), y.tolist()])
     out = tmp_path / "run"
-    argv = ["fit", data, "--out", out, *FAST, "--no-plots", "--no-baselines"]
+    argv = ["fit", data, "--out", out, *FAST, "--no-plots", "--no-baselines", "--tensorboard"]
     assert run(argv) == 0
     text = capsys.readouterr().out
     assert "inputs ['voltage'], output 'speed', time axis 'Time [s]' (step 0.01)" in text
+    assert f"tensorboard --logdir {out / 'tensorboard'}" in text
     data_record = json.loads((out / "metrics.json").read_text())["data"]
     assert data_record["inputs"] == ["voltage"] and data_record["output"] == "speed"
     assert data_record["time"]["name"] == "Time [s]"
@@ -424,6 +431,47 @@ def test_a_workspace_mat_file_with_a_sampling_time_and_parameters(
     recorded = {"inputs": ["u"], "output": "y", "time": None, "sampling_time": None}
     tiny_model(tmp_path / "named.pt", 1, recorded)
     assert run(["evaluate", tmp_path / "named.pt", workspace, "--json"]) == 0
+
+
+def test_fit_refuses_a_constant_output(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    u, _, _ = academic_example(N, seed=1)
+    data = write_csv(tmp_path / "flat.csv", ["u", "y"], [u.tolist(), [1.5] * N])
+    assert run(["fit", data, "--out", tmp_path / "run", *FAST]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "output column 'y' is constant (1.5) on the training part" in line
+    assert not (tmp_path / "run").exists()
+
+
+# -- messages ----------------------------------------------------------------------------------
+def test_warnings_are_one_line(monkeypatch: pytest.MonkeyPatch,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    def noisy(args: argparse.Namespace) -> int:
+        warnings.warn("the data look odd:\n  check them", UserWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(cli, "_evaluate", noisy)
+    before = warnings.showwarning
+    assert run(["evaluate", "model.pt", "data.csv"]) == 0
+    assert capsys.readouterr().err == "torchfuzzy: warning: the data look odd: check them\n"
+    assert warnings.showwarning is before
+
+
+def test_a_diverging_simulation_exits_2_and_names_an_option_that_exists(
+    fitted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = tmp_path / "big.txt"
+    data.write_text("\n".join(str(v) for v in np.linspace(-1e3, 1e3, 50)) + "\n")
+    out = tmp_path / "sim.csv"
+    assert run(["simulate", fitted / "model.pt", data, "--out", out]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "diverged" in line and not out.exists()
+    options = re.findall(r"--[a-z-]+", line)
+    assert options == ["--divergence-factor", "--divergence-factor"]
+    args = build_parser().parse_args(["simulate", "m.pt", "d.csv", "--out", "s.csv",
+                                      "--divergence-factor", "1e9"])
+    assert args.divergence_factor == 1e9
+    assert run(["simulate", fitted / "model.pt", data, "--out", out,
+                "--divergence-factor", "none"]) == 0
 
 
 # -- a fast front door -------------------------------------------------------------------------

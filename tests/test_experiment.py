@@ -221,3 +221,15 @@ def test_run_experiment_rejects_bad_arguments(data, tmp_path):
     with pytest.raises(ValueError, match="same batch size and length"):
         run_experiment(u, y[:-1], tmp_path, name="x", settings=SETTINGS)
     assert not (tmp_path / "metrics.json").exists()
+
+
+def test_baselines_show_progress_where_the_fit_does(data, tmp_path, capsys):
+    # The one-rule fractional ARX takes about as long as the fuzzy fit; on a terminal (here:
+    # progress=True) it is announced and gets its own bar instead of a silent pause.
+    run_experiment(*data, tmp_path, name="x", settings={**SETTINGS, "progress": True},
+                   plots=False)
+    err = capsys.readouterr().err
+    assert "baselines: integer-order ARX, one-rule fractional ARX" in err
+    assert err.count("identify") >= 2  # the fuzzy fit's bar, then the baseline's
+    run_experiment(*data, tmp_path, name="x", settings=SETTINGS, plots=False)
+    assert capsys.readouterr().err == ""

@@ -10,10 +10,10 @@ Data files are whatever :func:`torchfuzzy.load_table` reads (text/CSV with or wi
 ``.npz``, ``.mat``); columns are chosen by index or header name (variables of a ``.mat``/``.npz``
 workspace by name). A leading, strictly increasing column named like ``time``/``t``/``timestamp``
 is the time axis, not an input. ``fit`` saves the column names in the model, and ``evaluate`` and
-``simulate`` read new files by them. Bad arguments, unreadable files and bad columns end with one
-line ``torchfuzzy: error: …`` on stderr and exit status 2; a free run that diverges in
-``simulate`` exits with 1. Results are never overwritten without ``--force``, and every file is
-written through a temporary file and a rename.
+``simulate`` read new files by them. Bad arguments, unreadable files, bad columns and a free run
+that diverges in ``simulate`` end with one line ``torchfuzzy: error: …`` on stderr and exit
+status 2; warnings are one line ``torchfuzzy: warning: …``. Results are never overwritten without
+``--force``, and every file is written through a temporary file and a rename.
 """
 
 from __future__ import annotations
@@ -21,7 +21,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
+import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, NoReturn
@@ -68,9 +71,26 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _divergence_factor(text: str) -> float | None:
+    if text.lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'none', got {text!r}")
+    return value
+
+
 # -- shared helpers --------------------------------------------------------------------------
 def _warn(text: str) -> None:
     print(f"{PROG}: warning: {text}", file=sys.stderr)
+
+
+def _show_warning(message: Warning | str, *_: object, **__: object) -> None:
+    """``warnings.showwarning`` while a command runs: one line, not a Python source line."""
+    _warn(_one_line(message))
 
 
 def _check_device(name: str) -> str:
@@ -391,9 +411,14 @@ def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
 
 
 # -- commands --------------------------------------------------------------------------------
+def _tensorboard_hint(out: Path) -> None:
+    print(f"TensorBoard: tensorboard --logdir {shlex.quote(str(out / 'tensorboard'))}")
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .experiment import format_summary, run_academic
 
+    started = time.perf_counter()
     print(
         "torchfuzzy demo: the paper's academic example (section 4.1), 1000 generated samples, "
         "the first 500 train, the last 500 test"
@@ -402,7 +427,8 @@ def _demo(args: argparse.Namespace) -> int:
     print(format_summary(result))
     print(
         f"α̂ = {result['alpha']:.4f} (true 0.6), {result['n_rules']} rules, fit in "
-        f"{result['fit_seconds']:.2f} s; results in {args.out}/"
+        f"{result['fit_seconds']:.2f} s ({time.perf_counter() - started:.1f} s in all, with "
+        f"the baselines and figures); results in {args.out}/"
     )
     print(
         "note: with the paper's regressor the one-step cost falls as α → 0 (the system's "
@@ -410,12 +436,33 @@ def _demo(args: argparse.Namespace) -> int:
         "Results); 'python scripts/academic_example.py --square-input' adds u² as an input "
         "and recovers α"
     )
+    if args.tensorboard:
+        _tensorboard_hint(args.out)
     return 0
+
+
+def _check_excitation(selection: _Selection, n_train: int) -> None:
+    """Refuse a signal with no variation on the training part: nothing can be identified from
+    it (the fit would end in a table of -inf or every structure diverging)."""
+    if n_train < 2:
+        return  # run_experiment says what is wrong with so short a training part
+    signals = [(selection.output, selection.y), *zip(selection.inputs, selection.u.T)]
+    for j, (name, values) in enumerate(signals):
+        part = values[:n_train]
+        if bool((part == part[0]).all()):
+            what = "output" if j == 0 else "input"
+            raise CLIError(
+                f"the {what} column {name!r} is constant ({float(part[0]):g}) on the training "
+                f"part (the first {n_train} samples): a model cannot be identified from it; "
+                f"check that it is the right column (--inputs/--output) and that the recording "
+                "holds a response"
+            )
 
 
 def _fit(args: argparse.Namespace) -> int:
     from .experiment import format_summary, run_experiment
 
+    started = time.perf_counter()
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {out} exists and is not a directory")
@@ -423,6 +470,7 @@ def _fit(args: argparse.Namespace) -> int:
     device = _check_device(args.device)
     table = _load_data(args)
     sel = _select_for_fit(table, args.inputs, args.output)
+    _check_excitation(sel, round(sel.u.shape[0] * args.train_fraction))
     settings: dict[str, Any] = {name: getattr(args, name) for name in _setting_names()}
     settings["device"] = device
     print(
@@ -457,13 +505,17 @@ def _fit(args: argparse.Namespace) -> int:
         f"structure na={st['na']} nb={st['nb']} nk={st['nk']}, operating point "
         f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "
         f"y0={st['operating_point']['y0']:.6g}; α̂ = {result['alpha']:.4f}, "
-        f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s; results in {out}/"
+        f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s "
+        f"({time.perf_counter() - started:.1f} s in all, with the baselines and figures); "
+        f"results in {out}/"
     )
     if result["test"]["simulation"].get("diverged"):
-        print(
-            f"warning: the model's free run diverges on the test part (step "
+        _warn(
+            f"the model's free run diverges on the test part (step "
             f"{result['test']['simulation']['diverged_at_step']}); do not use it as a plant model"
         )
+    if args.tensorboard:
+        _tensorboard_hint(out)
     return 0
 
 
@@ -525,6 +577,21 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _diverged(err: Any, factor: float | None) -> CLIError:
+    unstable = "so the model is unstable on this input (is it inside the training range?)"
+    if factor is None:
+        return CLIError(
+            f"the free run diverged at its step {err.step}: ŷ = {err.value:.6g} with no bound "
+            f"set (--divergence-factor none), {unstable}"
+        )
+    return CLIError(
+        f"the free run diverged at its step {err.step}: ŷ = {err.value:.6g} is beyond "
+        f"{factor:g} times the half-width of the training output range, {unstable}; to let it "
+        "run on, raise --divergence-factor, or give --divergence-factor none to stop only at "
+        "non-finite values"
+    )
+
+
 def _simulate(args: argparse.Namespace) -> int:
     import torch
 
@@ -543,16 +610,18 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     like = {"dtype": model.dtype, "device": model.device}
     u_t = sel.u[None].to(**like)
+    factor = args.divergence_factor
     try:
         with torch.no_grad():
             if warmup:
                 y_t = sel.y[None, :, None].to(**like)
-                y_sim = model.simulate(u_t[:, warmup:], y_t[:, :warmup], u_t[:, :warmup])
+                y_sim = model.simulate(
+                    u_t[:, warmup:], y_t[:, :warmup], u_t[:, :warmup], divergence_factor=factor
+                )
             else:
-                y_sim = model.simulate(u_t)
+                y_sim = model.simulate(u_t, divergence_factor=factor)
     except SimulationDivergedError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+        raise _diverged(err, factor) from err
     sim = [math.nan] * warmup + y_sim[0, :, 0].cpu().tolist()
     y_name = sel.output or (model.signals or {}).get("output") or "y"
     time_name = [] if sel.time is None else [sel.time["name"]]
@@ -709,12 +778,20 @@ def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
         "max_lag with a measured output, else 0)",
     )
     sim.add_argument("--out", type=Path, required=True, metavar="FILE", help="the CSV to write")
+    sim.add_argument(
+        "--divergence-factor",
+        type=_divergence_factor,
+        default=100.0,
+        metavar="X|none",
+        help="stop when |ŷ - c| > X·r, c and r the centre and half-width of the training output "
+        "range; 'none' stops only at non-finite values",
+    )
     sim.add_argument("--force", action="store_true", help="overwrite FILE")
     sim.set_defaults(func=_simulate)
     return parser
 
 
-def _one_line(err: BaseException) -> str:
+def _one_line(err: BaseException | str) -> str:
     text = " ".join(str(err).split())
     return text or type(err).__name__
 
@@ -730,6 +807,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(fit_settings=_command(argv) == "fit")
     args = parser.parse_args(argv)
+    saved = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
         return int(args.func(args))
     except (CLIError, ValueError, OSError, ImportError) as err:
@@ -741,6 +820,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    finally:
+        warnings.showwarning = saved
 
 
 if __name__ == "__main__":

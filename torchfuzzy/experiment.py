@@ -13,6 +13,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -133,7 +134,13 @@ def _baselines(
         for k, v in settings.items()
         if k not in ("rules", "logger", "progress", "checkpoint", "resume", "callback", *orders)
     }
-    farx, farx_hist = identify(u_tr, y_tr, **keep, **orders, rules=1, progress=False)
+    # The one-rule fit takes about as long as the fuzzy one: a terminal shows its progress too.
+    progress = settings.get("progress")
+    if progress is None:
+        progress = bool(getattr(sys.stderr, "isatty", bool)())
+    if progress:
+        print("baselines: integer-order ARX, one-rule fractional ARX", file=sys.stderr)
+    farx, farx_hist = identify(u_tr, y_tr, **keep, **orders, rules=1, progress=progress)
     for name, model in (("arx", arx), ("fractional_arx", farx)):
         metrics, _ = evaluate(model, u, y, n_train)
         out[name] = {

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import copy
 import errno
 import io
 from pathlib import Path
@@ -204,6 +205,17 @@ def test_to_float32_moves_parameters_and_buffers() -> None:
     assert pred.dtype == sim.dtype == torch.float32
     torch.testing.assert_close(pred.double(), ref_pred, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(sim.double(), ref_sim, rtol=1e-3, atol=1e-3)
+
+
+def test_mixed_dtypes_follow_the_input() -> None:
+    model, u, y = _fitted_model()
+    model32 = copy.deepcopy(model).to(torch.float32)
+    upcast = copy.deepcopy(model32).to(torch.float64)  # the same float32-rounded parameters
+    pred, sim = model32(u, y), model32.simulate(u)
+    assert pred.dtype == sim.dtype == torch.float64
+    torch.testing.assert_close(pred, upcast(u, y), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(sim, upcast.simulate(u), rtol=1e-5, atol=1e-5)
+    assert model(u.float(), y.float()).dtype == model.simulate(u.float()).dtype == torch.float32
 
 
 def test_column_names_survive_save_and_load(tmp_path) -> None:

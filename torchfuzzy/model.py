@@ -17,7 +17,9 @@ Shape:
     ``y[:, max_lag:]``; ``simulate`` returns ``(batch, horizon, 1)``, aligned with ``u``.
 
 Parameters are created in float64; computations run in the dtype of the data (parameters and
-buffers are cast on the fly), and ``.to()`` moves everything, buffers included.
+buffers are cast on the fly), and ``.to()`` moves everything, buffers included. Mixed dtypes
+follow the input, never refused: a float32 model given float64 data returns float64 (carrying
+its parameters' float32 rounding), a float64 model given float32 data returns float32.
 """
 
 from __future__ import annotations

@@ -201,3 +201,13 @@ def test_bench_accuracy_failures_are_rows(monkeypatch):
     fuzzy = bench.run_method("fuzzy", case, bench.QUICK)
     assert fuzzy["status"] == "error" and fuzzy["reason"] == "LinAlgError: singular"
     assert bench.summarise([arx, fuzzy])["fuzzy_beats_best_peer"] == "n/a"
+
+
+def test_bench_cli_tiny(tmp_path):
+    out = tmp_path / "bench"
+    results = load_script("bench_cli").main(["--help-runs", "1", "--demo-runs", "0",
+                                             "--out", str(out)])
+    assert set(results) == {"torchfuzzy --help", "import torch"}
+    assert all(len(t) == 1 and t[0] > 0 for t in results.values())
+    assert json.loads((out / "results.json").read_text()) == results
+    assert "torchfuzzy --help" in (out / "results.txt").read_text()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from torchfuzzy import (
     load_table,
     time_split,
 )
+from torchfuzzy.datasets import Table
 
 
 def test_academic_example_is_the_specified_system():
@@ -77,6 +79,18 @@ def test_academic_example_bad_arguments():
         academic_example(2)
     with pytest.raises(ValueError, match="noise_var"):
         academic_example(10, noise_var=-1.0)
+
+
+@pytest.mark.parametrize(("n", "seed", "escape"), [(3000, 3, 1975), (6000, 1, 4920)])
+def test_academic_example_refuses_a_run_that_blows_up(n, seed, escape):
+    # The product term is only locally stable: seed 3 overflowed from sample 1989 with nothing
+    # but a RuntimeWarning. Now a clear error says where, and what length works.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow RuntimeWarning escapes either
+        with pytest.raises(ValueError, match=rf"blows up at sample {escape} .*n <= {escape}"):
+            academic_example(n, seed=seed)
+        _, _, y0 = academic_example(escape, seed=seed)
+    assert bool(torch.isfinite(y0).all()) and y0.abs().max() < 10
 
 
 
@@ -399,3 +413,39 @@ def test_academic_square_inside_or_outside_the_difference():
     assert float(y0_out[2] - y0_in[2]) == pytest.approx(expected, rel=1e-12)
     with pytest.raises(ValueError, match=r"unknown square 'both'.*'inside', 'outside'"):
         academic_example(50, square="both")
+
+
+@pytest.mark.parametrize(
+    ("name", "is_time"),
+    [("time", True), ("t", True), ("Time [s]", True), ("TIMESTAMP", True), ("t_ms", True),
+     ("time (min)", True), ("temp", False), ("u", False), ("timer", False), ("t_out", False)],
+)
+def test_time_column_is_a_leading_increasing_column_named_like_time(name, is_time):
+    data = torch.tensor([[0.0, 1.0], [0.5, 2.0], [1.0, 0.0]], dtype=torch.float64)
+    assert Table(data, [name, "y"]).time_column() == (0 if is_time else None)
+    assert Table(data.flip(0), [name, "y"]).time_column() is None  # decreasing: a signal
+    assert Table(data[:, [1, 0]], ["y", name]).time_column() is None  # not leading
+    assert Table(data).time_column() is None  # no header, no names
+
+
+def test_load_io_leaves_the_time_axis_out_of_the_inputs(tmp_path):
+    (tmp_path / "d.csv").write_text("time,voltage,current\n0,1,2\n1,3,4\n2,5,7\n")
+    u, y = load_io(tmp_path / "d.csv")
+    assert u[:, 0].tolist() == [1.0, 3.0, 5.0] and u.shape == (3, 1)
+    assert y.tolist() == [2.0, 4.0, 7.0]
+
+
+def test_a_workspace_archive_with_scalars_and_named_signals(tmp_path):
+    u, y = np.arange(6.0), np.arange(6.0) ** 2
+    # A scalar (the sampling time) is never a column.
+    np.savez(tmp_path / "ws.npz", Ts=np.array(0.01), u=u, y=y, gain=np.array([[2.0]]))
+    t = load_table(tmp_path / "ws.npz")
+    assert t.columns == ["u", "y"] and t.data[:, 1].tolist() == y.tolist()
+    # Vectors of another length (parameters) need the signals named.
+    np.savez(tmp_path / "ws2.npz", p=np.array([1.0, 2.0, 3.0]), u=u, y=y)
+    with pytest.raises(ValueError, match=r"p \(3,\), u \(6,\), y \(6,\).*signals=.*--inputs"):
+        load_table(tmp_path / "ws2.npz")
+    t = load_table(tmp_path / "ws2.npz", signals=["u"])
+    assert t.columns == ["u", "y"]
+    u_io, y_io = load_io(tmp_path / "ws2.npz", inputs="u", output="y")
+    assert u_io[:, 0].tolist() == u.tolist() and y_io.tolist() == y.tolist()

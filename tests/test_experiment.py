@@ -294,3 +294,15 @@ def test_figures_name_the_columns_and_state_the_kept_alpha(data, tmp_path, monke
     title = saved["alpha"].axes[0].get_title()
     assert title.startswith(f"kept α = {result['alpha']:.6g} at iteration"), title
     assert len(saved["alpha"].axes[1].get_lines()) == 2  # training and held-out J
+
+
+def test_baselines_show_progress_where_the_fit_does(data, tmp_path, capsys):
+    # The one-rule fractional ARX takes about as long as the fuzzy fit; on a terminal (here:
+    # progress=True) it is announced and gets its own bar instead of a silent pause.
+    run_experiment(*data, tmp_path, name="x", settings={**SETTINGS, "progress": True},
+                   plots=False)
+    err = capsys.readouterr().err
+    assert "baselines: integer-order ARX, one-rule fractional ARX" in err
+    assert err.count("identify") >= 2  # the fuzzy fit's bar, then the baseline's
+    run_experiment(*data, tmp_path, name="x", settings=SETTINGS, plots=False)
+    assert capsys.readouterr().err == ""

@@ -14,6 +14,7 @@ import hashlib
 import math
 import os
 import platform
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -139,7 +140,13 @@ def _baselines(
     }
     # the model's own input features, not a fresh 'auto' choice the fixed orders cannot make
     keep["input_features"] = "none" if model.features is None else model.features.basis
-    farx, farx_hist = identify(u_tr, y_tr, **keep, **orders, rules=1, progress=False)
+    # The one-rule fit takes about as long as the fuzzy one: a terminal shows its progress too.
+    progress = settings.get("progress")
+    if progress is None:
+        progress = bool(getattr(sys.stderr, "isatty", bool)())
+    if progress:
+        print("baselines: integer-order ARX, one-rule fractional ARX", file=sys.stderr)
+    farx, farx_hist = identify(u_tr, y_tr, **keep, **orders, rules=1, progress=progress)
     for name, model in (("arx", arx), ("fractional_arx", farx)):
         metrics, _ = evaluate(model, u, y, n_train)
         out[name] = {
@@ -192,6 +199,7 @@ def run_experiment(
     plots: bool = True,
     profile: Sequence[float] | None = None,
     overwrite: bool = True,
+    signal_names: dict[str, Any] | None = None,
 ) -> dict:
     """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
 
@@ -216,6 +224,8 @@ def run_experiment(
         profile: α values at which to record :func:`alpha_profile` of the fitted rules on the
             training data (``metrics.json["alpha_profile"]``).
         overwrite: replace an earlier run in ``out_dir``; with ``False`` it is refused.
+        signal_names: the data's column names and time axis, saved in ``model.pt`` as
+            :attr:`FractionalTSModel.signals`.
 
     Returns:
         The metrics dictionary written to ``out_dir/metrics.json``: strict JSON (a number that
@@ -248,6 +258,7 @@ def run_experiment(
             u_t, y_t, n_train, name, settings, baselines, profile, extra, logger
         )
         result = {"run_id": run.run_id, **result}
+        model.signals = signal_names  # the columns evaluate/simulate read new files by
         figures = {}
         if plots or logger is not None:
             names = {"inputs": input_names, "output": output_name}

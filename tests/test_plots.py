@@ -325,3 +325,26 @@ def test_importing_plots_does_not_import_pyplot() -> None:
     code = "import torchfuzzy.plots, sys; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_alpha_figure_shows_both_profiles_side_by_side():
+    """Issue 11: the one-step and free-run α profiles on one axis, each minimum marked, with the
+    kept and the true α; a diverged free run is a gap, not a crash."""
+    from torchfuzzy.plots import plot_alpha
+
+    history = [{"iteration": i, "alpha": 0.5 + 0.05 * i, "cost": 1.0 / (i + 1), "holdout": 1.2}
+               for i in range(3)]
+    profile = [{"alpha": a, "fit": 1.0, "holdout": h, "free_run": f}
+               for a, h, f in ((0.4, 3.0, 4.0), (0.5, 1.0, 2.0), (0.6, 2.0, 1.0), (0.7, 4.0, None))]
+    fig = plot_alpha(history, true_alpha=0.6, kept_alpha=0.58, profile=profile)
+    assert len(fig.axes) == 3
+    ax = fig.axes[1]
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    one_step, free = lines["held-out one-step J"], lines["held-out free-run MSE"]
+    assert list(one_step.get_xdata()) == [0.4, 0.5, 0.6, 0.7]
+    assert list(one_step.get_ydata()) == [3.0, 1.0, 2.0, 4.0]
+    assert np.isnan(free.get_ydata()[-1])
+    minima = sorted(tuple(c.get_offsets()[0]) for c in ax.collections)
+    assert minima == [(0.5, 1.0), (0.6, 1.0)]
+    assert "kept α = 0.58" in lines and "true α = 0.6" in lines
+    assert len(plot_alpha(history).axes) == 2  # without a profile, as before

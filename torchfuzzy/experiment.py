@@ -262,7 +262,17 @@ def run_experiment(
         figures = {}
         if plots or logger is not None:
             names = {"inputs": input_names, "output": output_name}
-            figures = _figures(model, history, u_t, y_t, signals, n_train, names, extra)
+            figures = _figures(
+                model,
+                history,
+                u_t,
+                y_t,
+                signals,
+                n_train,
+                names,
+                extra,
+                result.get("alpha_profile"),
+            )
         result = _write_run(run.tmp, run.run_id, model, history, result, figures if plots else {})
         if logger is not None:
             _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings)
@@ -351,7 +361,9 @@ def _write_run(
     return write_json_atomic(out / "metrics.json", result)
 
 
-def _figures(model, history: FitHistory, u, y, signals, n_train, names, extra) -> dict:
+def _figures(
+    model, history: FitHistory, u, y, signals, n_train, names, extra, profile=None
+) -> dict:
     from .plots import plot_alpha, plot_fit, plot_io
 
     output = names["output"] or "y"
@@ -379,6 +391,7 @@ def _figures(model, history: FitHistory, u, y, signals, n_train, names, extra) -
             history.records,
             true_alpha=(extra or {}).get("true_alpha"),
             kept_alpha=float(model.alpha.detach()),
+            profile=profile,
         ),
     }
 

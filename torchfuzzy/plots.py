@@ -346,8 +346,10 @@ def plot_alpha(
     title: str = "Estimated fractional order α",
     true_alpha: float | None = None,
     kept_alpha: float | None = None,
+    profile: Sequence[Mapping[str, Any]] | None = None,
 ) -> Figure:
-    """α over the iterations, with the cost J on a second, logarithmic axis (paper Figs 5, 8).
+    """α over the iterations, with the cost J on a second, logarithmic axis (paper Figs 5, 8),
+    and optionally the α profiles below.
 
     The title gives the kept iterate (a fit returns the iterate with the best held-out J, not
     the last one), marked with a star; J on the training rows is drawn solid and, where the
@@ -363,11 +365,16 @@ def plot_alpha(
         true_alpha: optional known α (the academic example's 0.6), drawn as a horizontal line.
         kept_alpha: the fitted model's α (``float(model.alpha)``); default: the record with
             the lowest held-out J in the last stage, or the last record without held-out J.
+        profile: rows of :func:`~torchfuzzy.identification.alpha_profile` (``"alpha"``,
+            ``"holdout"`` one-step J, ``"free_run"`` MSE, ``None`` where it diverged): drawn
+            side by side on a third axis, because the one-step minimum is biased by output
+            noise and the free-run one is not.
 
     Returns:
         A figure with two axes: ``axes[0]`` α (one line, two with ``true_alpha``) and ``axes[1]``
         its twin on the right with J (one line, two with held-out J; log scale when every J is
-        positive).
+        positive); with ``profile``, ``axes[2]`` the held-out one-step and free-run costs
+        against α.
 
     Raises:
         TypeError: ``history`` is not a list of dicts.
@@ -375,8 +382,8 @@ def plot_alpha(
     """
     h = _history_arrays(history)
     x, alpha, cost = h.x, h.alpha, h.cost
-    fig = _new_figure(1, row_height=3.6)
-    ax = fig.subplots()
+    fig = _new_figure(1 if profile is None else 2, row_height=3.6)
+    ax = fig.subplots() if profile is None else fig.subplots(2, 1)[0]
     ax.plot(x, alpha, color="C0", marker="o", markersize=3, linewidth=1.2, label="α")
     if true_alpha is not None:
         ax.axhline(
@@ -454,8 +461,34 @@ def plot_alpha(
         fontsize="small",
     )
     ax.set_title(f"kept α = {shown:.6g}{at}", fontsize="medium")
+    if profile is not None:
+        _plot_profiles(fig.axes[1], profile, shown, true_alpha)
     fig.suptitle(title)
     return fig
+
+
+def _plot_profiles(
+    ax: Any, profile: Sequence[Mapping[str, Any]], kept: float, true_alpha: float | None
+) -> None:
+    """The held-out one-step J and free-run MSE against α, each minimum marked."""
+    a = np.array([float(r["alpha"]) for r in profile])
+    for key, label, colour in (("holdout", "one-step J", "C1"), ("free_run", "free-run MSE", "C2")):
+        v = np.array([np.nan if r.get(key) is None else float(r[key]) for r in profile])
+        ax.plot(a, v, marker="o", markersize=3, color=colour, label=f"held-out {label}")
+        if np.isfinite(v).any():
+            i = int(np.nanargmin(v))
+            ax.scatter([a[i]], [v[i]], marker="v", s=50, color=colour, zorder=3)
+    ax.axvline(float(kept), color="C3", linewidth=1.0, label=f"kept α = {float(kept):.4g}")
+    if true_alpha is not None:
+        ax.axvline(float(true_alpha), color="C0", linestyle=":", label=f"true α = {true_alpha:g}")
+    values = [r.get(k) for r in profile for k in ("holdout", "free_run")]
+    if all(v is not None and v > 0 for v in values):
+        ax.set_yscale("log")
+    ax.set_xlabel("α (rules fixed, θ re-solved by least squares at each α)")
+    ax.set_ylabel("cost (mean squared error)")
+    ax.set_title("α profiles: ▼ marks each minimum", fontsize="medium")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", loc="best")
 
 
 def plot_memberships(

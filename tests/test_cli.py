@@ -517,3 +517,29 @@ def test_the_package_loads_its_names_on_first_use() -> None:
         "    raise AssertionError('no AttributeError')\n"
     )
     python(code)
+
+
+def test_one_sample_a_device_a_pipe_and_a_directory_get_one_clear_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: 1 sample gave a RuntimeError traceback; /dev/null and a FIFO, which exist and
+    can be read, were 'no such data file'."""
+    import os
+    import threading
+
+    one = tmp_path / "one.csv"
+    one.write_text("u,y\n1,2\n")
+    assert run(["fit", one, "--out", tmp_path / "o1"]) == 2
+    assert "has 1 sample(s): too few to split" in one_error_line(capsys.readouterr().err)
+    assert run(["fit", "/dev/null", "--out", tmp_path / "o2"]) == 2
+    assert "/dev/null: no numeric rows found" in one_error_line(capsys.readouterr().err)
+    assert run(["fit", tmp_path, "--out", tmp_path / "o3"]) == 2
+    assert "is a directory" in one_error_line(capsys.readouterr().err)
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    writer = threading.Thread(target=fifo.write_text, args=("u,y\n1,2\n",))
+    writer.start()
+    assert run(["fit", fifo, "--out", tmp_path / "o4"]) == 2
+    writer.join(timeout=10)
+    assert "has 1 sample(s)" in one_error_line(capsys.readouterr().err)  # it was read
+    assert not any((tmp_path / f"o{i}").exists() for i in range(1, 5))

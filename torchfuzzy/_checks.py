@@ -131,6 +131,11 @@ def check_excitation(u: Tensor, y: Tensor) -> None:
     Raises:
         ValueError: naming the signal (``input j``, counted from 1, or ``the output``).
     """
+    if u.shape[1] < 2:
+        raise ValueError(
+            f"the training data have {u.shape[1]} sample(s): nothing to identify a dynamic model "
+            "from; use a longer recording (the lags alone need a few samples more than the orders)"
+        )
     signals = [(f"input {j + 1}", u[..., j]) for j in range(u.shape[-1])]
     for name, x in [*signals, ("the output", y[..., 0])]:
         x = x.double()

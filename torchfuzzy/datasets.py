@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import os
 import re
 import zlib
 from collections.abc import Callable, Sequence
@@ -400,6 +401,17 @@ def is_time_name(name: str) -> bool:
     return _TIME_NAME.fullmatch(name.strip()) is not None
 
 
+def _data_path(path: str | os.PathLike, hint: str = "") -> Path:
+    """``path`` if it names something readable: a file, or a FIFO or device (a pipe from
+    another program, /dev/stdin) — not only a regular file."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such data file: {path}" + (f". {hint}" if hint else ""))
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory; give the data file inside it")
+    return path
+
+
 def load_table(
     path: str | Path, *, key: str | None = None, signals: Sequence[int | str] | None = None
 ) -> Table:
@@ -428,9 +440,7 @@ def load_table(
             an archive whose table neither ``key`` nor ``signals`` decides.
         ImportError: a ``.mat`` file without scipy installed.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such data file: {path}")
+    path = _data_path(path)
     suffix = path.suffix.lower()
     if suffix == ".npz":
         with np.load(path, allow_pickle=False) as archive:
@@ -509,10 +519,7 @@ def load_daisy(path: str | Path) -> tuple[Tensor, Tensor]:
         FileNotFoundError: the file is missing; the message says where the robot-arm data
             comes from.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such data file: {path}. {DAISY_ROBOT_ARM_HINT}")
-    table = load_table(path)
+    table = load_table(_data_path(path, DAISY_ROBOT_ARM_HINT))
     if table.data.shape[1] < 2:
         raise ValueError(
             f"{path}: a DaISy file needs input and output columns, got {table.data.shape[1]}"

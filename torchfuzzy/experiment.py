@@ -247,6 +247,12 @@ def run_experiment(
         raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction!r}")
     T = u_t.shape[1]
     n_train = round(T * train_fraction)
+    if n_train < 2 or T - n_train < 1:
+        raise ValueError(
+            f"the recording has {T} sample(s): too few to split into a training part "
+            f"({train_fraction:g} of it: {n_train}) and a test part ({T - n_train}); use a "
+            "longer recording"
+        )
     u_tr, y_tr = u_t[:, :n_train], y_t[:, :n_train]
 
     # The logger is closed, even on an error, before the folder is swapped in or removed.

@@ -296,6 +296,21 @@ def test_figures_name_the_columns_and_state_the_kept_alpha(data, tmp_path, monke
     assert len(saved["alpha"].axes[1].get_lines()) == 2  # training and held-out J
 
 
+def test_figures_use_the_recorded_time_axis(data, tmp_path, monkeypatch):
+    import torchfuzzy.plots as plots
+
+    saved = {}
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path, **kw: saved.update({
+        path.stem: fig}))
+    time = {"name": "time [s]", "start": 5.0, "end": 0.0, "sampling_time": 0.25}
+    run_experiment(*data, tmp_path / "t", name="t", settings=SETTINGS, baselines=False,
+                   extra={"data": {"time": time}})
+    for name in ("io", "prediction", "simulation"):
+        ax = saved[name].axes[-1]
+        assert ax.get_xlabel() == "time [s]", name
+        assert list(ax.get_lines()[0].get_xdata()[:2]) == [5.0, 5.25], name
+
+
 def test_baselines_show_progress_where_the_fit_does(data, tmp_path, capsys):
     # The one-rule fractional ARX takes about as long as the fuzzy fit; on a terminal (here:
     # progress=True) it is announced and gets its own bar instead of a silent pause.

@@ -348,3 +348,21 @@ def test_alpha_figure_shows_both_profiles_side_by_side():
     assert minima == [(0.5, 1.0), (0.6, 1.0)]
     assert "kept α = 0.58" in lines and "true α = 0.6" in lines
     assert len(plot_alpha(history).axes) == 2  # without a profile, as before
+
+
+def test_a_time_column_is_the_horizontal_axis():
+    """Issue 13: with the recording's time column (start, step, name) the figures use it, and the
+    train/test line sits between the two samples in those units."""
+    from torchfuzzy.plots import plot_fit, plot_io
+
+    y = np.sin(np.arange(20.0))
+    fig = plot_io(y, y, split=10, time=(100.0, 0.5, "time [s]"))
+    ax = fig.axes[-1]
+    assert ax.get_xlabel() == "time [s]"
+    assert list(ax.get_lines()[0].get_xdata()[:3]) == [100.0, 100.5, 101.0]
+    assert ax.get_lines()[-1].get_xdata()[0] == pytest.approx(100.0 + 0.5 * 9.5)
+    fit = plot_fit(y, y, split=10, time=(0.0, 2.0, "t"))
+    assert fit.axes[1].get_xlabel() == "t" and fit.axes[0].get_lines()[0].get_xdata()[-1] == 38.0
+    assert plot_io(y, y).axes[-1].get_xlabel() == "k (sample)"
+    with pytest.raises(ValueError, match="positive step"):
+        plot_io(y, y, time=(0.0, 0.0, "t"))

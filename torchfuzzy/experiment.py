@@ -373,6 +373,11 @@ def _figures(
     from .plots import plot_alpha, plot_fit, plot_io
 
     output = names["output"] or "y"
+    # The recording's time column (the CLI records it), when evenly sampled: the figures' axis.
+    t = ((extra or {}).get("data") or {}).get("time")
+    time = None
+    if t and t.get("sampling_time"):
+        time = (t["start"], t["sampling_time"], t["name"])
     fits = {
         name: plot_fit(
             y[0, :, 0],
@@ -382,6 +387,7 @@ def _figures(
             output_name=output,
             title=title,
             label=label,
+            time=time,
         )
         for name, title, label in (
             ("prediction", "Actual and one-step predicted output", "one-step prediction"),
@@ -390,7 +396,12 @@ def _figures(
     }
     return {
         "io": plot_io(
-            u[0], y[0], input_names=names["inputs"], output_names=[output], split=n_train
+            u[0],
+            y[0],
+            input_names=names["inputs"],
+            output_names=[output],
+            split=n_train,
+            time=time,
         ),
         **fits,
         "alpha": plot_alpha(

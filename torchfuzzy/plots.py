@@ -100,9 +100,31 @@ def _names(names: Sequence[str] | None, n: int, default: str, arg: str) -> list[
     return names
 
 
-def _draw_split(ax: Any, split: int | None) -> None:
+def _draw_split(ax: Any, split: int | None, axis: _Axis | None = None) -> None:
     if split is not None:
-        ax.axvline(split - 0.5, color="0.4", linestyle="--", linewidth=1.0)
+        x = split - 0.5 if axis is None else axis.start + axis.step * (split - 0.5)
+        ax.axvline(x, color="0.4", linestyle="--", linewidth=1.0)
+
+
+class _Axis(NamedTuple):
+    """The horizontal axis: sample k, or the recording's time start + step·k."""
+
+    x: np.ndarray
+    label: str
+    start: float
+    step: float
+
+
+def _time_axis(n: int, time: tuple[float, float, str] | None) -> _Axis:
+    if time is None:
+        return _Axis(np.arange(n, dtype=float), "k (sample)", 0.0, 1.0)
+    try:
+        start, step, label = float(time[0]), float(time[1]), str(time[2])
+    except (TypeError, ValueError, IndexError):
+        raise TypeError(f"time must be (start, step, label), got {time!r}") from None
+    if not (math.isfinite(start) and math.isfinite(step) and step > 0):
+        raise ValueError(f"time must have a finite start and a positive step, got {time!r}")
+    return _Axis(start + step * np.arange(n), label, start, step)
 
 
 def plot_io(
@@ -113,6 +135,7 @@ def plot_io(
     input_names: Sequence[str] | None = None,
     output_names: Sequence[str] | None = None,
     split: int | None = None,
+    time: tuple[float, float, str] | None = None,
 ) -> Figure:
     """Inputs and output over time, one panel per channel (paper Figs 3 and 6).
 
@@ -124,6 +147,8 @@ def plot_io(
         input_names: one name per input channel (default ``"u"`` or ``"u 1"``, ``"u 2"``, ...).
         output_names: one name per output channel (default ``"y"``, ...).
         split: optional first test sample; a dashed line is drawn between train and test.
+        time: ``(start, step, label)`` of the recording's time column, for the horizontal axis
+            (default: the sample index k).
 
     Returns:
         A figure with ``n_inputs + n_outputs`` axes sharing the x axis (inputs first).
@@ -146,15 +171,15 @@ def plot_io(
     n_rows = ua.shape[1] + ya.shape[1]
     fig = _new_figure(n_rows)
     axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
-    k = np.arange(ua.shape[0])
+    axis = _time_axis(ua.shape[0], time)
     series = [(ua[:, i], n, "C0") for i, n in enumerate(u_names)]
     series += [(ya[:, i], n, "C1") for i, n in enumerate(y_names)]
     for ax, (values, name, color) in zip(axes, series):
-        ax.plot(k, values, color=color, linewidth=0.9)
+        ax.plot(axis.x, values, color=color, linewidth=0.9)
         ax.set_ylabel(name)
         ax.grid(True, alpha=0.3)
-        _draw_split(ax, split)
-    axes[-1].set_xlabel("k (sample)")
+        _draw_split(ax, split, axis)
+    axes[-1].set_xlabel(axis.label)
     fig.suptitle(title)
     return fig
 
@@ -189,6 +214,7 @@ def plot_fit(
     split: int | None = None,
     warmup: int = 0,
     output_name: str = "y",
+    time: tuple[float, float, str] | None = None,
 ) -> Figure:
     """Measured and estimated output, and the error y − ŷ with its range (paper Figs 4, 7, 9).
 
@@ -206,6 +232,8 @@ def plot_fit(
         warmup: the first samples, which have no estimate (the model's measured past, NaN in
             ``y_hat``): left out of the error range and of the non-finite count.
         output_name: the output's name, for the axis labels.
+        time: ``(start, step, label)`` of the recording's time column, for the horizontal axis
+            (default: the sample index k).
 
     Returns:
         A figure with two axes: ``axes[0]`` actual and estimated (two lines), ``axes[1]`` the
@@ -240,7 +268,8 @@ def plot_fit(
 
     fig = _new_figure(2)
     ax_fit, ax_err = fig.subplots(2, 1, sharex=True)
-    k = np.arange(ya.shape[0])
+    axis = _time_axis(ya.shape[0], time)
+    k = axis.x
     ax_fit.plot(k, ya, color="C0", linewidth=1.0, label="actual")
     ax_fit.plot(k, yh_plot, color="C1", linewidth=1.0, linestyle="--", label=label)
     ax_fit.set_ylabel(output_name)
@@ -253,7 +282,7 @@ def plot_fit(
     ax_err.plot(k, e_plot, color="C3", linewidth=0.9)
     ax_err.axhline(0.0, color="0.5", linewidth=0.6)
     ax_err.set_ylabel(f"{output_name} − ŷ")
-    ax_err.set_xlabel("k (sample)")
+    ax_err.set_xlabel(axis.label)
     if split is None:
         note = f"range {_range_text(e[warmup:])}"
     else:
@@ -261,7 +290,7 @@ def plot_fit(
     ax_err.set_title(f"(b) error, {note}", fontsize="medium", loc="left")
     for ax in (ax_fit, ax_err):
         ax.grid(True, alpha=0.3)
-        _draw_split(ax, split)
+        _draw_split(ax, split, axis)
     fig.suptitle(title)
     return fig
 

@@ -392,6 +392,7 @@ def _add_settings(p: argparse.ArgumentParser) -> None:
     groups = {key: p.add_argument_group(title) for key, title in GROUPS.items()}
     for name, default, kind, group, text in setting_fields():
         flag = "--" + name.replace("_", "-")
+        text = text.replace("%", "%%")  # argparse %-formats help strings
         target = groups[group]
         if isinstance(kind, Flag):
             target.add_argument(

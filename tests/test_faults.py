@@ -316,16 +316,13 @@ def test_ill_conditioned_ls_falls_back_sanely(kind, ridge) -> None:
     assert float(theta.norm()) <= 10.0 * float(best.norm()) + 1.0  # not an exploding solution
 
 
-def test_identify_on_a_constant_input_is_finite_and_no_worse_than_zero() -> None:
+def test_identify_on_a_constant_input_says_so_instead_of_fitting() -> None:
+    """Issue 16: a constant input once gave a fit of -223 793 % with exit 0; it has no effect to
+    estimate, so it is refused by name."""
     u = torch.ones(100, dtype=F64)
     y = torch.sin(0.3 * torch.arange(100, dtype=F64))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model, _ = identify(u, y, na=1, nb=2, rules=2, max_iter=1, sim_max_iter=1, progress=False)
-    assert bool(torch.isfinite(model.consequent.theta).all())
-    with torch.no_grad():
-        e = y[model.max_lag :] - model(u, y)[0, :, 0]
-    assert float(e.square().mean()) <= float(y[model.max_lag :].square().mean())
+    with pytest.raises(ValueError, match=r"input 1 does not vary on the training data"):
+        identify(u, y, na=1, nb=2, rules=2, max_iter=1, sim_max_iter=1, progress=False)
 
 
 def test_fewer_equations_than_unknowns_warns_and_fits_the_data() -> None:

@@ -117,9 +117,10 @@ def test_alpha_of_an_exact_fractional_hammerstein_is_recovered():
     u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="quadratic", noise=0.0,
                                      seed=3)
     model, history = identify(u[:400], y[:400], input_features="poly", feature_degree=2,
-                              rules=1, offset="none", progress=False)
+                              rules=1, offset="none", max_order=3, max_delay=1,
+                              progress=False)
     assert model.features is not None and history.structure["input_features"] == "poly"
-    assert float(model.alpha) == pytest.approx(0.45, abs=1e-3)
+    assert float(model.alpha.detach()) == pytest.approx(0.45, abs=1e-3)
     with torch.no_grad():
         y_sim = model.simulate(u[400:, None], y_init=y[:400, None], u_init=u[:400, None])
     assert float(torchfuzzy.fit_percent(y[400:], y_sim[0, :, 0])) > 99.0

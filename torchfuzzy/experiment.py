@@ -374,7 +374,8 @@ def _figures(
 
     output = names["output"] or "y"
     # The recording's time column (the CLI records it), when evenly sampled: the figures' axis.
-    t = ((extra or {}).get("data") or {}).get("time")
+    data = (extra or {}).get("data")
+    t = data.get("time") if isinstance(data, dict) else None  # scripts may record a path
     time = None
     if t and t.get("sampling_time"):
         time = (t["start"], t["sampling_time"], t["name"])

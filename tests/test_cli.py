@@ -543,3 +543,23 @@ def test_one_sample_a_device_a_pipe_and_a_directory_get_one_clear_line(
     writer.join(timeout=10)
     assert "has 1 sample(s)" in one_error_line(capsys.readouterr().err)  # it was read
     assert not any((tmp_path / f"o{i}").exists() for i in range(1, 5))
+
+
+def test_a_fit_through_the_cli_does_not_depend_on_the_units(tmp_path: Path) -> None:
+    """Issue 16, through the CLI: the output in µ-units and the input in mega-units (the
+    structure search, rules and both stages at their defaults, small orders) give the same
+    test fit % and α̂ as the original file."""
+    u, y, _ = academic_example(200, seed=2)
+    fits = []
+    for su, sy in ((1.0, 1.0), (1e6, 1e-6)):
+        path = tmp_path / f"d{su:g}.csv"
+        path.write_text("u,y\n" + "".join(
+            f"{a * su!r},{b * sy!r}\n" for a, b in zip(u.tolist(), y.tolist())))
+        out = tmp_path / f"o{su:g}"
+        assert run(["fit", path, "--out", out, "--max-order", "2", "--max-delay", "1",
+                    "--max-iter", "3", "--sim-max-iter", "3", "--no-plots",
+                    "--no-baselines"]) == 0
+        metrics = json.loads((out / "metrics.json").read_text())
+        fits.append((metrics["test"]["simulation"]["fit"], metrics["alpha"]))
+    assert fits[1][0] == pytest.approx(fits[0][0], rel=1e-6)
+    assert fits[1][1] == pytest.approx(fits[0][1], rel=1e-6, abs=1e-9)

@@ -88,3 +88,20 @@ def test_resume_with_the_default_pipeline_is_bit_identical(data, tmp_path):
         assert_same_state(model, resumed)
         assert trace(resumed_history) == trace(history)
         assert resumed_history.guard == history.guard
+
+
+def test_resume_with_input_features_is_bit_identical(data, tmp_path):
+    """The basis and its fitted range come back from the checkpoint (issue 11)."""
+    u, y = data
+    settings = {"max_order": 2, "max_delay": 1, "rules": 2, "max_iter": 3, "sim_max_iter": 2,
+                "rel_tol": 0.0, "patience": 100, "progress": False, "input_features": "poly",
+                "feature_degree": 2}
+    model, history = identify(u, y, **settings)
+    assert model.features is not None
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(u, y, **settings, checkpoint=ckpt, callback=interrupt_at("simulation", 1))
+    resumed, resumed_history = identify(u, y, resume=ckpt, progress=False)
+    assert resumed.features is not None and resumed.features.degree == 2
+    assert_same_state(model, resumed)
+    assert trace(resumed_history) == trace(history)

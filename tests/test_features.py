@@ -139,3 +139,16 @@ def test_auto_features_are_kept_where_they_help_and_refused_where_not():
                               max_order=3, max_delay=1, progress=False)
     assert history.structure["input_features"] == "none" and model.features is None
 
+
+
+def test_auto_features_compare_the_bases_on_a_fixed_structure_too():
+    """With na, nb, nk and alpha0 given there is no search, but 'auto' still scores each basis
+    on the held-out free run of that structure (it silently kept 'none' before)."""
+    fixed = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.45, "rules": 1, "progress": False,
+             "input_features": "auto"}
+    u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="quadratic", seed=4)
+    model, history = identify(u[:400], y[:400], **fixed)
+    assert model.features is not None and history.structure["fixed"]
+    u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="identity", seed=4)
+    model, history = identify(u[:400], y[:400], **fixed)
+    assert model.features is None and history.structure["input_features"] == "none"

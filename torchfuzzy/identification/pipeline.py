@@ -26,7 +26,7 @@ from .rules import initialise
 from .run import Run, TrainingData
 from .settings import Settings, settings_doc
 from .simulation import simulation_stage
-from .structure import Structure, choose_structure
+from .structure import Candidate, LinearFreeRun, Structure, choose_structure
 
 __all__ = ["STAGES", "Stage", "identify"]
 
@@ -248,14 +248,18 @@ def _structure_and_offset(
             best = (u0, y0, structure)
     u0, y0, structure = best
     if s.input_features == "auto":
+        # A fixed structure is not searched, but the bases are still compared on it.
+        fixed = structure.report is None
+        if fixed:
+            structure = _search(s, u - u0, y - y0, t0, None, tick, score_fixed=True)
         for basis in BASES:
             try:
-                candidate = _search(s, u - u0, y - y0, t0, basis, tick)
+                candidate = _search(s, u - u0, y - y0, t0, basis, tick, score_fixed=fixed)
             except ValueError:  # a basis the data cannot support (a constant input, too few
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
                 structure = candidate
-        if structure.report is not None:
+        if structure.report is not None and best[2].report is not None:
             structure.report["offset"] = best[2].report["offset"]
     return u0, y0, structure
 
@@ -272,17 +276,28 @@ def _search(
     t0: int,
     basis: str | None,
     tick: Callable[[], None] | None = None,
+    *,
+    score_fixed: bool = False,
 ) -> Structure:
-    """choose_structure on the inputs' features (``basis``) or on the inputs themselves."""
-    if basis is None:
-        structure = choose_structure(s, u, y, t0, tick=tick)
-    else:
+    """choose_structure on the inputs' features (``basis``) or on the inputs themselves; with
+    ``score_fixed`` a fixed structure gets its held-out RMSE too (to compare bases on it)."""
+    repeats = 1
+    if basis is not None:
         features = InputFeatures(
             u.shape[-1], basis, degree=s.feature_degree, sets=s.feature_sets
         ).to(u)
-        lifted = features.fit(u)(u)
-        structure = choose_structure(s, lifted, y, t0, repeats=features.per_input, tick=tick)
+        u, repeats = features.fit(u)(u), features.per_input
+    structure = choose_structure(s, u, y, t0, repeats=repeats, tick=tick)
+    if basis is not None:
         structure = dataclasses.replace(structure, features=basis)
+    if structure.report is None and score_fixed:
+        expand = lambda v: tuple(x for x in v for _ in range(repeats))  # noqa: E731
+        rmse = LinearFreeRun(u, y, structure.alpha0, t0, ridge=s.ridge).rmse(
+            structure.na, expand(structure.nb), expand(structure.nk)
+        )
+        best = Candidate(structure.na, structure.nb, structure.nk, structure.alpha0, rmse)
+        report = {"best": best.to_dict(), "candidates": 1, "holdout_start": t0, "fixed": True}
+        structure = dataclasses.replace(structure, report=report)
     if structure.report is not None:
         structure.report["input_features"] = basis or "none"
     return structure

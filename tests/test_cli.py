@@ -308,7 +308,8 @@ def tiny_model(path: Path, n_inputs: int, signals: dict | None) -> FractionalTSM
 
 def test_fit_records_the_column_names_in_the_model(fitted: Path) -> None:
     model = FractionalTSModel.load(fitted / "model.pt")
-    assert model.signals == {"inputs": ["u"], "output": "y", "time": None, "sampling_time": None}
+    assert model.signals == {"inputs": ["u"], "output": "y", "time": None, "sampling_time": None,
+                             "units": {}}
 
 
 def test_evaluate_and_simulate_find_the_recorded_columns(
@@ -393,6 +394,7 @@ def test_fit_reads_a_time_column_as_the_time_axis(
     assert model.n_inputs == 1
     assert model.signals["time"] == "Time [s]"
     assert model.signals["sampling_time"] == pytest.approx(0.01)
+    assert model.signals["units"] == {"Time [s]": "s"}  # the unit a header states (issue 13)
 
 
 def test_uneven_time_and_another_sampling_time_are_warned(

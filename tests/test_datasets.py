@@ -449,3 +449,14 @@ def test_a_workspace_archive_with_scalars_and_named_signals(tmp_path):
     assert t.columns == ["u", "y"]
     u_io, y_io = load_io(tmp_path / "ws2.npz", inputs="u", output="y")
     assert u_io[:, 0].tolist() == u.tolist() and y_io.tolist() == y.tolist()
+
+
+@pytest.mark.parametrize(
+    ("name", "unit"),
+    [("temperature [°C]", "°C"), ("voltage (V)", "V"), ("flow [l/min]", "l/min"), ("T[K]", "K"),
+     ("u", None), ("y(k)", None), ("x []", None)],
+)
+def test_a_column_name_states_its_unit_in_trailing_brackets(name, unit):
+    from torchfuzzy.datasets import column_unit
+
+    assert column_unit(name) == unit

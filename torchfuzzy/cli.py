@@ -306,13 +306,18 @@ def _compare_sampling(selection: _Selection, recorded: dict[str, Any], path: str
 
 def _signals(selection: _Selection, table: Any) -> dict[str, Any]:
     """What ``fit`` records in the model: names only where the file had them."""
+    from .datasets import column_unit
+
     named = _named(table)
     time = selection.time
+    columns = [*selection.inputs, selection.output, None if time is None else time["name"]]
+    units = {c: column_unit(c) for c in columns if named and c is not None}
     return {
         "inputs": selection.inputs if named else None,
         "output": selection.output if named else None,
         "time": None if time is None else time["name"],
         "sampling_time": None if time is None else time["sampling_time"],
+        "units": {c: u for c, u in units.items() if u is not None},
     }
 
 

@@ -401,6 +401,17 @@ def is_time_name(name: str) -> bool:
     return _TIME_NAME.fullmatch(name.strip()) is not None
 
 
+# "name [unit]" or "name (unit)"; a parenthesis needs a space before it ("y(k)" is a name)
+_UNIT = re.compile(r"(?:\s*\[\s*([^\[\]]+?)\s*\]|\s+\(\s*([^()]+?)\s*\))\s*$")
+
+
+def column_unit(name: str) -> str | None:
+    """The unit a column name states in trailing brackets: ``"temperature [°C]"`` → ``"°C"``,
+    ``"voltage (V)"`` → ``"V"``; ``None`` when it states none."""
+    match = _UNIT.search(name)
+    return None if match is None else match.group(1) or match.group(2)
+
+
 def _data_path(path: str | os.PathLike, hint: str = "") -> Path:
     """``path`` if it names something readable: a file, or a FIFO or device (a pipe from
     another program, /dev/stdin) — not only a regular file."""

@@ -26,7 +26,7 @@ from .rules import initialise
 from .run import Run, TrainingData
 from .settings import Settings, settings_doc
 from .simulation import simulation_stage
-from .structure import Candidate, LinearFreeRun, Structure, choose_structure
+from .structure import Structure, choose_structure
 
 __all__ = ["STAGES", "Stage", "identify"]
 
@@ -242,11 +242,9 @@ def _structure_and_offset(
     for offset in options:
         u0, y0 = _operating_point(offset, u, y, given)
         structure = _search(s, u - u0, y - y0, t0, first, tick)
-        if structure.report is not None:
-            structure.report["offset"] = "given" if given is not None else offset
         if best is None or _rmse(structure) < _rmse(best[2]):
-            best = (u0, y0, structure)
-    u0, y0, structure = best
+            best = (u0, y0, structure, offset)
+    u0, y0, structure, offset = best
     if s.input_features == "auto":
         # A fixed structure is not searched, but the bases are still compared on it.
         fixed = structure.report is None
@@ -259,8 +257,8 @@ def _structure_and_offset(
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
                 structure = candidate
-        if structure.report is not None and best[2].report is not None:
-            structure.report["offset"] = best[2].report["offset"]
+    if structure.report is not None:
+        structure.report["offset"] = "given" if given is not None else offset
     return u0, y0, structure
 
 
@@ -287,17 +285,11 @@ def _search(
             u.shape[-1], basis, degree=s.feature_degree, sets=s.feature_sets
         ).to(u)
         u, repeats = features.fit(u)(u), features.per_input
-    structure = choose_structure(s, u, y, t0, repeats=repeats, tick=tick)
+    structure = choose_structure(
+        s, u, y, t0, repeats=repeats, tick=tick, score_fixed=score_fixed
+    )
     if basis is not None:
         structure = dataclasses.replace(structure, features=basis)
-    if structure.report is None and score_fixed:
-        expand = lambda v: tuple(x for x in v for _ in range(repeats))  # noqa: E731
-        rmse = LinearFreeRun(u, y, structure.alpha0, t0, ridge=s.ridge).rmse(
-            structure.na, expand(structure.nb), expand(structure.nk)
-        )
-        best = Candidate(structure.na, structure.nb, structure.nk, structure.alpha0, rmse)
-        report = {"best": best.to_dict(), "candidates": 1, "holdout_start": t0, "fixed": True}
-        structure = dataclasses.replace(structure, report=report)
     if structure.report is not None:
         structure.report["input_features"] = basis or "none"
     return structure

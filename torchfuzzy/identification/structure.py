@@ -303,6 +303,7 @@ def choose_structure(
     *,
     repeats: int = 1,
     tick: Callable[[], None] | None = None,
+    score_fixed: bool = False,
 ) -> Structure:
     """Resolve the ``"auto"`` entries of ``s`` (na, nb, nk, alpha0) on the held-out free run.
 
@@ -313,6 +314,8 @@ def choose_structure(
         repeats: channels of ``u`` per input (its input features, input by input); each
             input's channels share its nb and nk.
         tick: called after every candidate (a progress bar).
+        score_fixed: when nothing is ``"auto"``, still report the given structure's held-out
+            RMSE (so that input bases can be compared on it); otherwise it has no report.
 
     Returns:
         the :class:`Structure`, with nb and nk per input.
@@ -329,7 +332,12 @@ def choose_structure(
     na = None if s.na == "auto" else s.na
     nb, nk = fixed(s.nb), fixed(s.nk)
     if na is not None and nb is not None and nk is not None and s.alpha0 != "auto":
-        return Structure(na, nb[::repeats], nk[::repeats], float(s.alpha0))
+        alpha0, report = float(s.alpha0), None
+        if score_fixed:
+            rmse = LinearFreeRun(u, y, alpha0, t0, ridge=s.ridge).rmse(na, nb, nk)
+            given = Candidate(na, nb[::repeats], nk[::repeats], alpha0, rmse).to_dict()
+            report = {"best": given, "candidates": 1, "holdout_start": t0, "fixed": True}
+        return Structure(na, nb[::repeats], nk[::repeats], alpha0, report)
     alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
     _check_length(y.shape[1], t0, na or 1, nb or (1,) * m, nk or (1,) * m)
     best, tried = search_structure(

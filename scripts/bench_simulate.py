@@ -1,8 +1,15 @@
-"""Benchmark FractionalTSModel.simulate (blockwise long-memory free run) against a naive loop.
+"""Benchmark FractionalTSModel.simulate against two baselines, in the same run.
 
-The naive baseline is the obvious implementation: one step at a time, recomputing the full
-O(k) Grünwald–Letnikov sum Σ_i w_i ŷ(k-i) of the output history at every step. Both start at rest
-(no warm-up) on the same model and input, and their outputs are compared.
+- ``simulate``: the recursion kernel (torchfuzzy/_recursion.py), whose backward and forward-mode
+  rules are the adjoint and tangent recursions;
+- ``loop``: the same blockwise long-memory loop with autograd recording every step (what
+  ``simulate`` ran before the kernel, and still runs under torch.export/torch.compile);
+- ``naive``: one step at a time, recomputing the full O(k) Grünwald–Letnikov sum
+  Σ_i w_i ŷ(k-i) of the output history at every step.
+
+All start at rest (no warm-up) on the same model and input; their outputs are compared. A last row
+times a batch of windows (``--windows`` × ``--window-steps``, each warmed up by a measured past of
+the same length, as the simulation stage's ``sim_window`` batches are) forward + backward.
 
     python scripts/bench_simulate.py                  # T = 1e3, 1e4, 1e5
     python scripts/bench_simulate.py --lengths 1000 --repeats 3
@@ -18,10 +25,12 @@ import statistics
 import sys
 import time
 from datetime import datetime, timezone
+from functools import partial
 from pathlib import Path
 
 import torch
 
+from torchfuzzy import simulate as sim
 from torchfuzzy.model import FractionalTSModel
 
 
@@ -62,6 +71,36 @@ def naive_simulate(model: FractionalTSModel, u: torch.Tensor) -> torch.Tensor:
     return history[..., None]
 
 
+def loop_simulate(
+    model: FractionalTSModel, u: torch.Tensor, y_init: torch.Tensor, u_init: torch.Tensor
+) -> torch.Tensor:
+    """The free run with autograd recording every step of the blockwise loop."""
+    scheduler, consequent = model._require_rules()
+    weights = sim._gl_weights(model, y_init.shape[1] + u.shape[1], u.dtype)
+    phi_u = sim._input_regressors(model, u, u_init)
+    step_matrix, offset = sim._step_terms(model, scheduler, consequent, phi_u)
+    return sim._block_loop(
+        offset, step_matrix, y_init, weights, n_rules=scheduler.n_rules, na=model.na,
+        block_size=None, bound=None,
+    )
+
+
+def at_rest(model: FractionalTSModel, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    k0 = model.max_lag
+    return u.new_zeros(u.shape[0], k0, 1), u.new_zeros(u.shape[0], k0, u.shape[-1])
+
+
+def run_mode(fn, mode: str, model: FractionalTSModel):
+    """``fn`` without grad, or forward + backward of sum(ŷ²)."""
+    if mode == "no-grad":
+        with torch.no_grad():
+            return fn()
+    model.zero_grad(set_to_none=True)
+    out = fn()
+    out.square().sum().backward()
+    return out.detach()
+
+
 def timed(fn, repeats: int) -> tuple[float, torch.Tensor]:
     times, out = [], None
     for _ in range(repeats):
@@ -79,6 +118,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--naive-max", type=int, default=10000,
                    help="longest horizon for the naive baseline (it is O(T²) in time and, with "
                         "grad, in memory)")
+    p.add_argument("--loop-max", type=int, default=100000,
+                   help="longest horizon for the autograd-recorded loop")
+    p.add_argument("--windows", type=int, default=256, help="windows in the batched row")
+    p.add_argument("--window-steps", type=int, default=256, help="steps of each window")
     p.add_argument("--rules", type=int, default=6)
     p.add_argument("--na", type=int, default=3)
     p.add_argument("--nb", type=int, default=3)
@@ -87,14 +130,16 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     model = make_model(args.rules, args.na, args.nb, args.seed)
-    header = (f"{'T':>7} {'mode':>8} {'blockwise s':>12} {'naive s':>10} {'naive/block':>12} "
-              f"{'max |Δŷ|':>10}")
+    header = (
+        f"{'T':>7} {'mode':>8} {'simulate s':>11} {'loop s':>9} {'naive s':>9} "
+        f"{'loop/sim':>9} {'naive/sim':>10} {'max|Δ| loop':>12} {'max|Δ| naive':>13}"
+    )
     lines = [
         f"simulate benchmark, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC",
         f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, "
         f"torch {torch.__version__}, Python {platform.python_version()}",
-        f"model: {args.rules} rules, na={args.na}, nb={args.nb}, one experiment, float64, "
-        f"median of {args.repeats} (blockwise) / {args.naive_repeats} (naive) runs; "
+        f"model: {args.rules} rules, na={args.na}, nb={args.nb}, float64, median of "
+        f"{args.repeats} (simulate, loop) / {args.naive_repeats} (naive) runs; "
         "'grad' = forward + backward of sum(ŷ²)",
         "",
         header,
@@ -103,35 +148,53 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(lines), flush=True)
     for T in args.lengths:
         u = torch.randn(1, T, 1, generator=torch.Generator().manual_seed(T), dtype=torch.float64)
+        rest = at_rest(model, u)
         for mode in ("no-grad", "grad"):
-            def fast(mode=mode, u=u):
-                if mode == "no-grad":
-                    with torch.no_grad():
-                        return model.simulate(u)
-                model.zero_grad(set_to_none=True)
-                out = model.simulate(u)
-                out.square().sum().backward()
-                return out.detach()
-
-            def slow(mode=mode, u=u):
-                if mode == "no-grad":
-                    with torch.no_grad():
-                        return naive_simulate(model, u)
-                model.zero_grad(set_to_none=True)
-                out = naive_simulate(model, u)
-                out.square().sum().backward()
-                return out.detach()
-
-            t_fast, y_fast = timed(fast, args.repeats)
-            if T <= args.naive_max:
-                t_slow, y_slow = timed(slow, args.naive_repeats)
-                diff = float((y_fast - y_slow).abs().max())
-                row = (f"{T:>7} {mode:>8} {t_fast:>12.4f} {t_slow:>10.4f} "
-                       f"{t_slow / t_fast:>12.1f} {diff:>10.1e}")
+            t_sim, y_sim = timed(partial(run_mode, partial(model.simulate, u), mode, model),
+                                 args.repeats)
+            cells = [f"{T:>7} {mode:>8} {t_sim:>11.4f}"]
+            if T <= args.loop_max:
+                t_loop, y_loop = timed(
+                    partial(run_mode, partial(loop_simulate, model, u, *rest), mode, model),
+                    args.repeats,
+                )
+                loop = (f"{t_loop:>9.4f}", f"{t_loop / t_sim:>9.2f}",
+                        f"{float((y_sim - y_loop).abs().max()):>12.1e}")
             else:
-                row = f"{T:>7} {mode:>8} {t_fast:>12.4f} {'-':>10} {'-':>12} {'-':>10}"
+                loop = (f"{'-':>9}", f"{'-':>9}", f"{'-':>12}")
+            if T <= args.naive_max:
+                t_naive, y_naive = timed(
+                    partial(run_mode, partial(naive_simulate, model, u), mode, model),
+                    args.naive_repeats,
+                )
+                naive = (f"{t_naive:>9.4f}", f"{t_naive / t_sim:>10.1f}",
+                         f"{float((y_sim - y_naive).abs().max()):>13.1e}")
+            else:
+                naive = (f"{'-':>9}", f"{'-':>10}", f"{'-':>13}")
+            row = " ".join([*cells, loop[0], naive[0], loop[1], naive[1], loop[2], naive[2]])
             print(row, flush=True)
             lines.append(row)
+    # A batch of windows, each with a measured past as long as itself (the simulation stage's
+    # sim_window batches), forward + backward.
+    W, steps = args.windows, args.window_steps
+    g = torch.Generator().manual_seed(1)
+    u = torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
+    y_init = 0.1 * torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
+    u_init = torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
+    t_sim, y_sim = timed(
+        lambda: run_mode(lambda: model.simulate(u, y_init, u_init), "grad", model), args.repeats
+    )
+    t_loop, y_loop = timed(
+        lambda: run_mode(lambda: loop_simulate(model, u, y_init, u_init), "grad", model),
+        args.repeats,
+    )
+    row = (
+        f"{W} windows × {steps} steps (warm-up {steps}), grad: simulate {t_sim:.4f} s, "
+        f"loop {t_loop:.4f} s, loop/sim {t_loop / t_sim:.2f}, "
+        f"max|Δ| {float((y_sim - y_loop).abs().max()):.1e}"
+    )
+    print("\n" + row, flush=True)
+    lines += ["", row]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.txt").write_text("\n".join(lines) + "\n")
     print(f"\nwritten to {args.out / 'results.txt'}")

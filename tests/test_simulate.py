@@ -265,7 +265,8 @@ def test_divergence_beyond_the_bound_is_reported_with_its_step() -> None:
     assert info.value.step == first and info.value.experiment == 0
     lo, hi = model.y_range.tolist()
     assert info.value.bound == pytest.approx(100.0 * 0.5 * (hi - lo))
-    assert info.value.value == free[first].item()
+    # Block sizes change the rounding of the FFT sums, not the reported value beyond it.
+    assert info.value.value == pytest.approx(free[first].item(), rel=1e-12)
 
 
 def test_divergence_names_the_experiment_and_check_false_skips_the_test() -> None:

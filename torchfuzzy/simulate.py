@@ -15,6 +15,10 @@ the local outputs are linear in it (eq 9), so
 
 Time is cut into blocks of L steps: the far past's contribution to a whole block is one
 zero-padded FFT convolution, the in-block history a running sum, so a step costs O(L), not O(k).
+The loop runs in :func:`torchfuzzy._recursion.recursion`, whose backward and forward-mode rules
+are the adjoint and tangent recursions (a few ops per step instead of autograd's record of every
+step); under ``torch.compile``/``torch.export`` the traceable loop of this module runs instead, to
+the same values.
 
 :func:`free_run` is the unchecked kernel behind :meth:`FractionalTSModel.simulate`, the free-run
 residual of the identification and :class:`~torchfuzzy.export.FreeRunSimulator`.
@@ -32,6 +36,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from ._recursion import default_block, recursion
 from .functional import _next_fast_len
 from .regressors import lag_regressor
 from .scheduler import _log_memberships, _log_memberships_quadratic
@@ -114,6 +119,10 @@ def free_run(
     phi_u = _input_regressors(model, u, u_init)
     step_matrix, offset = _step_terms(model, scheduler, consequent, phi_u)
     bound = _divergence_bound(model.y_range, divergence_factor) if check else None
+    if model.na and not torch.compiler.is_compiling():
+        return _recursion_run(
+            offset, step_matrix, y_init, weights, scheduler.n_rules, block_size, bound
+        )
     return _block_loop(
         offset,
         step_matrix,
@@ -124,6 +133,39 @@ def free_run(
         block_size=block_size,
         bound=bound,
     )
+
+
+def _recursion_run(
+    offset: Tensor,
+    step_matrix: Tensor,
+    y_init: Tensor,
+    weights: Tensor,
+    n_rules: int,
+    block_size: int | None,
+    bound: tuple[float, float] | None,
+) -> Tensor:
+    """The feedback loop as :func:`~torchfuzzy._recursion.recursion`, whose backward and
+    forward-mode rules are the adjoint and tangent recursions (not autograd's record of every
+    step). ``step_matrix``'s rows go from newest-lag-first to the recursion's window order."""
+    na = step_matrix.shape[0] // 2
+    order = [r for j in reversed(range(na)) for r in (j, na + j)]
+    T0 = y_init.shape[1]
+    on_block = None
+    if bound is not None:
+
+        def on_block(y_blk: Tensor, first: int) -> None:
+            _raise_if_diverged(y_blk, first, *bound)
+
+    y = recursion(
+        offset,
+        step_matrix[order],
+        y_init[..., 0],
+        weights,
+        n_rules,
+        block_size or default_block(weights.shape[0]),
+        on_block,
+    )
+    return y[:, T0:, None]
 
 
 def _gl_weights(model: FractionalTSModel, n: int, dtype: torch.dtype) -> Tensor:

@@ -1,0 +1,176 @@
+"""The recursion kernel of the free run: the same run, gradients and Jacobians as autograd's record
+of the step-by-step loop, checked against that loop and by gradcheck (float64)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchfuzzy import _recursion
+from torchfuzzy import simulate as sim
+from torchfuzzy.model import FractionalTSModel
+
+D = torch.float64
+
+
+def _gl(alpha: float, n: int) -> torch.Tensor:
+    w = [1.0]
+    for j in range(1, n):
+        w.append(w[-1] * (1.0 - (alpha + 1.0) / j))
+    return torch.tensor(w, dtype=D)
+
+
+def _problem(B: int, T0: int, H: int, na: int, n: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(seed)
+    S = 0.3 * torch.randn(2 * na, 2 * n, generator=g, dtype=D)
+    S[:na, :n] = -0.2 * S[:na, :n].abs()  # memberships that fall off far from the centres
+    S[:na, n:] = 0.0  # local models linear in the lags, as the model's
+    S[na:, n:] *= 0.5 / na  # and stable
+    offset = 0.5 * torch.randn(B, H, 2 * n, generator=g, dtype=D)
+    y_init = torch.randn(B, T0, generator=g, dtype=D)
+    return offset, S, y_init, _gl(0.6, T0 + H)
+
+
+def _window_order(S: torch.Tensor) -> torch.Tensor:
+    na = S.shape[-2] // 2
+    return S[..., [r for j in reversed(range(na)) for r in (j, na + j)], :]
+
+
+def _loop(offset, S, y_init, w, n, block):
+    """The autograd-recorded blockwise loop, whole history like the kernel's."""
+    y = sim._block_loop(
+        offset,
+        S,
+        y_init[..., None],
+        w,
+        n_rules=n,
+        na=S.shape[0] // 2,
+        block_size=block,
+        bound=None,
+    )
+    return torch.cat([y_init, y[..., 0]], dim=1)
+
+
+def _kernel(offset, S, y_init, w, n, block):
+    return _recursion.recursion(offset, _window_order(S), y_init, w, n, block)
+
+
+@pytest.mark.parametrize(
+    ("B", "T0", "H", "na", "block"),
+    [(1, 3, 200, 3, 32), (3, 7, 97, 2, 8), (2, 1, 50, 1, 64), (2, 40, 130, 4, 16)],
+)
+def test_the_run_is_the_loops_run(B: int, T0: int, H: int, na: int, block: int) -> None:
+    offset, S, y_init, w = _problem(B, T0, H, na, 4)
+    torch.testing.assert_close(
+        _kernel(offset, S, y_init, w, 4, block),
+        _loop(offset, S, y_init, w, 4, block),
+        rtol=0,
+        atol=1e-12,
+    )
+
+
+def test_reverse_and_forward_mode_pass_gradcheck() -> None:
+    offset, S, y_init, w = (t.requires_grad_() for t in _problem(2, 4, 30, 3, 3))
+
+    def f(o, s, yi, ww):
+        return _recursion.recursion(o, s, yi, ww, 3, 8)
+
+    assert torch.autograd.gradcheck(f, (offset, S, y_init, w))
+    assert torch.autograd.gradcheck(
+        f,
+        (offset, S, y_init, w),
+        check_forward_ad=True,
+        check_backward_ad=False,
+        check_batched_grad=False,
+    )
+
+
+def _scaled(fn, offset, S, y_init, w):
+    """A map from four scalars to the run, so that its Jacobian touches every input."""
+    return lambda p: fn(offset * p[0], S * p[1], y_init * p[2], w * p[3], 3, 16)
+
+
+def test_jacfwd_and_the_backward_match_the_loop() -> None:
+    offset, S, y_init, w = _problem(2, 5, 120, 3, 3, seed=1)
+    p = torch.tensor([1.0, 1.1, 0.9, 1.05], dtype=D)
+    kernel, loop = _scaled(_kernel, offset, S, y_init, w), _scaled(_loop, offset, S, y_init, w)
+    expected = torch.func.jacfwd(loop)(p)
+    torch.testing.assert_close(torch.func.jacfwd(kernel)(p), expected, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(torch.func.jacrev(kernel)(p), expected, rtol=1e-10, atol=1e-12)
+
+
+def test_vmap_over_the_model_is_one_run_per_model() -> None:
+    offset, S, y_init, w = _problem(2, 5, 60, 2, 3, seed=2)
+    ps = torch.tensor([[1.0, 1.0, 1.0, 1.0], [0.9, 1.2, 1.1, 0.95], [1.1, 0.8, 1.0, 1.02]], dtype=D)
+    kernel, loop = _scaled(_kernel, offset, S, y_init, w), _scaled(_loop, offset, S, y_init, w)
+    batched = torch.func.vmap(kernel)(ps)
+    for i, p in enumerate(ps):
+        torch.testing.assert_close(batched[i], loop(p), rtol=0, atol=1e-12)
+
+
+def _fitted_model() -> tuple[FractionalTSModel, torch.Tensor]:
+    g = torch.Generator().manual_seed(3)
+    model = FractionalTSModel(1, 2, 2, alpha=0.6)
+    model.set_rules(
+        torch.randn(4, 4, generator=g, dtype=D), torch.rand(4, generator=g, dtype=D) + 1
+    )
+    with torch.no_grad():
+        model.consequent.theta.copy_(0.2 * torch.randn(4, 4, generator=g, dtype=D))
+    u = torch.randn(2, 300, 1, generator=g, dtype=D)
+    model.fit_standardization(u, 0.3 * torch.randn(2, 300, 1, generator=g, dtype=D))
+    return model, u
+
+
+def test_simulate_gradients_match_the_recorded_loop() -> None:
+    """model.simulate's gradients with respect to α, the widths, θ and u are the loop's."""
+    model, u = _fitted_model()
+    u = u.clone().requires_grad_()
+    k0 = model.max_lag
+    y_init, u_init = u.new_zeros(2, k0, 1), u.new_zeros(2, k0, 1)
+    scheduler, consequent = model._require_rules()
+
+    def grads(run):
+        model.zero_grad(set_to_none=True)
+        u.grad = None
+        run().square().sum().backward()
+        return [model.gl.raw_alpha.grad, scheduler.raw_widths.grad, consequent.theta.grad, u.grad]
+
+    def loop():
+        weights = sim._gl_weights(model, k0 + u.shape[1], D)
+        phi_u = sim._input_regressors(model, u, u_init)
+        step, offset = sim._step_terms(model, scheduler, consequent, phi_u)
+        return sim._block_loop(
+            offset, step, y_init, weights, n_rules=4, na=2, block_size=None, bound=None
+        )
+
+    for got, want in zip(grads(lambda: model.simulate(u)), grads(loop)):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_a_single_rule_width_has_exactly_zero_derivative() -> None:
+    """One rule's membership normalises to exactly 1, so its width cannot move the run: LM's
+    Marquardt scaling turns rounding noise in that column into a huge step."""
+    model, u = _fitted_model()
+    model.set_rules(model.scheduler.centers[:1].clone(), model.scheduler.widths[:1].clone())
+    with torch.no_grad():
+        model.consequent.theta.copy_(0.2 * torch.ones(1, 4, dtype=D))
+    scheduler = model.scheduler
+    model.zero_grad(set_to_none=True)
+    model.simulate(u).square().sum().backward()
+    assert torch.count_nonzero(scheduler.raw_widths.grad) == 0
+
+    class Sim(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self) -> torch.Tensor:
+            return self.model.simulate(u)
+
+    sim_module = Sim()
+
+    def f(r: torch.Tensor) -> torch.Tensor:
+        return torch.func.functional_call(sim_module, {"model.scheduler.raw_widths": r}, ())
+
+    J = torch.func.jacfwd(f)(scheduler.raw_widths.detach().clone())
+    assert torch.count_nonzero(J) == 0

@@ -469,12 +469,20 @@ class FractionalTSModel(nn.Module):
         return phi, scheduler(self._standardise(phi)), y[:, self.max_lag :]
 
     @torch.no_grad()
-    def fit_standardization(self, u: Tensor, y: Tensor) -> FractionalTSModel:
+    def fit_standardization(
+        self, u: Tensor, y: Tensor, *, rows: Tensor | None = None
+    ) -> FractionalTSModel:
         """Store the training mean/std of the antecedent columns and the output range (and,
         first, the input features' range).
 
         The statistics are constants (buffers) computed at the current α: gradients do not flow
         through them. Batch and time are pooled; a constant column keeps std 1.
+
+        Args:
+            u, y: training data ``(batch, time, ·)``.
+            rows: which regression rows (samples ``max_lag …``) count, ``(batch, time -
+                max_lag)`` booleans: recordings padded at the end to one length leave their
+                padding out (the first ``max_lag`` samples always count). Default: all.
 
         Returns:
             ``self``.
@@ -484,21 +492,28 @@ class FractionalTSModel(nn.Module):
                 than the data allow.
         """
         u, y = self._check_io(u, y)
+        if rows is None:
+            rows = torch.ones_like(y[:, self.max_lag :, 0], dtype=torch.bool)
+        samples = torch.cat([torch.ones_like(y[:, : self.max_lag, 0], dtype=torch.bool), rows], 1)
         if self.features is not None:
-            self.features.fit(u)
-        z = self._regressors(u, y)[..., list(self.antecedent)].reshape(-1, self.n_antecedents)
+            self.features.fit(u[samples][None])
+        z = self._regressors(u, y)[..., list(self.antecedent)][rows]
         mean = z.mean(0)
         std = z.std(0, correction=0) if z.shape[0] > 1 else torch.ones_like(mean)
         std = torch.where(std > 0, std, torch.ones_like(std))
         self.z_mean.copy_(mean.to(self.z_mean.dtype))
         self.z_std.copy_(std.to(self.z_std.dtype))
+        y = y[samples]
         self.y_range.copy_(torch.stack([y.min(), y.max()]).to(self.y_range.dtype))
         return self
 
     def fit_consequents(
-        self, u: Tensor, y: Tensor, *, ridge: float = DEFAULT_RIDGE
+        self, u: Tensor, y: Tensor, *, ridge: float = DEFAULT_RIDGE, rows: Tensor | None = None
     ) -> FractionalTSModel:
         """Solve the weighted global least squares (eq 20) on (u, y) and load θ.
+
+        ``rows``, ``(batch, time - max_lag)`` booleans, keeps only those regression rows (the
+        real rows of recordings padded at the end to one length); default all.
 
         Returns:
             ``self``.
@@ -509,6 +524,8 @@ class FractionalTSModel(nn.Module):
         _, consequent = self._require_rules()
         with torch.no_grad():
             phi, mu, target = self.design(u, y)
+            if rows is not None:
+                phi, mu, target = phi[rows], mu[rows], target[rows]
             theta = solve_consequents(phi, mu, target, ridge=ridge, bias=self.bias)
         consequent.load_solution(theta)
         return self

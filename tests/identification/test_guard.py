@@ -56,7 +56,7 @@ def test_the_returned_model_is_never_worse_than_the_one_rule_reference():
     u3, y3 = model._check_io(u, y)
     rows = 500 - model.max_lag
     n_fit = round(rows * 0.75)
-    mse = holdout_free_run_cost(model, TrainingData(u3, y3, n_fit))
+    mse = holdout_free_run_cost(model, TrainingData(u3, y3, n_fit, model.max_lag))
     assert math.isfinite(mse) and mse <= report["reference_mse"] * (1 + 1e-9)
 
 
@@ -65,7 +65,7 @@ def test_a_stage_that_worsens_the_free_run_is_reverted():
     model, _ = identify(u, y, na=2, nb=2, nk=1, alpha0=0.5, rules=2, max_iter=0,
                         sim_max_iter=0, guard=False, progress=False)
     u3, y3 = model._check_io(u, y)
-    data = TrainingData(u3, y3, 200)
+    data = TrainingData(u3, y3, 200, model.max_lag)
     guard = Guard(model, data, 1e-8)
     before = {k: v.clone() for k, v in model.state_dict().items()}
     guard.before(model)

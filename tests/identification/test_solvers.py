@@ -88,7 +88,7 @@ def test_every_scorer_prefers_a_better_rule_base(data, name):
     u, y = data
     model, _ = identify(u, y, **SMALL, rules=3, max_iter=0, focus="prediction")
     u3, y3 = model._check_io(u, y)
-    score = SCORERS[name](model, TrainingData(u3, y3, 120), 1e-8)
+    score = SCORERS[name](model, TrainingData(u3, y3, 120, model.max_lag), 1e-8)
     centers, widths = model.scheduler.centers.detach(), model.scheduler.widths.detach()
     good = score(centers, widths)
     assert math.isfinite(good) and good > 0

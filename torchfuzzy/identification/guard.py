@@ -14,6 +14,7 @@ import copy
 import math
 
 import torch
+from torch import Tensor
 
 from ..model import FractionalTSModel
 from ..simulate import SimulationDivergedError, free_run
@@ -67,13 +68,14 @@ def holdout_free_run_cost(
     internal coordinates (deviations)."""
     if stable_rules and model.n_rules > 1 and not local_models_stable(model):
         return math.inf
-    t0 = model.max_lag + data.n_fit
-    u, y = data.u, data.y
+
+    def simulate(u: Tensor, y_w: Tensor, u_w: Tensor) -> Tensor:
+        return free_run(model, u, y_init=y_w, u_init=u_w)
+
     try:
-        y_sim = free_run(model, u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
+        cost = float(data.held_out_free_run(simulate))
     except SimulationDivergedError:
         return math.inf
-    cost = float((y[:, t0:] - y_sim).square().mean())
     return cost if math.isfinite(cost) else math.inf
 
 
@@ -85,10 +87,11 @@ def one_rule_reference(
     output range; with one rule every membership is 1, so they do not enter θ."""
     ref = copy.deepcopy(model)
     u, y = data.u, data.y
-    t0 = model.max_lag + data.n_fit
-    z = ref.antecedent_samples(u[:, :t0], y[:, :t0]).reshape(-1, ref.n_antecedents)
+    t0 = max(data.starts)  # the data up to the last fitted row, and the fitted rows in it
+    fit = data.fit[:, : t0 - model.max_lag]
+    z = ref.antecedent_samples(u[:, :t0], y[:, :t0])[fit]
     ref.set_rules(z.mean(0, keepdim=True), z.new_ones(1))
-    ref.fit_consequents(u[:, :t0], y[:, :t0], ridge=ridge)
+    ref.fit_consequents(u[:, :t0], y[:, :t0], ridge=ridge, rows=fit)
     return ref
 
 

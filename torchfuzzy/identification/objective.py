@@ -7,7 +7,8 @@ selection scores; :class:`EarlyStop` keeps the iterate with the best held-out co
 
 Shape:
     residuals are ``(batch, rows)``: one row per regression row (one step) or per simulated
-    step (free run).
+    step (free run); the fitted and held-out rows are a slice or a ``(batch, rows)`` boolean
+    mask (recordings of different lengths, padded at the end).
 """
 
 from __future__ import annotations
@@ -57,14 +58,15 @@ RAW_ALPHA_BOX = 6.0
 
 class OneStepResidual(nn.Module):
     """One-step residuals y - ŷ, ``(batch, rows)``; with ``varpro`` θ is re-solved by LS on the
-    first ``n_fit`` rows (the rest are held out) inside every evaluation."""
+    fitted rows (``fit``, a ``(batch, rows)`` mask; the rest are held out) inside every
+    evaluation."""
 
-    def __init__(self, model: FractionalTSModel, ridge: float, varpro: bool, n_fit: int) -> None:
+    def __init__(self, model: FractionalTSModel, ridge: float, varpro: bool, fit: Tensor) -> None:
         super().__init__()
         self.model = model
         self.ridge = ridge
         self.varpro = varpro
-        self.n_fit = n_fit
+        self.fit = fit
 
     def forward(self, u: Tensor, y: Tensor) -> Tensor:
         m = self.model
@@ -72,9 +74,9 @@ class OneStepResidual(nn.Module):
         mu = m.scheduler(m._standardise(phi))
         target = y[:, m.max_lag :]
         if self.varpro:
-            f = self.n_fit
+            f = self.fit
             theta = _solve_consequents(
-                phi[:, :f], mu[:, :f], target[:, :f, 0], ridge=self.ridge, bias=m.bias
+                phi[f], mu[f], target[..., 0][f], ridge=self.ridge, bias=m.bias
             )
             if m.bias:
                 phi = torch.cat([phi, phi.new_ones(*phi.shape[:-1], 1)], dim=-1)
@@ -86,19 +88,38 @@ class OneStepResidual(nn.Module):
 
 class FreeRunResidual(nn.Module):
     """Free-run residual y - ŷ_sim after the measured warm-up (u_w, y_w); a trial point that
-    diverges gives an all-inf residual, which every solver rejects."""
+    diverges gives an all-inf residual, which every solver rejects.
+
+    With ``lengths`` (each experiment's steps of ``u``, padded at the end) experiments of one
+    length run together and each stops at its end, so no run can diverge on padding; padded
+    steps get a zero residual."""
 
     def __init__(self, model: FractionalTSModel) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, u: Tensor, y: Tensor, u_w: Tensor, y_w: Tensor) -> Tensor:
+    def forward(
+        self,
+        u: Tensor,
+        y: Tensor,
+        u_w: Tensor,
+        y_w: Tensor,
+        lengths: Sequence[int] | None = None,
+    ) -> Tensor:
         m = self.model
         try:
-            y_sim = free_run(m, u, y_init=y_w, u_init=u_w)
+            if lengths is None:
+                return (y - free_run(m, u, y_init=y_w, u_init=u_w))[..., 0]
+            rows: list[Tensor] = [y.new_zeros(())] * y.shape[0]
+            for n in sorted(set(lengths)):
+                idx = [b for b, length in enumerate(lengths) if length == n]
+                e = y[idx, :n] - free_run(m, u[idx, :n], y_init=y_w[idx], u_init=u_w[idx])
+                e = torch.nn.functional.pad(e[..., 0], (0, y.shape[1] - n))
+                for j, b in enumerate(idx):
+                    rows[b] = e[j]
+            return torch.stack(rows)
         except SimulationDivergedError:
             return torch.full(y.shape[:2], math.inf, dtype=y.dtype, device=y.device)
-        return (y - y_sim)[..., 0]
 
 
 class Packer:
@@ -154,13 +175,12 @@ class Objective:
 
     residual: nn.Module
     fit_args: tuple
-    fit_rows: slice
+    fit_rows: slice | Tensor
     hold_args: tuple
-    hold_rows: slice
+    hold_rows: slice | Tensor
 
     def fit(self, params: dict[str, Tensor] | None = None) -> Tensor:
-        r = self._call(params, self.fit_args)
-        return r[:, self.fit_rows]
+        return _take(self._call(params, self.fit_args), self.fit_rows)
 
     def costs(self, params: dict[str, Tensor] | None = None) -> tuple[float, float]:
         """``(J on the fitted rows, J on the held-out rows)``, without gradients."""
@@ -168,14 +188,19 @@ class Objective:
             fit = self._call(params, self.fit_args)
             hold = fit if self.hold_args is self.fit_args else self._call(params, self.hold_args)
         return (
-            float(fit[:, self.fit_rows].square().mean()),
-            float(hold[:, self.hold_rows].square().mean()),
+            float(_take(fit, self.fit_rows).square().mean()),
+            float(_take(hold, self.hold_rows).square().mean()),
         )
 
     def _call(self, params: dict[str, Tensor] | None, args: tuple) -> Tensor:
         if params is None:
             return self.residual(*args)
         return functional_call(self.residual, params, args)
+
+
+def _take(r: Tensor, rows: slice | Tensor) -> Tensor:
+    """The residuals of some rows: a slice of every experiment's, or a boolean mask."""
+    return r[:, rows] if isinstance(rows, slice) else r[rows]
 
 
 class EarlyStop:

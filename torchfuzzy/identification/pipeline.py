@@ -8,7 +8,7 @@ import inspect
 import math
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +22,7 @@ from .checkpoint import DONE, load_checkpoint, restore
 from .guard import Guard
 from .history import FitHistory
 from .prediction import prediction_stage
+from .recordings import sample_mask, stack_recordings
 from .rules import initialise
 from .run import Run, TrainingData
 from .settings import Settings, settings_doc
@@ -54,13 +55,13 @@ STAGES: dict[str, Stage] = {
 
 
 def identify(
-    u: Tensor,
-    y: Tensor,
+    u: Tensor | Sequence[tuple[Tensor, Tensor]],
+    y: Tensor | None = None,
     settings: Settings | None = None,
     *,
     device: str | torch.device | None = None,
     dtype: torch.dtype = torch.float64,
-    validation: tuple[Tensor, Tensor] | None = None,
+    validation: tuple[Tensor, Tensor] | Sequence[tuple[Tensor, Tensor]] | None = None,
     logger: Any = None,
     checkpoint: str | os.PathLike | None = None,
     checkpoint_every: int = 1,
@@ -80,14 +81,22 @@ def identify(
         the free-run error). Every stage accepts only finite steps and keeps the iterate with the
         best held-out cost, so the returned model is never NaN.
 
+        Several recordings: give ``u`` as a list of ``(u, y)`` pairs (and no ``y``), each
+        ``(time, n_inputs)``/``(time,)`` or ``(1, time, ·)`` and of any length. Each is its own
+        experiment, with its own zero initial history and warm-up, none glued to another; each
+        holds out the tail ``holdout`` fraction of its own rows. A batch ``(batch, time, ·)``
+        is the same for recordings of one length.
+
         Args:
-            u: training inputs ``(batch, time, n_inputs)``, ``(time, n_inputs)`` or ``(time,)``.
-            y: training output ``(batch, time, 1)``, ``(time, 1)`` or ``(time,)``.
+            u: training inputs ``(batch, time, n_inputs)``, ``(time, n_inputs)`` or ``(time,)``;
+                or a list of ``(u, y)`` recordings.
+            y: training output ``(batch, time, 1)``, ``(time, 1)`` or ``(time,)`` (``None``
+                with a list of recordings).
             settings: a :class:`Settings`; keywords override its fields (or the defaults).
             device, dtype: where and in which precision to fit (default: the data's device,
                 float64).
-            validation: optional ``(u, y)`` whose one-step J is logged each iteration (monitoring
-                only; nothing is decided on it).
+            validation: optional ``(u, y)``, or a list of ``(u, y)`` recordings, whose one-step J
+                is logged each iteration (monitoring only; nothing is decided on it).
             logger: a :class:`torchfuzzy.monitoring.Logger` (e.g. TensorBoardLogger), or ``None``.
             checkpoint: file written every ``checkpoint_every`` iterations (atomically).
             resume: a checkpoint file to continue from, to the same result as an uninterrupted
@@ -105,12 +114,13 @@ def identify(
             ``(model, history)``: the fitted :class:`FractionalTSModel` and a :class:`FitHistory`.
 
         Raises:
-            TypeError, ValueError: bad data (NaN, mismatched shapes, too short), an unknown setting
+            TypeError, ValueError: bad data (NaN, mismatched shapes, too short; naming the
+                recording of a list), an unknown setting
                 or solver or focus (the valid names are listed), alpha0 outside its bounds, more
                 rules than the data allow, a bad holdout.
     """
-    u_t, y_t = as_io(u, y)
-    check_excitation(u_t, y_t)
+    u_t, y_t, lengths = _training_signals(u, y)
+    check_excitation(u_t, y_t)  # the end padding repeats samples: ranges are unchanged
     device = u_t.device if device is None else torch.device(device)
     u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
     ckpt = None if resume is None else load_checkpoint(resume)
@@ -118,15 +128,22 @@ def identify(
     show = _show_progress(progress)
     # The whole fit runs in deviations from the operating point; the model gets it at the end.
     with _phase(show, "structure search", "candidates") as tick:
-        u0, y0, structure = _structure_and_offset(s, u_t, y_t, operating_point, ckpt, tick)
+        u0, y0, structure = _structure_and_offset(
+            s, u_t, y_t, lengths, operating_point, ckpt, tick
+        )
     u_t, y_t = u_t - u0, y_t - y0
+    model = _build(s, structure, u_t.shape[-1]).to(device=device, dtype=dtype)
     val = None
     if validation is not None:
-        u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
+        u_v, y_v, rows = _validation(validation, model.max_lag)
         val = (u_v.to(device=device, dtype=dtype) - u0, y_v.to(device=device, dtype=dtype) - y0)
-    model = _build(s, structure, u_t.shape[-1]).to(device=device, dtype=dtype)
-    data = TrainingData(u_t, y_t, _n_fit(s, u_t.shape[1], model.max_lag))
-    resolved = s.resolve(u_t.shape[0] * data.n_fit, model.n_regressors)
+        val = (*val, None if rows is None else rows.to(device))
+    n_fit = [
+        _n_fit(s, n, model.max_lag, None if lengths is None else i)
+        for i, n in enumerate(lengths or (u_t.shape[1],) * u_t.shape[0])
+    ]
+    data = TrainingData(u_t, y_t, n_fit, model.max_lag, lengths)
+    resolved = s.resolve(int(data.fit.sum()), model.n_regressors)
     torch.manual_seed(s.seed)
     if ckpt is None:
         with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
@@ -207,6 +224,30 @@ def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSMode
     )
 
 
+def _training_signals(u: Any, y: Any) -> tuple[Tensor, Tensor, tuple[int, ...] | None]:
+    """``(u, y, lengths)`` as ``(batch, time, ·)`` from a tensor pair (``lengths`` None) or,
+    with ``y=None``, a list of recordings (padded at the end; ``lengths`` their real samples,
+    and errors name the recording)."""
+    if y is not None:
+        u_t, y_t = as_io(u, y)
+        return u_t, y_t, None
+    if isinstance(u, Tensor) or not isinstance(u, Sequence):
+        raise TypeError(
+            "identify(u, y) needs y; or give a list of (u, y) recordings as u, without y"
+        )
+    return stack_recordings(u)
+
+
+def _validation(validation: Any, max_lag: int) -> tuple[Tensor, Tensor, Tensor | None]:
+    """The monitoring data: one ``(u, y)`` pair, or a list of recordings with the mask of their
+    real regression rows."""
+    if isinstance(validation, list):
+        u_v, y_v, lengths = stack_recordings(validation, "validation recording")
+        return u_v, y_v, sample_mask(lengths, u_v.shape[1], u_v.device)[:, max_lag:]
+    u_v, y_v = as_io(*validation, u_name="validation u", y_name="validation y")
+    return u_v, y_v, None
+
+
 def _holdout_start(s: Settings, n_samples: int) -> int:
     """First sample of the held-out tail for choices made before the model exists."""
     return min(n_samples - 1, max(1, round(n_samples * (1.0 - s.holdout))))
@@ -216,6 +257,7 @@ def _structure_and_offset(
     s: Settings,
     u: Tensor,
     y: Tensor,
+    lengths: tuple[int, ...] | None,
     given: tuple[Any, Any] | None,
     ckpt: dict | None,
     tick: Callable[[], None] | None = None,
@@ -235,13 +277,17 @@ def _structure_and_offset(
             ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
             features=ms.get("input_features"),
         )
-    t0 = _holdout_start(s, u.shape[1])
+    if lengths is None:  # one length: one held-out start
+        t0, real = _holdout_start(s, u.shape[1]), torch.ones_like(u[..., 0], dtype=torch.bool)
+    else:
+        t0 = [_holdout_start(s, n) for n in lengths]
+        real = sample_mask(lengths, u.shape[1], u.device)
     options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     first = None if s.input_features in ("none", "auto") else s.input_features
     best = None
     for offset in options:
-        u0, y0 = _operating_point(offset, u, y, given)
-        structure = _search(s, u - u0, y - y0, t0, first, tick)
+        u0, y0 = _operating_point(offset, u, y, real, given)
+        structure = _search(s, u - u0, y - y0, t0, lengths, first, tick)
         if best is None or _rmse(structure) < _rmse(best[2]):
             best = (u0, y0, structure, offset)
     u0, y0, structure, offset = best
@@ -249,10 +295,12 @@ def _structure_and_offset(
         # A fixed structure is not searched, but the bases are still compared on it.
         fixed = structure.report is None
         if fixed:
-            structure = _search(s, u - u0, y - y0, t0, None, tick, score_fixed=True)
+            structure = _search(s, u - u0, y - y0, t0, lengths, None, tick, score_fixed=True)
         for basis in BASES:
             try:
-                candidate = _search(s, u - u0, y - y0, t0, basis, tick, score_fixed=fixed)
+                candidate = _search(
+                    s, u - u0, y - y0, t0, lengths, basis, tick, score_fixed=fixed
+                )
             except ValueError:  # a basis the data cannot support (a constant input, too few
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
@@ -271,7 +319,8 @@ def _search(
     s: Settings,
     u: Tensor,
     y: Tensor,
-    t0: int,
+    t0: int | list[int],
+    lengths: tuple[int, ...] | None,
     basis: str | None,
     tick: Callable[[], None] | None = None,
     *,
@@ -284,9 +333,10 @@ def _search(
         features = InputFeatures(
             u.shape[-1], basis, degree=s.feature_degree, sets=s.feature_sets
         ).to(u)
-        u, repeats = features.fit(u)(u), features.per_input
+        real = u if lengths is None else u[sample_mask(lengths, u.shape[1], u.device)][None]
+        u, repeats = features.fit(real)(u), features.per_input
     structure = choose_structure(
-        s, u, y, t0, repeats=repeats, tick=tick, score_fixed=score_fixed
+        s, u, y, t0, lengths=lengths, repeats=repeats, tick=tick, score_fixed=score_fixed
     )
     if basis is not None:
         structure = dataclasses.replace(structure, features=basis)
@@ -303,10 +353,11 @@ def _rmse(structure: Structure) -> float:
 
 
 def _operating_point(
-    offset: str, u: Tensor, y: Tensor, given: tuple[Any, Any] | None
+    offset: str, u: Tensor, y: Tensor, real: Tensor, given: tuple[Any, Any] | None
 ) -> tuple[Tensor, Tensor]:
     """``(u0, y0)`` as ``(n_inputs,)`` and ``(1,)`` tensors like ``u``: given, the training
-    means (``"mean"``, and ``"auto"`` where the structure is fixed), or zeros."""
+    means over the real samples (``real``, ``(batch, time)``; ``"mean"``, and ``"auto"`` where
+    the structure is fixed), or zeros."""
     if given is not None:
         u0 = torch.as_tensor(given[0], dtype=u.dtype, device=u.device).reshape(-1)
         y0 = torch.as_tensor(given[1], dtype=u.dtype, device=u.device).reshape(-1)
@@ -317,17 +368,18 @@ def _operating_point(
             )
         return u0.expand(u.shape[-1]), y0
     if offset in ("mean", "auto"):
-        return u.mean((0, 1)), y.mean((0, 1))
+        return u[real].mean(0), y[real].mean(0)
     return u.new_zeros(u.shape[-1]), y.new_zeros(1)
 
 
-def _n_fit(s: Settings, n_samples: int, max_lag: int) -> int:
-    """Fitted rows of each experiment; the rest of its rows (the tail) are held out."""
+def _n_fit(s: Settings, n_samples: int, max_lag: int, recording: int | None = None) -> int:
+    """Fitted rows of an experiment; the rest of its rows (the tail) are held out."""
     rows = n_samples - max_lag
     n_fit = round(rows * (1.0 - s.holdout))
     if rows < 4 or not 1 <= n_fit < rows:
+        what = "the training data have" if recording is None else f"recording {recording} has"
         raise ValueError(
-            f"the training data have {n_samples} samples, {rows} regression rows after the "
+            f"{what} {n_samples} samples, {rows} regression rows after the "
             f"lags (max_lag={max_lag}); with holdout={s.holdout} that leaves {n_fit} to fit "
             f"and {rows - n_fit} to hold out. Use more data, smaller orders or another holdout."
         )

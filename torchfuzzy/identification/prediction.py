@@ -17,10 +17,10 @@ __all__ = ["prediction_stage"]
 def prediction_stage(run: Run, data: TrainingData, stage_state: dict | None) -> str:
     """Run the stage on ``data`` (resuming from ``stage_state``); returns its stop reason."""
     m, s = run.model, run.s
-    u, y, n_fit = data.u, data.y, data.n_fit
+    u, y, fit = data.u, data.y, data.fit
     names = [f"model.{n}" for n in nonlinear_names(s.learn_alpha, s.learn_centers)]
     varpro = SOLVERS[s.solver].variable_projection
-    residual = OneStepResidual(m, s.ridge, varpro=varpro, n_fit=n_fit)
+    residual = OneStepResidual(m, s.ridge, varpro=varpro, fit=fit)
     if not names:
         return NOTHING_TO_OPTIMISE
 
@@ -28,14 +28,14 @@ def prediction_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
         with torch.no_grad():
             phi, mu, target = m.design(u, y)
             theta = _solve_consequents(
-                phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=s.ridge, bias=m.bias
+                phi[fit], mu[fit], target[..., 0][fit], ridge=s.ridge, bias=m.bias
             )
             m.consequent.load_solution(theta)
 
     if not varpro and stage_state is None:
         refit_head()
     args = (u, y)
-    objective = Objective(residual, args, slice(0, n_fit), args, slice(n_fit, None))
+    objective = Objective(residual, args, fit, args, data.held)
     reason = optimise(
         run,
         "prediction",
@@ -46,5 +46,5 @@ def prediction_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
         stage_state,
         refresh=None if varpro else refit_head,
     )
-    m.fit_consequents(u, y, ridge=s.ridge)
+    m.fit_consequents(u, y, ridge=s.ridge, rows=data.real)
     return reason

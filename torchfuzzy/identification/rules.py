@@ -40,7 +40,7 @@ def _scratch_solver(
     """A copy of the model, φ of every row, and a function that installs a rule base in the
     copy, solves θ on the fitted rows and returns the memberships of every row."""
     scratch = copy.deepcopy(model)
-    n_head = data.n_fit
+    fit = data.fit
     with torch.no_grad():
         phi = scratch._regressors(data.u, data.y)
         Z_all = scratch._standardise(phi)
@@ -50,7 +50,7 @@ def _scratch_solver(
         scratch.set_rules(centers, widths)
         mu = scratch.scheduler(Z_all)
         theta = _solve_consequents(
-            phi[:, :n_head], mu[:, :n_head], target[:, :n_head, 0], ridge=ridge, bias=scratch.bias
+            phi[fit], mu[fit], target[..., 0][fit], ridge=ridge, bias=scratch.bias
         )
         scratch.consequent.load_solution(theta)
         return mu
@@ -61,14 +61,14 @@ def _scratch_solver(
 def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
     """Held-out one-step MSE (the paper's criterion)."""
     scratch, phi, install = _scratch_solver(model, data, ridge)
-    n_head = data.n_fit
+    held = data.held
     target = data.y[:, model.max_lag :]
 
     @torch.no_grad()
     def score(centers: Tensor, widths: Tensor) -> float:
         mu = install(centers, widths)
-        y_hat = scratch.consequent(phi[:, n_head:], mu[:, n_head:])
-        return float((target[:, n_head:] - y_hat).square().mean())
+        y_hat = scratch.consequent(phi[held], mu[held])
+        return float((target[held] - y_hat).square().mean())
 
     return score
 
@@ -80,8 +80,9 @@ def free_run_scorer(
     or a rule base with an unstable local model, scores ``inf`` (what a plant model must do,
     SPEC §5.3)."""
     scratch, _, install = _scratch_solver(model, data, ridge)
-    t0 = model.max_lag + data.n_fit
-    u, y = data.u, data.y
+
+    def simulate(u: Tensor, y_w: Tensor, u_w: Tensor) -> Tensor:
+        return scratch.simulate(u, y_init=y_w, u_init=u_w)
 
     @torch.no_grad()
     def score(centers: Tensor, widths: Tensor) -> float:
@@ -89,10 +90,9 @@ def free_run_scorer(
         if stable_rules and scratch.n_rules > 1 and not local_models_stable(scratch):
             return math.inf
         try:
-            y_sim = scratch.simulate(u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
+            return float(data.held_out_free_run(simulate))
         except SimulationDivergedError:
             return math.inf
-        return float((y[:, t0:] - y_sim).square().mean())
 
     return score
 
@@ -121,7 +121,7 @@ def choose_rules(
     """
     with torch.no_grad():
         Z_all = model._standardise(model._regressors(data.u, data.y))
-    Z_head = Z_all[:, : data.n_fit].reshape(-1, Z_all.shape[-1])
+    Z_head = Z_all[data.fit]
     if s.rules == 1 or (s.rules == "auto" and resolved.max_rules < 2):
         # One rule: the fractional ARX (also all that the rows support for an automatic count).
         return Z_head.mean(0, keepdim=True), Z_head.new_ones(1), [], None
@@ -191,8 +191,8 @@ def initialise(
     tick: Callable[[], None] | None = None,
 ) -> FitHistory:
     """Standardisation statistics, the rule base and θ by global least squares (eq 20)."""
-    model.fit_standardization(data.u, data.y)
+    model.fit_standardization(data.u, data.y, rows=data.real)
     centers, widths, search, collapse = choose_rules(model, data, s, resolved, tick)
     model.set_rules(centers, widths)
-    model.fit_consequents(data.u, data.y, ridge=s.ridge)
+    model.fit_consequents(data.u, data.y, ridge=s.ridge, rows=data.real)
     return FitHistory(rule_search=search, collapse=collapse)

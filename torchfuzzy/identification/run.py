@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,23 +15,60 @@ from torch import Tensor
 from ..model import FractionalTSModel
 from .checkpoint import save_checkpoint
 from .history import FitHistory
+from .recordings import held_out_free_run
 from .settings import Resolved, Settings
 
 __all__ = ["Run", "TrainingData"]
 
 
 class TrainingData:
-    """The training signals of a fit and the split of their regression rows: the first
-    ``n_fit`` rows are fitted, the rest are held out for every selection.
+    """The training signals of a fit and the split of their regression rows.
+
+    Each experiment (a recording) has its own zero initial history; recordings of different
+    lengths are padded at the end (:mod:`.recordings`), ``lengths`` giving their real samples.
+    Of experiment b's regression rows (samples ``max_lag … lengths[b] - 1``) the first
+    ``n_fit[b]`` are fitted (``fit``) and the rest, its tail, are held out for every selection
+    (``held``); padded rows are in neither.
 
     Shape:
-        ``u``: ``(batch, time, n_inputs)``; ``y``: ``(batch, time, 1)``.
+        ``u``: ``(batch, time, n_inputs)``; ``y``: ``(batch, time, 1)``; ``fit``, ``held``:
+        ``(batch, time - max_lag)`` booleans.
     """
 
-    def __init__(self, u: Tensor, y: Tensor, n_fit: int) -> None:
+    def __init__(
+        self,
+        u: Tensor,
+        y: Tensor,
+        n_fit: int | Sequence[int],
+        max_lag: int,
+        lengths: Sequence[int] | None = None,
+    ) -> None:
+        batch, n_samples = y.shape[:2]
         self.u = u
         self.y = y
-        self.n_fit = n_fit
+        self.max_lag = max_lag
+        self.lengths = tuple(lengths) if lengths is not None else (n_samples,) * batch
+        self.n_fit = (n_fit,) * batch if isinstance(n_fit, int) else tuple(n_fit)
+        row = torch.arange(n_samples - max_lag, device=y.device)[None, :]
+        n_head = torch.tensor(self.n_fit, device=y.device)[:, None]
+        rows = torch.tensor(self.lengths, device=y.device)[:, None] - max_lag
+        self.fit = row < n_head
+        self.held = (row >= n_head) & (row < rows)
+
+    @property
+    def real(self) -> Tensor:
+        """The regression rows that are not padding, ``(batch, time - max_lag)``."""
+        return self.fit | self.held
+
+    @property
+    def starts(self) -> tuple[int, ...]:
+        """Each experiment's first held-out sample."""
+        return tuple(self.max_lag + n for n in self.n_fit)
+
+    def held_out_free_run(self, simulate: Callable[[Tensor, Tensor, Tensor], Tensor]) -> Tensor:
+        """MSE of each experiment's held-out tail run free after its measured past, pooled
+        (``simulate(u_future, y_init, u_init) -> ŷ``, which may raise)."""
+        return held_out_free_run(self.u, self.y, self.starts, self.lengths, simulate)
 
 
 class Run:
@@ -54,7 +91,7 @@ class Run:
         logger: Any = None,
         callback: Callable[[dict], None] | None = None,
         progress: Any = None,
-        validation: tuple[Tensor, Tensor] | None = None,
+        validation: tuple[Tensor, Tensor, Tensor | None] | None = None,
         operating_point: tuple[Tensor, Tensor] | None = None,
     ) -> None:
         self.model = model
@@ -145,6 +182,8 @@ class Run:
 
     @torch.no_grad()
     def validation_cost(self) -> float:
-        """One-step J of the current model on the monitoring-only validation data."""
-        u_v, y_v = self.validation
-        return float((y_v[:, self.model.max_lag :] - self.model(u_v, y_v)).square().mean())
+        """One-step J of the current model on the monitoring-only validation data (``(u, y,
+        rows)``: ``rows`` masks the padding of recordings of different lengths, or is None)."""
+        u_v, y_v, rows = self.validation
+        e = y_v[:, self.model.max_lag :] - self.model(u_v, y_v)
+        return float((e if rows is None else e[rows]).square().mean())

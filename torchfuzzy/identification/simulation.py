@@ -4,6 +4,7 @@ the simulation (one-step J is biased by output noise; the output error is not, S
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -15,22 +16,31 @@ from .solvers import optimise
 __all__ = ["simulation_stage", "windows"]
 
 
-def windows(u: Tensor, y: Tensor, k0: int, n_fit: int, width: int) -> tuple[Tensor, ...]:
-    """Overlapping free-run windows inside the fitted rows, each with its whole measured past as
-    warm-up (zero-padded in front to one length, which is the GL zero history), so the batch of
-    short runs keeps the long memory exactly.
+def windows(
+    u: Tensor, y: Tensor, k0: int, n_fit: int | Sequence[int], width: int
+) -> tuple[Tensor, ...]:
+    """Overlapping free-run windows inside the fitted rows (``n_fit``: of every experiment, or
+    one count per experiment), each with its whole measured past as warm-up (zero-padded in
+    front to one length, which is the GL zero history), so the batch of short runs keeps the
+    long memory exactly.
 
     Shape:
-        returns ``(u_win, y_win, u_warm, y_warm)``, each ``(batch · n_windows, ·, channels)``.
+        returns ``(u_win, y_win, u_warm, y_warm)``, each ``(Σ_b n_windows(b), ·, channels)``.
     """
-    last = k0 + n_fit - width
-    starts = list(range(k0, last + 1, max(1, width // 2))) or [k0]
-    if starts[-1] != last and last > k0:
-        starts.append(last)
-    width = min(width, n_fit)
-    T0 = starts[-1]
+    n_fit = [n_fit] * u.shape[0] if isinstance(n_fit, int) else list(n_fit)
+    width = min(width, *n_fit)
+
+    def starts_of(n: int) -> list[int]:
+        last = k0 + n - width
+        starts = list(range(k0, last + 1, max(1, width // 2))) or [k0]
+        if starts[-1] != last and last > k0:
+            starts.append(last)
+        return starts
+
+    per_experiment = [starts_of(n) for n in n_fit]
+    T0 = max(starts[-1] for starts in per_experiment)
     pieces: list[list[Tensor]] = [[], [], [], []]
-    for b in range(u.shape[0]):
+    for b, starts in enumerate(per_experiment):
         for t in starts:
             pad = T0 - t
             pieces[0].append(u[b, t : t + width])
@@ -49,7 +59,8 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
     m, s = run.model, run.s
     u, y, n_fit = data.u, data.y, data.n_fit
     k0 = m.max_lag
-    full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0])
+    steps = tuple(n - k0 for n in data.lengths)  # each run stops at its recording's end
+    full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0], None if len(set(steps)) == 1 else steps)
     residual = FreeRunResidual(m)
     with torch.no_grad():
         if not bool(torch.isfinite(residual(*full)).all()):
@@ -60,11 +71,11 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
                 stacklevel=3,
             )
             return DIVERGED_AT_START
-    if s.sim_window is None or s.sim_window >= n_fit:
-        objective = Objective(residual, full, slice(0, n_fit), full, slice(n_fit, None))
+    if s.sim_window is None or s.sim_window >= max(n_fit):
+        objective = Objective(residual, full, data.fit, full, data.held)
     else:
         wins = windows(u, y, k0, n_fit, s.sim_window)
-        objective = Objective(residual, wins, slice(None), full, slice(n_fit, None))
+        objective = Objective(residual, wins, slice(None), full, data.held)
     names = [
         f"model.{n}"
         for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")

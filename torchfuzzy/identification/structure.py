@@ -10,6 +10,10 @@ g(d) = Σ_i θ_yi w_{d-i}(α) it reads ŷ(k) - Σ_{d≥1} g(d) ŷ(k-d) = c(k) + 
 share), a lower-triangular Toeplitz system that one ``solve_triangular`` answers exactly — no
 per-step Python loop, so thousands of candidates cost a few seconds.
 
+Several recordings of different lengths come padded at the end, with their ``lengths``; each
+has its own held-out start ``t0`` (one LS fit over all their fitted rows, one free run per
+recording).
+
 Shape:
     ``u`` ``(batch, time, n_inputs)``, ``y`` ``(batch, time, 1)``, already centred on the
     operating point.
@@ -28,6 +32,7 @@ from torch import Tensor
 from ..consequent import _solve_consequents
 from ..functional import _alpha_tensor, _gl_difference, gl_weights
 from ..regressors import _k0, lag_regressor
+from .recordings import pooled_mse, split_groups
 from .settings import Settings
 
 # Golden-section steps of the α refinement: the bracket shrinks to 0.618^10 ≈ 1 % of two grid
@@ -70,7 +75,9 @@ class LinearFreeRun:
     Args:
         u, y: training signals (centred).
         alpha: the order.
-        t0: first sample of the held-out tail (the fit uses rows k < t0).
+        t0: first sample of the held-out tail (the fit uses rows k < t0), or one per
+            experiment.
+        lengths: each experiment's real samples (padded at the end; default all of them).
         ridge: relative ridge of the LS solve.
         divergence_factor: a run leaving centre ± factor · half-range of the training output
             counts as diverged (SPEC §5.3).
@@ -81,54 +88,62 @@ class LinearFreeRun:
         u: Tensor,
         y: Tensor,
         alpha: float,
-        t0: int,
+        t0: int | Sequence[int],
         *,
+        lengths: Sequence[int] | None = None,
         ridge: float = 1e-8,
         divergence_factor: float = 100.0,
     ) -> None:
-        self.u, self.y, self.t0, self.ridge = u, y, t0, ridge
-        T = y.shape[1]
+        B, T = y.shape[:2]
+        self.u, self.y, self.ridge = u, y, ridge
+        self.starts = (t0,) * B if isinstance(t0, int) else tuple(t0)
+        self.groups = split_groups(self.starts, (T,) * B if lengths is None else lengths)
         a = _alpha_tensor(alpha, dtype=y.dtype, device=y.device)
         d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
         self.dy, self.du = d[..., :1], d[..., 1:]
         self.w = gl_weights(a, T)
-        lo, hi = y[:, :t0].amin(), y[:, :t0].amax()
+        head = torch.cat([y[idx, :t0].reshape(-1) for idx, t0, _ in self.groups])
+        lo, hi = head.amin(), head.amax()
         self.centre = 0.5 * (lo + hi)
         self.bound = divergence_factor * torch.clamp(0.5 * (hi - lo), min=1e-300)
-        # (i - j) for the tail × everything, and its valid part (strict past)
+        # (i - j) for each group's tail × its samples, and its valid part (strict past)
         idx = torch.arange(T, device=y.device)
-        self.lag = idx[t0:, None] - idx[None, :]  # (T - t0, T)
+        self.lags = [idx[t0:n, None] - idx[None, :n] for _, t0, n in self.groups]
 
     def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> float:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
-        y, t0 = self.y, self.t0
+        y = self.y
         k0 = _k0(na, nb, nk)
-        if t0 - k0 < na + sum(nb) + 1:
+        if min(self.starts) - k0 < na + sum(nb) + 1:
             return math.inf
         phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
         target = y[:, k0:, 0]
-        n_fit = t0 - k0
+        row = torch.arange(phi.shape[1], device=y.device)[None, :]
+        fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
         ones = phi.new_ones(*phi.shape[:-1], 1)
         theta = _solve_consequents(
-            phi[:, :n_fit], ones[:, :n_fit], target[:, :n_fit], ridge=self.ridge, bias=False
+            phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=False
         )[0]
-        c = phi[:, n_fit:, na:] @ theta[na:]  # (B, L): the input part over the tail
         # g(d) = Σ_i θ_yi w_{d-i}: ŷ(k) depends on y(k-d) through Δ^α y(k-i).
         T = y.shape[1]
         g = y.new_zeros(T + 1)
         for i in range(1, na + 1):
             g[i:] = g[i:] + theta[i - 1] * self.w[: T + 1 - i]
-        G = torch.where(self.lag > 0, g[self.lag.clamp(0, T)], g.new_zeros(()))  # (L, T)
-        past = y[:, :t0, 0] @ G[:, :t0].T  # (B, L): what the measured past contributes
-        L = torch.eye(T - t0, dtype=y.dtype, device=y.device) - G[:, t0:]
-        rhs = (c + past).T  # (L, B)
-        with torch.no_grad():
-            y_sim = torch.linalg.solve_triangular(L, rhs, upper=False).T
-        if not bool(torch.isfinite(y_sim).all()) or bool(
-            ((y_sim - self.centre).abs() > self.bound).any()
-        ):
-            return math.inf
-        return float((y[:, t0:, 0] - y_sim).square().mean().sqrt())
+        errors = []
+        for (idx, t0, n), lag in zip(self.groups, self.lags):
+            c = phi[idx, t0 - k0 : n - k0, na:] @ theta[na:]  # (B, L): the input part, tail
+            G = torch.where(lag > 0, g[lag.clamp(0, T)], g.new_zeros(()))  # (L, n)
+            past = y[idx, :t0, 0] @ G[:, :t0].T  # (B, L): what the measured past contributes
+            L = torch.eye(n - t0, dtype=y.dtype, device=y.device) - G[:, t0:]
+            rhs = (c + past).T  # (L, B)
+            with torch.no_grad():
+                y_sim = torch.linalg.solve_triangular(L, rhs, upper=False).T
+            if not bool(torch.isfinite(y_sim).all()) or bool(
+                ((y_sim - self.centre).abs() > self.bound).any()
+            ):
+                return math.inf
+            errors.append(y[idx, t0:n, 0] - y_sim)
+        return float(pooled_mse(errors).sqrt())
 
 
 def _per_input(values: Iterable[int], n_inputs: int) -> list[tuple[int, ...]]:
@@ -138,8 +153,9 @@ def _per_input(values: Iterable[int], n_inputs: int) -> list[tuple[int, ...]]:
 def search_structure(
     u: Tensor,
     y: Tensor,
-    t0: int,
+    t0: int | Sequence[int],
     *,
+    lengths: Sequence[int] | None = None,
     na: int | None,
     nb: Sequence[int] | None,
     nk: Sequence[int] | None,
@@ -168,7 +184,7 @@ def search_structure(
     nb_grid = [tuple(nb)] if nb is not None else _per_input(range(1, max_order + 1), m)
     nk_first = [tuple(nk)] if nk is not None else _per_input([1], m)
     tried: list[Candidate] = []
-    runs = {a: LinearFreeRun(u, y, a, t0, ridge=ridge) for a in alphas}
+    runs = {a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge) for a in alphas}
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
         for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):
@@ -194,7 +210,7 @@ def search_structure(
             if len(tops) == refine:
                 break
         for c in tops:
-            tried.extend(_refine_alpha(u, y, t0, c, sorted(alphas), ridge, tick))
+            tried.extend(_refine_alpha(u, y, t0, lengths, c, sorted(alphas), ridge, tick))
     return _parsimonious(tried), tried
 
 
@@ -214,7 +230,8 @@ def _parsimonious(tried: list[Candidate]) -> Candidate:
 def _refine_alpha(
     u: Tensor,
     y: Tensor,
-    t0: int,
+    t0: int | Sequence[int],
+    lengths: Sequence[int] | None,
     start: Candidate,
     grid: list[float],
     ridge: float,
@@ -232,7 +249,9 @@ def _refine_alpha(
             start.nb,
             start.nk,
             a,
-            LinearFreeRun(u, y, a, t0, ridge=ridge).rmse(start.na, start.nb, start.nk),
+            LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge).rmse(
+                start.na, start.nb, start.nk
+            ),
         )
         out.append(c)
         if tick is not None:
@@ -282,13 +301,19 @@ class Structure:
 
 
 def _check_length(
-    n_samples: int, t0: int, na: int, nb: tuple[int, ...], nk: tuple[int, ...]
+    n_samples: int,
+    t0: int,
+    na: int,
+    nb: tuple[int, ...],
+    nk: tuple[int, ...],
+    recording: int | None = None,
 ) -> None:
     k0 = _k0(na, nb, nk)
     need_fit = k0 + na + sum(nb) + 1
     if t0 < need_fit or n_samples - t0 < 2:
+        what = "the training data have" if recording is None else f"recording {recording} has"
         raise ValueError(
-            f"the training data have {n_samples} samples: too few to choose the structure on a "
+            f"{what} {n_samples} samples: too few to choose the structure on a "
             f"held-out tail (the smallest candidate, na={na} nb={list(nb)} nk={list(nk)}, needs "
             f"{need_fit} samples to fit and 2 to hold out). Use more data, or give na, nb, nk "
             "and alpha0 yourself."
@@ -299,8 +324,9 @@ def choose_structure(
     s: Settings,
     u: Tensor,
     y: Tensor,
-    t0: int,
+    t0: int | Sequence[int],
     *,
+    lengths: Sequence[int] | None = None,
     repeats: int = 1,
     tick: Callable[[], None] | None = None,
     score_fixed: bool = False,
@@ -310,7 +336,9 @@ def choose_structure(
     Args:
         s: the :class:`~torchfuzzy.identification.settings.Settings`.
         u, y: training signals, centred on the operating point.
-        t0: first sample of the held-out tail.
+        t0: first sample of the held-out tail, or one per experiment.
+        lengths: each experiment's real samples, for recordings padded at the end to one
+            length (default: all samples are real); with it, errors name the recording.
         repeats: channels of ``u`` per input (its input features, input by input); each
             input's channels share its nb and nk.
         tick: called after every candidate (a progress bar).
@@ -334,16 +362,22 @@ def choose_structure(
     if na is not None and nb is not None and nk is not None and s.alpha0 != "auto":
         alpha0, report = float(s.alpha0), None
         if score_fixed:
-            rmse = LinearFreeRun(u, y, alpha0, t0, ridge=s.ridge).rmse(na, nb, nk)
+            run = LinearFreeRun(u, y, alpha0, t0, lengths=lengths, ridge=s.ridge)
+            rmse = run.rmse(na, nb, nk)
             given = Candidate(na, nb[::repeats], nk[::repeats], alpha0, rmse).to_dict()
             report = {"best": given, "candidates": 1, "holdout_start": t0, "fixed": True}
         return Structure(na, nb[::repeats], nk[::repeats], alpha0, report)
     alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
-    _check_length(y.shape[1], t0, na or 1, nb or (1,) * m, nk or (1,) * m)
+    if isinstance(t0, int):
+        _check_length(y.shape[1], t0, na or 1, nb or (1,) * m, nk or (1,) * m)
+    else:
+        for i, (n, t) in enumerate(zip(lengths, t0)):
+            _check_length(n, t, na or 1, nb or (1,) * m, nk or (1,) * m, recording=i)
     best, tried = search_structure(
         u,
         y,
         t0,
+        lengths=lengths,
         na=na,
         nb=nb,
         nk=nk,

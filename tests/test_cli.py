@@ -565,3 +565,93 @@ def test_a_fit_through_the_cli_does_not_depend_on_the_units(tmp_path: Path) -> N
         fits.append((metrics["test"]["simulation"]["fit"], metrics["alpha"]))
     assert fits[1][0] == pytest.approx(fits[0][0], rel=1e-6)
     assert fits[1][1] == pytest.approx(fits[0][1], rel=1e-6, abs=1e-9)
+
+
+# -- several recordings ------------------------------------------------------------------------
+def _write_csv(path: Path, n: int, seed: int, header: str = "u,y") -> Path:
+    u, y, _ = academic_example(n, seed=seed)
+    rows = [header, *(f"{a!r},{b!r}" + (",0.0" * (header.count(",") - 1))
+                      for a, b in zip(u.tolist(), y.tolist()))]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("recordings")
+    return {name: _write_csv(folder / f"{name}.csv", n, seed)
+            for name, n, seed in (("a", 260, 1), ("b", 170, 2), ("c", 200, 3))}
+
+
+@pytest.fixture(scope="module")
+def multi_fit(recordings: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("multi") / "run"
+    argv = ["fit", recordings["a"], recordings["b"], "--test", recordings["c"], "--out", out,
+            *FAST, "--no-plots"]
+    assert run(argv) == 0
+    return out
+
+
+def test_fit_on_several_files_scores_each_recording_and_pools_them(
+    multi_fit: Path, recordings: dict[str, Path]
+) -> None:
+    result = json.loads((multi_fit / "metrics.json").read_text())
+    per = result["recordings"]
+    assert [r["name"] for r in per["train"]] == [str(recordings["a"]), str(recordings["b"])]
+    assert [r["n_samples"] for r in per["train"]] == [260, 170]
+    assert per["validation"] == [] and result["validation"] is None
+    assert result["test"] == {k: v for k, v in per["test"][0].items()
+                              if k in ("prediction", "simulation")}
+    # pooled train fit %: 100 (1 - ‖e‖ / ‖y - ȳ‖) over both recordings' errors together, each
+    # run free from its own first max_lag samples
+    model = FractionalTSModel.load(multi_fit / "model.pt")
+    k0, ys, es = model.max_lag, [], []
+    for name in ("a", "b"):
+        data = torch.tensor(np.loadtxt(recordings[name], delimiter=",", skiprows=1))
+        u, y = data[None, :, :1], data[None, :, 1:]
+        with torch.no_grad():
+            y_sim = model.simulate(u[:, k0:], y[:, :k0], u[:, :k0])
+        ys.append(y[0, k0:, 0])
+        es.append((y[:, k0:] - y_sim)[0, :, 0])
+    y, e = torch.cat(ys), torch.cat(es)
+    pooled = 100 * (1 - e.norm() / (y - y.mean()).norm())
+    assert result["train"]["simulation"]["fit"] == pytest.approx(float(pooled), rel=1e-9)
+    assert per["train"][0]["simulation"]["fit"] != pytest.approx(float(pooled), rel=1e-6)
+
+
+def test_evaluate_scores_a_whole_separate_recording_from_rest(
+    multi_fit: Path, recordings: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run(["evaluate", multi_fit / "model.pt", recordings["c"], "--json",
+                "--warmup", 0]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["warmup"] == 0 and result["n_evaluated"] == 200
+    model = FractionalTSModel.load(multi_fit / "model.pt")
+    data = torch.tensor(np.loadtxt(recordings["c"], delimiter=",", skiprows=1))
+    with torch.no_grad():
+        y_sim = model.simulate(data[None, :, :1])  # at rest
+    y = data[:, 1]
+    fit = 100 * (1 - (y - y_sim[0, :, 0]).norm() / (y - y.mean()).norm())
+    assert result["simulation"]["fit"] == pytest.approx(float(fit), rel=1e-9)
+    assert result["n_predicted"] == 200 - model.max_lag
+
+
+@pytest.mark.parametrize("flag", ["--test", "--validate"])
+def test_fit_refuses_a_recording_with_other_columns(
+    flag: str, recordings: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = _write_csv(tmp_path / "other.csv", 100, 4, header="u,y,v")
+    argv = ["fit", recordings["a"], recordings["b"], flag, other, "--out", tmp_path / "o", *FAST]
+    assert run(argv) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert str(other) in line and "same columns" in line
+
+
+def test_fit_names_the_file_of_a_too_short_recording(
+    recordings: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    short = _write_csv(tmp_path / "short.csv", 5, 4)
+    argv = ["fit", recordings["a"], short, "--out", tmp_path / "o", *FAST]
+    assert run(argv) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert f"recording 1 ({short}) has 5 samples" in line

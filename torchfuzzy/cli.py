@@ -2,7 +2,9 @@
 
 - ``demo`` runs the paper's academic example on data the package generates.
 - ``fit DATA --out DIR`` fits a model to a user's recording (first part trains, the rest tests)
-  and writes what :func:`torchfuzzy.run_experiment` writes.
+  and writes what :func:`torchfuzzy.run_experiment` writes; ``fit DATA1 DATA2 … [--validate
+  FILE] [--test FILE]`` fits on several whole recordings, each its own experiment
+  (:func:`torchfuzzy.experiment.run_recordings`), scoring each and all of them pooled.
 - ``evaluate MODEL DATA`` reports one-step and free-run metrics of a saved model on a new file.
 - ``simulate MODEL DATA --out FILE`` writes the free-run output as CSV.
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import shlex
 import signal
 import sys
@@ -321,14 +324,36 @@ def _signals(selection: _Selection, table: Any) -> dict[str, Any]:
     }
 
 
-def _load_data(args: argparse.Namespace, model: Any = None) -> Any:
-    """The table of ``args.data``; the named columns pick the signals of a workspace archive."""
+def _load_data(args: argparse.Namespace, model: Any = None, path: Path | None = None) -> Any:
+    """The table of ``path`` (default ``args.data``); the named columns pick the signals of a
+    workspace archive."""
     from .datasets import load_table
 
     recorded = (model.signals or {}) if model is not None else {}
     names = [*(args.inputs or []), args.output, *(recorded.get("inputs") or []),
              recorded.get("output")]
-    return load_table(args.data, key=args.key, signals=[c for c in names if c is not None])
+    path = args.data if path is None else path
+    return load_table(path, key=args.key, signals=[c for c in names if c is not None])
+
+
+def _select_like(table: Any, first: _Selection, first_table: Any, args: argparse.Namespace,
+                 role: str) -> _Selection:
+    """Another recording of a fit: the first training file's columns, by name where both
+    files have headers, else by position (then the files must have as many columns)."""
+    if _named(first_table) and _named(table):
+        if sorted(table.columns) != sorted(first_table.columns):
+            raise CLIError(
+                f"{role} file {table.path} has the columns {', '.join(table.columns)} but "
+                f"{first_table.path} has {', '.join(first_table.columns)}: every recording of "
+                "a fit needs the same columns"
+            )
+        return _select_for_fit(table, first.inputs, first.output)
+    if table.data.shape[1] != first_table.data.shape[1]:
+        raise CLIError(
+            f"{role} file {table.path} has {table.data.shape[1]} column(s) but {first_table.path} "
+            f"has {first_table.data.shape[1]}: every recording of a fit needs the same columns"
+        )
+    return _select_for_fit(table, args.inputs, args.output)
 
 
 def _load_model(path: Path, device: str) -> Any:
@@ -481,6 +506,9 @@ def _fit(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     out: Path = args.out
     device = _check_device(args.device)
+    if len(args.data) > 1 or args.test is not None or args.validate is not None:
+        return _fit_recordings(args, device, started)
+    args.data = args.data[0]
     table = _load_data(args)
     sel = _select_for_fit(table, args.inputs, args.output)
     _check_excitation(sel, round(sel.u.shape[0] * args.train_fraction))
@@ -534,6 +562,85 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> int:
+    """``fit`` on several whole recordings (each its own experiment), with an optional
+    validation and test recording: nothing is split by ``--train-fraction``."""
+    from .experiment import format_summary, run_recordings
+
+    tables = [_load_data(args, path=p) for p in args.data]
+    sel = _select_for_fit(tables[0], args.inputs, args.output)
+    train = [sel] + [_select_like(t, sel, tables[0], args, "training") for t in tables[1:]]
+    for s_ in train:
+        _check_excitation(s_, s_.u.shape[0])
+    extra_sel = {}
+    for role, path in (("validation", args.validate), ("test", args.test)):
+        if path is not None:
+            extra_sel[role] = _select_like(_load_data(args, path=path), sel, tables[0], args, role)
+    settings: dict[str, Any] = {name: getattr(args, name) for name in _setting_names()}
+    settings["device"] = device
+    print(
+        f"torchfuzzy fit: {len(train)} training recording(s) "
+        f"({', '.join(f'{p} ({s_.u.shape[0]} samples)' for p, s_ in zip(args.data, train))}), "
+        f"{sel.describe()}"
+        + "".join(f"; {role} {getattr(args, 'validate' if role == 'validation' else role)}"
+                  for role in extra_sel)
+    )
+
+    def pair(s_: _Selection) -> tuple[Any, Any]:
+        return s_.u, s_.y
+
+    def describe(path: Path, s_: _Selection) -> dict[str, Any]:
+        return {"path": str(path), "n_samples": int(s_.u.shape[0])}
+
+    files = {"train": [describe(p, s_) for p, s_ in zip(args.data, train)]}
+    for role, s_ in extra_sel.items():
+        files[role] = describe(args.validate if role == "validation" else args.test, s_)
+    try:
+        result = run_recordings(
+            [pair(s_) for s_ in train],
+            args.out,
+            name=Path(args.data[0]).stem,
+            names=[str(p) for p in args.data],
+            validation=pair(extra_sel["validation"]) if "validation" in extra_sel else None,
+            test=pair(extra_sel["test"]) if "test" in extra_sel else None,
+            validation_name=str(args.validate),
+            test_name=str(args.test),
+            settings=settings,
+            tensorboard=args.tensorboard,
+            plots=not args.no_plots,
+            overwrite=args.force,
+            signal_names=_signals(sel, tables[0]),
+            extra={"data": {"inputs": sel.inputs, "output": sel.output, "time": sel.time,
+                            "files": files}},
+        )
+    except ValueError as err:  # name the file, not only the recording's index
+        raise CLIError(_name_files(str(err), args.data)) from None
+    print(format_summary(result))
+    for part in ("train", "validation", "test"):
+        for rec in result["recordings"][part]:
+            fit = rec["simulation"].get("fit")
+            shown = "diverged" if rec["simulation"].get("diverged") else _number(fit, ".2f")
+            print(f"{part:<10} {rec['name']}: free-run fit {shown} %")
+    print(
+        f"α̂ = {result['alpha']:.4f}, {result['n_rules']} rules, fit in "
+        f"{result['fit_seconds']:.2f} s ({time.perf_counter() - started:.1f} s in all); "
+        f"results in {args.out}/"
+    )
+    if args.tensorboard:
+        _tensorboard_hint(args.out)
+    return 0
+
+
+def _name_files(message: str, paths: Sequence[Path]) -> str:
+    """identify counts recordings from 0: say which file that is."""
+    return re.sub(
+        r"(?<!validation )recording (\d+)",
+        lambda m: f"recording {m.group(1)} ({paths[int(m.group(1))]})"
+        if int(m.group(1)) < len(paths) else m.group(0),
+        message,
+    )
+
+
 def _metrics(model: Any, u: Any, y: Any, warmup: int) -> dict[str, Any]:
     import torch
 
@@ -541,9 +648,10 @@ def _metrics(model: Any, u: Any, y: Any, warmup: int) -> dict[str, Any]:
     from .metrics import report
 
     k0 = model.max_lag
+    start = max(warmup, k0)  # a one-step prediction needs max_lag measured samples before it
     with torch.no_grad():
-        y_pred = model(u, y)[:, warmup - k0 :]
-        pred = report(y[:, warmup:], y_pred)
+        y_pred = model(u, y)[:, start - k0 :]
+        pred = report(y[:, start:], y_pred)
         history = (u[:, :warmup], y[:, :warmup]) if warmup else (None, None)
         sim, _ = _simulate_report(model, u[:, warmup:], y[:, warmup:], *history)
     return {"prediction": pred, "simulation": sim}
@@ -560,7 +668,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     model = _load_model(args.model, _check_device(args.device))
     sel = _select_for_model(_load_data(args, model), args, model, need_output=True)
     n = sel.u.shape[0]
-    warmup = _warmup(args, model, n, model.max_lag, allow_rest=False)
+    warmup = _warmup(args, model, n, model.max_lag, allow_rest=True)
     like = {"dtype": model.dtype, "device": model.device}
     u_t, y_t = sel.u[None].to(**like), sel.y[None, :, None].to(**like)
     result = {
@@ -572,6 +680,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         "n_samples": n,
         "warmup": warmup,
         "n_evaluated": n - warmup,
+        "n_predicted": n - max(warmup, model.max_lag),
         "alpha": float(model.alpha),
         "n_rules": int(model.n_rules),
         "max_lag": model.max_lag,
@@ -582,7 +691,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         return 0
     print(
         f"torchfuzzy evaluate: {args.model} on {args.data} ({sel.describe()}); "
-        f"{n} samples, the first {warmup} are warm-up, metrics on the last {n - warmup}"
+        + (f"{n} samples, the first {warmup} are warm-up, metrics on the last {n - warmup}"
+           if warmup else f"{n} samples, the free run from rest on all of them, the one-step "
+           f"prediction on the last {n - model.max_lag}")
     )
     print(f"α̂ = {result['alpha']:.4f}, {result['n_rules']} rules")
     print(f"{'mode':<12} {'fit %':>8} {'MSE':>11} {'RMSE':>11}   error range")
@@ -742,10 +853,25 @@ def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
     fit.add_argument(
         "data",
         type=Path,
+        nargs="+",
         metavar="DATA",
-        help="data file: text/CSV (optional header), .npz or .mat",
+        help="data file: text/CSV (optional header), .npz or .mat; several files are several "
+        "recordings, each its own experiment, all of them training",
     )
     fit.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    fit.add_argument(
+        "--validate",
+        type=Path,
+        metavar="FILE",
+        help="a whole recording logged during the fit and scored (nothing is chosen on it)",
+    )
+    fit.add_argument(
+        "--test",
+        type=Path,
+        metavar="FILE",
+        help="a whole recording to score the model on; with --test or --validate (or several "
+        "DATA files) every DATA file trains whole and --train-fraction is not used",
+    )
     _add_columns(fit)
     if fit_settings:
         _add_settings(fit)
@@ -754,7 +880,7 @@ def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
         type=_fraction,
         default=0.5,
         metavar="F",
-        help="fraction of the samples, from the start, that trains",
+        help="fraction of the samples, from the start, that trains (one DATA file only)",
     )
     fit.add_argument(
         "--device",
@@ -780,10 +906,13 @@ def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
         help="metrics of a saved model on new data",
         description="One-step prediction and free-run metrics (MSE, RMSE, fit %, error range) "
         "of MODEL on the whole of DATA. The first WARMUP samples are measured history: the "
-        "free run starts after them, and both modes are scored on the same samples k >= WARMUP.",
+        "free run starts after them, and both modes are scored on the same samples k >= WARMUP. "
+        "With --warmup 0 the free run starts at rest and is scored on every sample (a whole "
+        "separate recording), the one-step prediction on k >= max_lag.",
     )
     _add_saved_model_io(
-        ev, "measured warm-up samples, at least the model's max_lag (default: max_lag)"
+        ev, "measured warm-up samples: 0 (start at rest) or at least the model's max_lag "
+        "(default: max_lag)"
     )
     ev.add_argument("--json", action="store_true", help="print the metrics as JSON")
     ev.set_defaults(func=_evaluate)

@@ -38,6 +38,7 @@ __all__ = [
     "format_summary",
     "run_academic",
     "run_experiment",
+    "run_recordings",
     "write_json_atomic",
     "write_text_atomic",
 ]
@@ -285,6 +286,135 @@ def run_experiment(
     return result
 
 
+Recording = tuple[Tensor, Tensor]
+
+
+def run_recordings(
+    train: Sequence[Recording],
+    out_dir: str | os.PathLike,
+    *,
+    name: str,
+    names: Sequence[str] | None = None,
+    validation: Recording | None = None,
+    test: Recording | None = None,
+    validation_name: str = "validation",
+    test_name: str = "test",
+    settings: dict[str, Any] | None = None,
+    tensorboard: bool = False,
+    plots: bool = True,
+    overwrite: bool = True,
+    signal_names: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> dict:
+    """Fit on several whole recordings, each its own experiment, and score each one.
+
+    The model is fitted on ``train`` (:func:`torchfuzzy.identify` with a list of recordings;
+    each holds out the tail of its own rows for the choices). ``validation`` is logged during
+    the fit (monitoring only) and scored; ``test`` is only scored. Each recording is scored on
+    its samples ``k >= max_lag``: one step ahead, and run free from its first ``max_lag``
+    measured samples (its own past only: no recording is glued to another).
+
+    Returns:
+        The ``metrics.json`` dictionary, written like :func:`run_experiment`'s (strict JSON,
+        atomically): ``recordings`` holds each recording's metrics (``train``, ``validation``,
+        ``test``: lists), and ``train``/``validation``/``test`` the pooled ones, ``None`` where
+        there is no such recording. Pooled fit % is 100·(1 − ‖e‖/‖y − ȳ‖) over every scored
+        sample of the part, e and y concatenated.
+
+    Raises:
+        ValueError: as :func:`torchfuzzy.identify`, naming the recording.
+        FileExistsError, BlockingIOError: as :func:`run_experiment`.
+
+    Files:
+        ``metrics.json``, ``history.json``, ``model.pt``, ``rules.md``, ``rules.csv`` and, with
+        ``plots``, ``alpha.png``.
+    """
+    settings = dict(settings or {})
+    parts = {"train": list(train), "validation": [validation] if validation else [],
+             "test": [test] if test else []}
+    labels = {
+        "train": list(names) if names is not None else [f"train {i}" for i in range(len(train))],
+        "validation": [validation_name],
+        "test": [test_name],
+    }
+    with (
+        RunDir(out_dir, overwrite=overwrite, run_files=RUN_FILES) as run,
+        _logger(run.tmp, tensorboard) as logger,
+    ):
+        started = time.perf_counter()
+        model, history = identify(
+            parts["train"], validation=parts["validation"] or None, logger=logger, **settings
+        )
+        fit_seconds = time.perf_counter() - started
+        model.signals = signal_names
+        result: dict[str, Any] = {
+            "run_id": run.run_id,
+            "name": name,
+            **_model_summary(model, fit_seconds),
+            "recordings": {},
+        }
+        for part, recordings in parts.items():
+            scored = [
+                _score_recording(model, u, y, label)
+                for label, (u, y) in zip(labels[part], recordings)
+            ]
+            result["recordings"][part] = [
+                {"name": label, "n_samples": n, **metrics}
+                for label, (metrics, n, _) in zip(labels[part], scored)
+            ]
+            result[part] = _pooled([pieces for *_, pieces in scored]) if scored else None
+        result.update(_fit_details(model, history, settings), **(extra or {}))
+        figures = {}
+        if plots:
+            from .plots import plot_alpha
+
+            figures["alpha"] = plot_alpha(
+                history.records, kept_alpha=float(model.alpha.detach())
+            )
+        result = _write_run(run.tmp, run.run_id, model, history, result, figures)
+        if logger is not None:
+            logger.close()
+    return result
+
+
+@torch.no_grad()
+def _score_recording(
+    model: FractionalTSModel, u: Tensor, y: Tensor, label: str
+) -> tuple[dict, int, dict]:
+    """Metrics of one whole recording on its samples ``k >= max_lag`` (the free run warmed up
+    by the first ``max_lag``), its length, and ``(y, ŷ)`` of each mode for pooling (``ŷ``
+    ``None`` where the free run diverges)."""
+    like = {"dtype": model.dtype, "device": model.device}
+    u, y = (t.to(**like) for t in as_io(u, y))
+    k0 = model.max_lag
+    if y.shape[1] <= k0:
+        raise ValueError(
+            f"{label} has {y.shape[1]} samples and cannot be scored: the model needs {k0} "
+            "samples of warm-up and at least one more"
+        )
+    y_pred = model(u, y)
+    sim, y_sim = _simulate_report(model, u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0])
+    metrics = {"prediction": report(y[:, k0:], y_pred), "simulation": sim}
+    pieces = {"prediction": (y[:, k0:], y_pred), "simulation": (y[:, k0:], y_sim)}
+    return metrics, y.shape[1], pieces
+
+
+def _pooled(pieces: list[dict]) -> dict:
+    """Each mode's metrics over every recording's scored samples, concatenated."""
+    out = {}
+    for mode in ("prediction", "simulation"):
+        ys = [p[mode][0].reshape(-1) for p in pieces]
+        hats = [p[mode][1] for p in pieces]
+        if any(h is None for h in hats):
+            out[mode] = {"diverged": True, "mse": None, "rmse": None, "fit": None,
+                         "error_range": None, "reason": "a recording's free run diverges"}
+            continue
+        out[mode] = report(torch.cat(ys), torch.cat([h.reshape(-1) for h in hats]))
+        if mode == "simulation":
+            out[mode]["diverged"] = False
+    return out
+
+
 def _fit_and_score(u_t, y_t, n_train, name, settings, baselines, profile, extra, logger) -> tuple:
     """Fit on the training part; the model, its history, the data in its dtype, the signals
     and the metrics dictionary."""
@@ -299,13 +429,39 @@ def _fit_and_score(u_t, y_t, n_train, name, settings, baselines, profile, extra,
 
     result: dict[str, Any] = {
         "name": name,
+        **_model_summary(model, fit_seconds),
+        **metrics,
+        "n_train": n_train,
+        "n_test": T - n_train,
+        **_fit_details(model, history, settings),
+        **(extra or {}),
+    }
+    if baselines:
+        result["baselines"] = _baselines(model, u_tr, y_tr, u_t, y_t, n_train, settings)
+    if profile is not None:
+        result["alpha_profile"] = alpha_profile(
+            model,
+            u_t[:, :n_train],
+            y_t[:, :n_train],
+            profile,
+            holdout=settings.get("holdout", 0.25),
+            ridge=settings.get("ridge", 1e-8),
+        )
+    return model, history, u_t, y_t, signals, result
+
+
+def _model_summary(model: FractionalTSModel, fit_seconds: float) -> dict[str, Any]:
+    return {
         "alpha": float(model.alpha.detach()),
         "n_rules": int(model.n_rules),
         "n_parameters": count_parameters(model),
         "fit_seconds": fit_seconds,
-        **metrics,
-        "n_train": n_train,
-        "n_test": T - n_train,
+    }
+
+
+def _fit_details(model: FractionalTSModel, history: FitHistory, settings: dict) -> dict[str, Any]:
+    """How the fit went and what it chose (``metrics.json``)."""
+    return {
         "stop_reasons": history.stop_reasons,
         "rule_search": [
             {k: v for k, v in r.items() if k in ("n_clusters", "score", "objective", "collapsed")}
@@ -325,20 +481,7 @@ def _fit_and_score(u_t, y_t, n_train, name, settings, baselines, profile, extra,
         "guard": history.guard,
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()},
         "machine": _machine(),
-        **(extra or {}),
     }
-    if baselines:
-        result["baselines"] = _baselines(model, u_tr, y_tr, u_t, y_t, n_train, settings)
-    if profile is not None:
-        result["alpha_profile"] = alpha_profile(
-            model,
-            u_t[:, :n_train],
-            y_t[:, :n_train],
-            profile,
-            holdout=settings.get("holdout", 0.25),
-            ridge=settings.get("ridge", 1e-8),
-        )
-    return model, history, u_t, y_t, signals, result
 
 
 def _logger(out: Path, tensorboard: bool) -> Any:
@@ -441,6 +584,8 @@ def format_summary(result: dict) -> str:
     """A short plain-text table of a ``metrics.json`` result and its baselines."""
 
     def cell(block: dict, part: str, mode: str, key: str) -> str:
+        if block.get(part) is None:  # a fit on several recordings without a test recording
+            return "n/a"
         value = block[part][mode].get(key)
         if value is None:  # a diverged free run, or a metric beyond float64 (see its reason)
             return "diverged" if block[part][mode].get("diverged") else "n/a"

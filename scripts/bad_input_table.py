@@ -115,6 +115,10 @@ CASES: list[tuple[str, Callable[[Path], object]]] = [
                                                     progress=False)),
     ("unknown input feature basis", lambda tmp: tf.identify(*_data(), input_features="spline",
                                                             progress=False)),
+    ("recordings with different input columns", lambda tmp: tf.identify(
+        [_data(), (torch.ones(60, 2, dtype=F64), _data()[1])], progress=False)),
+    ("a recording shorter than the lags", lambda tmp: tf.identify(
+        [_data(), _data(5)], progress=False)),
     ("unknown solver", lambda tmp: tf.identify(*_data(), solver="sgd", progress=False)),
     ("unknown focus", lambda tmp: tf.identify(*_data(), focus="both", progress=False)),
     ("more rules than the data allow", lambda tmp: tf.identify(*_data(), rules=50, progress=False)),

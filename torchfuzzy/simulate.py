@@ -119,7 +119,7 @@ def free_run(
     phi_u = _input_regressors(model, u, u_init)
     step_matrix, offset = _step_terms(model, scheduler, consequent, phi_u)
     bound = _divergence_bound(model.y_range, divergence_factor) if check else None
-    if model.na and not torch.compiler.is_compiling():
+    if model.na and _RECURSION and not torch.compiler.is_compiling():
         return _recursion_run(
             offset, step_matrix, y_init, weights, scheduler.n_rules, block_size, bound
         )
@@ -133,6 +133,10 @@ def free_run(
         block_size=block_size,
         bound=bound,
     )
+
+
+# False runs the traceable loop everywhere: for benchmarks that time the kernel against it.
+_RECURSION = True
 
 
 def _recursion_run(

@@ -162,3 +162,55 @@ def test_bad_inputs() -> None:
         c.load_solution(torch.zeros(2, 3, dtype=torch.float64))
     with pytest.raises(ValueError, match="expected phi"):
         c(phi[..., :1], mu)
+
+
+# -- chunked normal equations (issue 12: linear cost in the recording length) -----------------
+def _chunked(monkeypatch, rows: int):
+    import torchfuzzy.consequent as cq
+
+    monkeypatch.setattr(cq, "LS_CHUNK_ROWS", rows)
+    return cq
+
+
+@pytest.mark.parametrize("bias", [False, True])
+def test_chunked_normal_equations_equal_the_whole_design(monkeypatch, bias: bool) -> None:
+    phi, mu, target = _data(3, 101, 4, 3, seed=7)
+    whole = solve_consequents(phi, mu, target, ridge=1e-8, bias=bias)
+    _chunked(monkeypatch, 64)  # 303 equations: four full chunks and a ragged one
+    chunked = solve_consequents(phi, mu, target, ridge=1e-8, bias=bias)
+    torch.testing.assert_close(chunked, whole, rtol=1e-10, atol=0)
+
+
+def test_chunked_solve_never_builds_the_whole_design(monkeypatch) -> None:
+    cq = _chunked(monkeypatch, 50)
+    seen = []
+    design = cq._design
+    monkeypatch.setattr(cq, "_design", lambda *a: seen.append(a[0].shape[0]) or design(*a))
+    phi, mu, target = _data(1, 400, 3, 2, seed=8)
+    solve_consequents(phi, mu, target)
+    assert seen and max(seen) <= 50 and sum(seen) == 400
+
+
+def test_chunked_solve_keeps_forward_and_reverse_gradients(monkeypatch) -> None:
+    phi, _, target = _data(1, 90, 2, 2, seed=9)
+    logits = torch.randn(1, 90, 2, dtype=torch.float64)
+
+    def f(scale: torch.Tensor) -> torch.Tensor:
+        return solve_consequents(phi * scale, torch.softmax(logits * scale, -1), target)
+
+    one = torch.ones((), dtype=torch.float64)
+    jac_whole = torch.func.jacfwd(f)(one)
+    _chunked(monkeypatch, 32)
+    torch.testing.assert_close(torch.func.jacfwd(f)(one), jac_whole, rtol=1e-9, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda s: f(s).sum(), (one.clone().requires_grad_(True),))
+
+
+def test_small_problems_take_the_whole_design_bit_for_bit() -> None:
+    import torchfuzzy.consequent as cq
+
+    phi, mu, target = _data(2, 200, 3, 2, seed=10)
+    assert phi.shape[0] * phi.shape[1] <= cq.LS_CHUNK_ROWS
+    X = cq._design(phi, mu, False)
+    y = target.reshape(-1)
+    A, b, X_back = cq._normal_equations(phi, mu, y, False)
+    assert X_back is not None and torch.equal(A, X.T @ X) and torch.equal(b, X.T @ y)

@@ -119,21 +119,49 @@ def _design(phi: Tensor, memberships: Tensor, bias: bool) -> Tensor:
     return (mu[:, :, None] * phi[:, None, :]).reshape(phi.shape[0], -1)
 
 
+# Above this many equations the normal equations are summed over chunks of this many rows, so the
+# design X (N × n_rules·p, and as many copies again under jacfwd's tangents) is never built whole:
+# memory O(LS_CHUNK_ROWS · n_rules · p) at any N. At or below it X is built at once, as always
+# (the same operations, so every result on recordings of this size is unchanged bit for bit).
+LS_CHUNK_ROWS = 1 << 16
+
+
+def _normal_equations(
+    phi: Tensor, memberships: Tensor, y: Tensor, bias: bool
+) -> tuple[Tensor, Tensor, Tensor | None]:
+    """``(A, b, X)``: A = XᵀX and b = Xᵀy of the design X of eq 20, and X itself when it was
+    built whole (``None`` when summed over chunks of ``LS_CHUNK_ROWS`` rows)."""
+    phi = phi.reshape(-1, phi.shape[-1])
+    mu = memberships.reshape(-1, memberships.shape[-1])
+    n = phi.shape[0]
+    if n <= LS_CHUNK_ROWS:
+        X = _design(phi, mu, bias)
+        y = y.to(X.dtype)
+        return X.T @ X, X.T @ y, X
+    A = b = None
+    for start in range(0, n, LS_CHUNK_ROWS):
+        rows = slice(start, start + LS_CHUNK_ROWS)
+        Xc = _design(phi[rows], mu[rows], bias)
+        yc = y[rows].to(Xc.dtype)
+        A = Xc.T @ Xc if A is None else A + Xc.T @ Xc
+        b = Xc.T @ yc if b is None else b + Xc.T @ yc
+    return A, b, None
+
+
 def _solve_consequents(
     phi: Tensor, memberships: Tensor, target: Tensor, *, ridge: float, bias: bool
 ) -> Tensor:
     """Unchecked :func:`solve_consequents` (target already ``(..., )`` without channel)."""
     n_rules = memberships.shape[-1]
-    X = _design(phi, memberships, bias)
-    y = target.reshape(-1).to(X.dtype)
-    m = X.shape[-1]
-    A = X.T @ X
-    b = X.T @ y
+    y = target.reshape(-1)
+    A, b, X = _normal_equations(phi, memberships, y, bias)
+    y = y.to(A.dtype)
+    m = A.shape[-1]
     diag = torch.diagonal(A)
     dmax = diag.detach().max()
     if not bool(dmax > 0):  # no data at all: every column is dead
-        return X.new_zeros(n_rules, m // n_rules)
-    eps = torch.finfo(X.dtype).eps
+        return A.new_zeros(n_rules, m // n_rules)
+    eps = torch.finfo(A.dtype).eps
     # Dead columns (a rule without membership mass) are scaled by their regressor's energy over
     # all rules, so the ridge pins their θ_j to 0 instead of dividing by ~0. "Dead" is judged
     # per regressor, never against another regressor's diagonal: φ mixes units (y-lags in Pa,
@@ -142,7 +170,7 @@ def _solve_consequents(
     total = per_rule.sum(0, keepdim=True).expand_as(per_rule)
     fallback = torch.where(total > 0, total, torch.ones_like(total))
     d = torch.sqrt(torch.where(per_rule > total * eps, per_rule, fallback)).reshape(-1)
-    eye = torch.eye(m, dtype=X.dtype, device=X.device)
+    eye = torch.eye(m, dtype=A.dtype, device=A.device)
     M = A / (d[:, None] * d[None, :]) + ridge * eye
     L, info = torch.linalg.cholesky_ex(M)
     ok = bool(info == 0)
@@ -160,6 +188,8 @@ def _solve_consequents(
             IllConditionedWarning,
             stacklevel=3,
         )
+        if X is None:  # the rare fallback needs the design itself, whatever its size
+            X = _design(phi, memberships, bias)
         Xs = X / d
         rhs = y
         if ridge > 0:

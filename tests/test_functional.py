@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchfuzzy import gl_difference, gl_weights
-from torchfuzzy.functional import _next_fast_len
+from torchfuzzy.functional import _linear_recursion, _next_fast_len, _series_inverse
 
 ALPHAS = [0.05, 0.3, 0.6, 1.0, 1.25, 1.49]
 
@@ -224,3 +224,49 @@ class TestBadInput:
             gl_weights(0.5, -1)
         with pytest.raises(TypeError, match="n must be an int"):
             gl_weights(0.5, 2.0)
+
+
+# -- the linear free run by FFT (issue 12: the structure search without O(N²) matrices) --------
+def test_series_inverse_of_one_minus_az_is_the_geometric_series():
+    a = torch.tensor([1.0, -0.9], dtype=torch.float64)
+    h = _series_inverse(torch.nn.functional.pad(a, (0, 998)), 1000)
+    # FFT products carry an absolute error of ~eps · ‖h‖₁, not a relative one per coefficient
+    torch.testing.assert_close(h, 0.9 ** torch.arange(1000, dtype=torch.float64), rtol=1e-12,
+                               atol=1e-14)
+
+
+def test_linear_recursion_of_order_one_is_the_closed_form():
+    # x(k) = a x(k-1) + c: from x(t0-1) = x0, x(t0+i) = a^(i+1) x0 + c (1 - a^(i+1)) / (1 - a)
+    a, c0, x0, L = 0.8, 0.3, 2.0, 300
+    g = torch.zeros(500, dtype=torch.float64)
+    g[1] = a
+    past = torch.tensor([[5.0, -1.0, x0]], dtype=torch.float64)
+    x = _linear_recursion(g, torch.full((1, L), c0, dtype=torch.float64), past)
+    p = a ** torch.arange(1, L + 1, dtype=torch.float64)
+    torch.testing.assert_close(x[0], p * x0 + c0 * (1 - p) / (1 - a), rtol=1e-12, atol=1e-14)
+
+
+def _dense_linear_recursion(g, c, past):
+    """The O(L²) lower-triangular Toeplitz solve the FFT form replaces."""
+    t0, L = past.shape[-1], c.shape[-1]
+    lag = torch.arange(t0, t0 + L)[:, None] - torch.arange(t0 + L)[None, :]
+    G = torch.where(lag > 0, g[lag.clamp(0, t0 + L - 1)], g.new_zeros(()))
+    rhs = (c + past @ G[:, :t0].T).T
+    eye = torch.eye(L, dtype=g.dtype)
+    return torch.linalg.solve_triangular(eye - G[:, t0:], rhs, upper=False).T
+
+
+@pytest.mark.parametrize("alpha,theta", [(0.5, [0.3, -0.1]), (0.9, [0.6, 0.2]),
+                                         (1e-6, [0.9]), (0.3, [1.2, -0.5, 0.1])])
+def test_linear_recursion_matches_the_triangular_solve(alpha, theta):
+    T, t0 = 1500, 1000
+    w = gl_weights(alpha, T + 1)
+    g = torch.zeros(T + 1, dtype=torch.float64)
+    for i, th in enumerate(theta, 1):  # g(d) = Σ_i θ_i w_{d-i}: a fractional ARX's feedback
+        g[i:] += th * w[: T + 1 - i]
+    gen = torch.Generator().manual_seed(3)
+    c = torch.randn(2, T - t0, generator=gen, dtype=torch.float64)
+    past = torch.randn(2, t0, generator=gen, dtype=torch.float64)
+    want = _dense_linear_recursion(g, c, past)
+    got = _linear_recursion(g, c, past)
+    assert float((got - want).abs().max() / want.abs().max()) <= 1e-10

@@ -204,6 +204,50 @@ def _causal_conv_fft(x: Tensor, w: Tensor) -> Tensor:
     return torch.fft.irfft(spectrum, n=nfft)[..., :T]
 
 
+def _series_inverse(a: Tensor, n: int) -> Tensor:
+    """The first ``n`` coefficients of the power series 1 / a(z), ``a[..., 0] != 0``.
+
+    Newton's iteration h ← h - h·(a·h - 1), each product truncated to twice the digits already
+    right, by zero-padded FFT products: O(n log n), where inverting the lower-triangular Toeplitz
+    matrix of a by substitution is O(n²).
+    """
+    h = a[..., :1].reciprocal()
+    m = 1
+    while m < n:
+        m2 = min(2 * m, n)
+        hp = torch.nn.functional.pad(h, (0, m2 - m))
+        e = _causal_conv_fft(hp, a[..., :m2])  # a·h mod z^m2: 1 + O(z^m)
+        e = e - torch.nn.functional.pad(torch.ones_like(e[..., :1]), (0, m2 - 1))
+        h = hp - _causal_conv_fft(e, hp)
+        m = m2
+    return h
+
+
+def _linear_recursion(g: Tensor, c: Tensor, past: Tensor) -> Tensor:
+    """Run a linear recursion with the whole past in memory, by FFT products.
+
+        x(t0 + i) = Σ_{d≥1} g(d) x(t0 + i - d) + c(i),   i = 0 … L-1,   x(j) = past(j) for j < t0
+
+    (a fractional linear model's free run: g(d) = Σ_i θ_i w_{d-i}(α)). The same numbers as the
+    lower-triangular Toeplitz solve of the L×L system after the past's share is moved to the
+    right-hand side, in O((t0 + L) log(t0 + L)) time and O(t0 + L) memory, where that solve and
+    its (L, t0 + L) coefficient matrix are O(L²) and O(L·(t0 + L)). Without gradients in mind.
+
+    Args:
+        g: ``(n,)``, ``n >= t0 + L``: the coefficients; ``g[0]`` is not used.
+        c: ``(..., L)``: the forcing term.
+        past: ``(..., t0)``: the known history.
+
+    Returns:
+        ``(..., L)``: x(t0) … x(t0 + L - 1).
+    """
+    t0, L = past.shape[-1], c.shape[-1]
+    g = torch.cat([g.new_zeros(1), g[1 : t0 + L]])
+    share = _causal_conv_fft(torch.nn.functional.pad(past, (0, L)), g)[..., t0:]
+    h = _series_inverse(torch.cat([g.new_ones(1), -g[1:L]]), L)
+    return _causal_conv_fft(c + share, h)
+
+
 def _causal_conv_direct(x: Tensor, w: Tensor) -> Tensor:
     """The same causal convolution as a blocked lower-triangular Toeplitz product.
 

@@ -17,6 +17,7 @@ Both are differentiable in α (the weights are a cumulative product) and in x.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -179,6 +180,7 @@ def _weights(alpha: Tensor, n: int) -> Tensor:
     return torch.cat([ones, torch.cumprod(factors, dim=-1)], dim=-1)
 
 
+@functools.lru_cache(maxsize=256)
 def _next_fast_len(n: int) -> int:
     """Smallest 5-smooth integer >= n (sizes the FFT libraries transform fastest)."""
     best = 1 << max(n - 1, 0).bit_length()
@@ -205,14 +207,20 @@ def _causal_conv_fft(x: Tensor, w: Tensor) -> Tensor:
 
 
 def _series_inverse(a: Tensor, n: int) -> Tensor:
-    """The first ``n`` coefficients of the power series 1 / a(z), ``a[..., 0] != 0``.
+    """The first ``n`` coefficients of the power series 1 / a(z); ``a`` is ``(>= n,)``,
+    ``a[0] != 0``.
 
-    Newton's iteration h ← h - h·(a·h - 1), each product truncated to twice the digits already
-    right, by zero-padded FFT products: O(n log n), where inverting the lower-triangular Toeplitz
-    matrix of a by substitution is O(n²).
+    The first block of coefficients by substitution, then Newton's iteration
+    h ← h - h·(a·h - 1), each product truncated to twice the coefficients already right, by
+    zero-padded FFT products: O(n log n), where inverting the lower-triangular Toeplitz matrix
+    of a by substitution is O(n²).
     """
-    h = a[..., :1].reciprocal()
-    m = 1
+    m = min(n, _BLOCK)
+    lag = torch.arange(m, device=a.device)
+    lag = lag[:, None] - lag[None, :]
+    head = torch.where(lag >= 0, a[lag.clamp(min=0)], a.new_zeros(()))
+    e0 = torch.nn.functional.pad(a.new_ones(1, 1), (0, 0, 0, m - 1))
+    h = torch.linalg.solve_triangular(head, e0, upper=False)[:, 0]
     while m < n:
         m2 = min(2 * m, n)
         hp = torch.nn.functional.pad(h, (0, m2 - m))

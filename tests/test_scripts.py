@@ -218,3 +218,23 @@ def test_bench_cli_tiny(tmp_path):
     assert all(len(t) == 1 and t[0] > 0 for t in results.values())
     assert json.loads((out / "results.json").read_text()) == results
     assert "torchfuzzy --help" in (out / "results.txt").read_text()
+
+
+def test_bench_scale_tiny(tmp_path, capsys):
+    out = tmp_path / "bench"
+    args = ["--lengths", "300", "--timeout", "600", "--out", str(out)]
+    doc = load_script("bench_scale").main(args)
+    assert strict_json.load(out / "metrics.json")["runs"] == json.loads(json.dumps(doc["runs"]))
+    (row,) = doc["runs"]
+    assert row["status"] == "ok" and row["n"] == 300, row
+    assert 0.0 < row["alpha"] < 1.5 and row["rules"] >= 1
+    assert row["fit_s"] > 0 and row["process_s"] >= row["fit_s"] and row["peak_rss_mib"] > 50
+    assert math.isfinite(row["test_fit_percent"])
+    assert doc["time_ratio_1e6_1e5"] is None  # only with both lengths
+    assert "peak RSS MiB" in capsys.readouterr().out
+
+
+def test_bench_scale_kills_a_run_past_its_timeout():
+    row = load_script("bench_scale").run_one(300, 1, timeout=0.5)
+    assert row["status"].startswith("killed") and "fit_s" not in row
+    assert row["peak_rss_mib"] > 0  # the killed child's own peak, from wait4

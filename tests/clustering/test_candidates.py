@@ -82,3 +82,14 @@ def test_duplicate_points_are_never_candidates(Z):
     cand = satisfactory_candidates(dup, delta=0.5)
     assert len(set(cand.indices.tolist())) == cand.indices.numel()
     assert torch.pdist(cand.centers).min() > 0  # a copy of a centre is never picked
+
+
+def test_candidates_on_a_stride_subsample_are_rows_of_the_whole_data():
+    Z = standardise(blobs(n_per=1000)[0])  # 3000 samples, every 6th searched
+    res = satisfactory_candidates(Z, delta=0.8, max_samples=500)
+    assert torch.equal(Z[res.indices], res.centers)
+    assert bool((res.indices % 6 == 0).all())
+    assert weighted_max(Z[::6], res.centers, res.weights) < 0.8  # delta holds on the subsample
+    same = satisfactory_candidates(Z, delta=0.8, max_samples=3000)
+    whole = satisfactory_candidates(Z, delta=0.8, max_samples=None)
+    assert torch.equal(same.indices, whole.indices)

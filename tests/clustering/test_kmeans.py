@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import pytest
@@ -54,3 +55,28 @@ def test_bad_inputs_kmeans(Z):
     valid = "unknown empty 'drop'; valid values are 'farthest', 'keep'"
     with pytest.raises(ValueError, match=valid):
         kmeans(Z, Z[:3], empty="drop")
+
+
+# -- a stride subsample above max_samples (issue 12: linear cost in the recording length) -------
+def test_kmeans_iterates_on_a_subsample_and_labels_every_sample(monkeypatch):
+    km = importlib.import_module("torchfuzzy.clustering.kmeans")  # the name is the function
+
+    Z, true = blobs(n_per=1000)  # 3000 samples, every 6th iterated
+    rows = []
+    sq_dist = km._sq_dist
+    monkeypatch.setattr(km, "_sq_dist", lambda Zc, *a: rows.append(Zc.shape[0]) or sq_dist(Zc, *a))
+    res = kmeans(Z, Z[[0, 1, 2]], max_samples=500)
+    assert max(rows[:-1]) == 500 and rows[-1] == 3000  # Lloyd on 500, the labels on all
+    assert res.labels.shape == (3000,) and match_error(res.centers, true) < 0.3
+    D = torch.cdist(Z, res.centers) ** 2
+    assert torch.equal(res.labels, D.argmin(1))
+    assert math.isclose(res.inertia, float(D.min(1).values.sum()), rel_tol=1e-9)
+    full = kmeans(Z, Z[[0, 1, 2]], max_samples=None)
+    assert float((res.centers - full.centers).abs().max()) < 0.15  # 500 of 3000 samples
+
+
+def test_kmeans_below_max_samples_is_unchanged():
+    Z, _ = blobs(n_per=100)
+    a = kmeans(Z, Z[[0, 1, 2]], max_samples=300)
+    b = kmeans(Z, Z[[0, 1, 2]], max_samples=None)
+    assert torch.equal(a.centers, b.centers) and torch.equal(a.labels, b.labels)

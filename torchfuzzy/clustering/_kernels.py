@@ -57,6 +57,22 @@ def _centred(Z: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     return Zc, (Zc * Zc).sum(1), mean
 
 
+# Above this many samples, K-means iterates and the candidate search runs on every s-th sample
+# (s the smallest stride that leaves at most this many): evenly spread over a recording, and
+# deterministic. FCM, the widths and K-means' returned labels still use every sample, so SKFCM's
+# final pass sees all the data. Below it nothing changes (DaISy recordings have ~1e3 samples).
+MAX_SAMPLES = 50_000
+
+
+def _subsample(Z: Tensor, max_samples: int | None) -> Tensor:
+    """Every s-th row of ``Z`` with s = ceil(N / max_samples); ``Z`` itself when N is at most
+    ``max_samples`` (or it is ``None``)."""
+    n = Z.shape[0]
+    if max_samples is None or n <= max_samples:
+        return Z
+    return Z[:: -(-n // max_samples)]
+
+
 # Distances between centres (c×c, never N×N): the collapse report of the estimators.
 
 

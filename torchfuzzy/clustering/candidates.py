@@ -21,7 +21,7 @@ from torch import Tensor
 
 from .._checks import check_int, check_real
 from ._checks import _check_fit_samples, _check_m
-from ._kernels import _centred, _collapse, _data_scale
+from ._kernels import MAX_SAMPLES, _centred, _collapse, _data_scale, _subsample
 from .fcm import fcm, fuzzy_widths
 
 __all__ = ["CandidateResult", "SatisfactoryFCM", "satisfactory_candidates"]
@@ -52,6 +52,7 @@ def satisfactory_candidates(
     delta: float,
     alpha_w: float = 0.5,
     max_centers: int = 100,
+    max_samples: int | None = MAX_SAMPLES,
 ) -> CandidateResult:
     """Candidate centres of the satisfactory FCM (Table 1, step 2; SPEC §3 step 1).
 
@@ -61,13 +62,16 @@ def satisfactory_candidates(
     ``d_j = min_i w_i ‖z_j − c_i‖``; stop if ``max_j d_j < delta``, else add the sample
     ``argmax_j d_j``. The search always returns at least 2 centres; it stops at ``max_centers``
     with a warning. Because ``w_c → 0`` the loop ends for any ``delta > 0``. Duplicate samples
-    are fine: a copy of a centre has ``d_j = 0`` and is never picked.
+    are fine: a copy of a centre has ``d_j = 0`` and is never picked. With more than
+    ``max_samples`` samples the search runs on every s-th one (s the smallest stride that
+    leaves at most ``max_samples``; deterministic), and the distances refer to those.
 
     Args:
         Z: samples (standardised, so that ``delta`` is in units of standard deviations).
         delta: stopping threshold on the largest weighted distance, > 0 (absolute).
         alpha_w: weight decay factor, in (0, 1).
         max_centers: cap on the number of centres, >= 2.
+        max_samples: search a stride subsample above this many samples (``None``: never).
 
     Returns:
         :class:`CandidateResult`.
@@ -90,6 +94,10 @@ def satisfactory_candidates(
         hint=" alpha_w is the weight decay of new centres (Table 1: alpha_w < 1).",
     )
     max_centers = check_int(max_centers, "max_centers", 2)
+    max_samples = check_int(max_samples, "max_samples", 2, allow_none=True)
+    Z_all = Z
+    Z = _subsample(Z, max_samples)
+    stride = 1 if Z is Z_all else -(-Z_all.shape[0] // max_samples)
     max_centers = min(max_centers, Z.shape[0])
 
     Zc, z_sq, _ = _centred(Z)
@@ -124,7 +132,7 @@ def satisfactory_candidates(
     idx = torch.tensor(indices, dtype=torch.int64, device=Z.device)
     return CandidateResult(
         Z[idx].clone(),
-        idx,
+        idx * stride,  # rows of the whole Z
         torch.tensor(weights, dtype=Z.dtype, device=Z.device),
         torch.tensor(max_d, dtype=torch.float64),
         reached,

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from .._checks import check_int, check_option, check_real
 from ._checks import _check_init, _check_samples
-from ._kernels import _centred, _sq_dist, _weighted_means
+from ._kernels import MAX_SAMPLES, _centred, _sq_dist, _subsample, _weighted_means
 
 __all__ = ["EMPTY_CLUSTER_STRATEGIES", "KMeansResult", "kmeans"]
 
@@ -52,6 +52,7 @@ def kmeans(
     max_iter: int = 300,
     tol: float = 1e-4,
     empty: str = "farthest",
+    max_samples: int | None = MAX_SAMPLES,
 ) -> KMeansResult:
     """Lloyd's K-means from given initial centres (eqs 14–15).
 
@@ -63,6 +64,11 @@ def kmeans(
 
     Ties go to the lowest centre index. Duplicate samples simply count with their multiplicity.
 
+    With more than ``max_samples`` samples the iterations run on every s-th one (s the smallest
+    stride that leaves at most ``max_samples``; deterministic, evenly spread over a recording),
+    so their cost no longer grows with N; the returned labels and inertia are those of every
+    sample.
+
     Args:
         Z: samples.
         init: initial centres; cast to ``Z``'s dtype and device.
@@ -72,6 +78,7 @@ def kmeans(
             :data:`EMPTY_CLUSTER_STRATEGIES`): ``"farthest"`` (default) moves it to the sample
             farthest from its own centre (several empty clusters take the farthest, the second
             farthest, ...); ``"keep"`` leaves it where it was. Both are deterministic.
+        max_samples: iterate on a stride subsample above this many samples (``None``: never).
 
     Returns:
         :class:`KMeansResult` ``(centers, labels, inertia, n_iter, converged)``.
@@ -88,7 +95,10 @@ def kmeans(
     max_iter = check_int(max_iter, "max_iter", 1)
     tol = check_real(tol, "tol", low=0.0)
     empty = check_option(empty, EMPTY_CLUSTER_STRATEGIES, "empty")
+    max_samples = check_int(max_samples, "max_samples", 1, allow_none=True)
 
+    Z_all = Z
+    Z = _subsample(Z, max_samples)
     Zc, z_sq, mean = _centred(Z)
     C = C - mean
     c = C.shape[0]
@@ -120,6 +130,9 @@ def kmeans(
         if shift <= shift_tol:
             converged = True
             break
+    if Z is not Z_all:  # labels and inertia of every sample, not only of the subsample
+        Zc = Z_all - mean
+        z_sq = (Zc * Zc).sum(1)
     D = _sq_dist(Zc, z_sq, C)
     dmin, labels = D.min(1)
     return KMeansResult(C + mean, labels, float(dmin.sum()), n_iter, converged)

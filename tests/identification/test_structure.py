@@ -44,6 +44,21 @@ def test_linear_free_run_equals_the_models_simulate(na, nb, nk, alpha):
     assert rmse == pytest.approx(float((y[:, t0:] - y_sim).square().mean().sqrt()), rel=1e-9)
 
 
+@pytest.mark.parametrize(("na", "nb", "nk"), [(2, 2, 1), (3, 1, 0)])
+def test_a_long_tail_runs_by_fft_to_the_dense_solve(monkeypatch, na, nb, nk):
+    """Issue 12: above DENSE_MAX the held-out run is FFT products (O(N) memory, where the dense
+    system of a 1e5-sample recording needs 9 GiB), to the dense solve's numbers."""
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    dense = LinearFreeRun(u, y, 0.5, 250).rmse(na, (nb,), (nk,))
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    run = LinearFreeRun(u, y, 0.5, 250)
+    assert run.lags == [None]
+    assert run.rmse(na, (nb,), (nk,)) == pytest.approx(dense, rel=1e-10)
+
+
 def _growing(n: int = 60) -> tuple[torch.Tensor, torch.Tensor]:
     """An unstable recording: its held-out tail leaves 100 × the training range."""
     t = torch.arange(n, dtype=torch.float64)

@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from ..consequent import _solve_consequents
-from ..functional import _alpha_tensor, _gl_difference, gl_weights
+from ..functional import _alpha_tensor, _gl_difference, _linear_recursion, gl_weights
 from ..regressors import _k0, lag_regressor
 from .recordings import pooled_mse, split_groups
 from .settings import Settings
@@ -38,6 +38,11 @@ from .settings import Settings
 # Golden-section steps of the α refinement: the bracket shrinks to 0.618^10 ≈ 1 % of two grid
 # steps, finer than the later free-run stage needs to start from.
 ALPHA_STEPS = 10
+
+# Above this many (tail × length) entries a held-out free run is solved by FFT products
+# (functional._linear_recursion, O(N log N)) instead of the dense triangular system (O(N²)
+# memory); below it, the dense path the development recordings have always taken.
+DENSE_MAX = 1 << 22
 
 __all__ = [
     "Candidate",
@@ -106,9 +111,13 @@ class LinearFreeRun:
         lo, hi = head.amin(), head.amax()
         self.centre = 0.5 * (lo + hi)
         self.bound = divergence_factor * torch.clamp(0.5 * (hi - lo), min=1e-300)
-        # (i - j) for each group's tail × its samples, and its valid part (strict past)
+        # (i - j) for each group's tail × its samples, and its valid part (strict past); a long
+        # group's free run is FFT products instead (no (tail × length) matrix)
         idx = torch.arange(T, device=y.device)
-        self.lags = [idx[t0:n, None] - idx[None, :n] for _, t0, n in self.groups]
+        self.lags = [
+            idx[t0:n, None] - idx[None, :n] if (n - t0) * n <= DENSE_MAX else None
+            for _, t0, n in self.groups
+        ]
 
     def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> float:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
@@ -132,18 +141,27 @@ class LinearFreeRun:
         errors = []
         for (idx, t0, n), lag in zip(self.groups, self.lags):
             c = phi[idx, t0 - k0 : n - k0, na:] @ theta[na:]  # (B, L): the input part, tail
-            G = torch.where(lag > 0, g[lag.clamp(0, T)], g.new_zeros(()))  # (L, n)
-            past = y[idx, :t0, 0] @ G[:, :t0].T  # (B, L): what the measured past contributes
-            L = torch.eye(n - t0, dtype=y.dtype, device=y.device) - G[:, t0:]
-            rhs = (c + past).T  # (L, B)
             with torch.no_grad():
-                y_sim = torch.linalg.solve_triangular(L, rhs, upper=False).T
+                if lag is None:
+                    y_sim = _linear_recursion(g, c, y[idx, :t0, 0])
+                else:
+                    y_sim = _dense_run(g, lag, c, y[idx, :t0, 0])
             if not bool(torch.isfinite(y_sim).all()) or bool(
                 ((y_sim - self.centre).abs() > self.bound).any()
             ):
                 return math.inf
             errors.append(y[idx, t0:n, 0] - y_sim)
         return float(pooled_mse(errors).sqrt())
+
+
+def _dense_run(g: Tensor, lag: Tensor, c: Tensor, past: Tensor) -> Tensor:
+    """The tail's free run as the lower-triangular system it is (what short recordings have
+    always taken): ``lag`` ``(L, n)`` holds i - j."""
+    G = torch.where(lag > 0, g[lag.clamp(0, g.shape[0] - 1)], g.new_zeros(()))  # (L, n)
+    t0 = past.shape[-1]
+    rhs = (c + past @ G[:, :t0].T).T  # (L, B): the input part and the measured past's share
+    L = torch.eye(G.shape[0], dtype=g.dtype, device=g.device) - G[:, t0:]
+    return torch.linalg.solve_triangular(L, rhs, upper=False).T
 
 
 def _per_input(values: Iterable[int], n_inputs: int) -> list[tuple[int, ...]]:

@@ -174,3 +174,13 @@ def test_a_single_rule_width_has_exactly_zero_derivative() -> None:
 
     J = torch.func.jacfwd(f)(scheduler.raw_widths.detach().clone())
     assert torch.count_nonzero(J) == 0
+
+
+def test_a_second_derivative_is_refused_not_wrong() -> None:
+    offset, S, y_init, w = _problem(1, 3, 20, 2, 2)
+    w = w.clone().requires_grad_()
+    (g,) = torch.autograd.grad(
+        _kernel(offset, S, y_init, w, 2, 8).square().sum(), w, create_graph=True
+    )
+    with pytest.raises((NotImplementedError, RuntimeError)):
+        torch.autograd.grad(g.sum(), w)

@@ -238,3 +238,29 @@ def test_bench_scale_kills_a_run_past_its_timeout():
     row = load_script("bench_scale").run_one(300, 1, timeout=0.5)
     assert row["status"].startswith("killed") and "fit_s" not in row
     assert row["peak_rss_mib"] > 0  # the killed child's own peak, from wait4
+
+
+def test_check_cuda_dry_run_on_the_cpu(tmp_path, capsys):
+    """The prepared GPU check runs end to end on any device and writes what it measured."""
+    check = load_script("check_cuda")
+    assert check.main(["--device", "cpu", "--length", "300", "--repeats", "1",
+                       "--fit-samples", "200", "--out", str(tmp_path)]) == 0
+    results = strict_json.load(tmp_path / "results.json")
+    assert results["device"] == "cpu" and [r["mode"] for r in results["simulate"]] == [
+        "no-grad", "grad"]
+    for row in results["simulate"]:
+        assert row["recursion_s"] > 0 and row["loop_s"] > 0
+        assert row["recursion_max_abs_diff_vs_cpu"] == 0.0  # the same device and kernel
+        assert row["loop_max_abs_diff_vs_cpu"] < 1e-12
+    cpu, again = results["fit"]
+    assert cpu["alpha"] == again["alpha"] and cpu["n_rules"] == again["n_rules"]
+    assert "test fit" in capsys.readouterr().out
+
+
+def test_check_cuda_without_a_gpu_says_so(tmp_path, capsys):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present: the check would run")
+    assert load_script("check_cuda").main(["--out", str(tmp_path)]) == 2
+    assert "no CUDA device" in capsys.readouterr().err

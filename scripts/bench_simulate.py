@@ -75,14 +75,11 @@ def loop_simulate(
     model: FractionalTSModel, u: torch.Tensor, y_init: torch.Tensor, u_init: torch.Tensor
 ) -> torch.Tensor:
     """The free run with autograd recording every step of the blockwise loop."""
-    scheduler, consequent = model._require_rules()
-    weights = sim._gl_weights(model, y_init.shape[1] + u.shape[1], u.dtype)
-    phi_u = sim._input_regressors(model, u, u_init)
-    step_matrix, offset = sim._step_terms(model, scheduler, consequent, phi_u)
-    return sim._block_loop(
-        offset, step_matrix, y_init, weights, n_rules=scheduler.n_rules, na=model.na,
-        block_size=None, bound=None,
-    )
+    sim._RECURSION = False
+    try:
+        return model.simulate(u, y_init, u_init)
+    finally:
+        sim._RECURSION = True
 
 
 def at_rest(model: FractionalTSModel, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

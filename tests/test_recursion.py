@@ -121,29 +121,21 @@ def _fitted_model() -> tuple[FractionalTSModel, torch.Tensor]:
     return model, u
 
 
-def test_simulate_gradients_match_the_recorded_loop() -> None:
+def test_simulate_gradients_match_the_recorded_loop(monkeypatch) -> None:
     """model.simulate's gradients with respect to α, the widths, θ and u are the loop's."""
     model, u = _fitted_model()
     u = u.clone().requires_grad_()
-    k0 = model.max_lag
-    y_init, u_init = u.new_zeros(2, k0, 1), u.new_zeros(2, k0, 1)
     scheduler, consequent = model._require_rules()
 
-    def grads(run):
+    def grads():
         model.zero_grad(set_to_none=True)
         u.grad = None
-        run().square().sum().backward()
+        model.simulate(u).square().sum().backward()
         return [model.gl.raw_alpha.grad, scheduler.raw_widths.grad, consequent.theta.grad, u.grad]
 
-    def loop():
-        weights = sim._gl_weights(model, k0 + u.shape[1], D)
-        phi_u = sim._input_regressors(model, u, u_init)
-        step, offset = sim._step_terms(model, scheduler, consequent, phi_u)
-        return sim._block_loop(
-            offset, step, y_init, weights, n_rules=4, na=2, block_size=None, bound=None
-        )
-
-    for got, want in zip(grads(lambda: model.simulate(u)), grads(loop)):
+    kernel = grads()
+    monkeypatch.setattr(sim, "_RECURSION", False)  # the autograd-recorded loop
+    for got, want in zip(kernel, grads()):
         torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
 
 

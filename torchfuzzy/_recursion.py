@@ -77,8 +77,8 @@ def recursion(
 class _Layout:
     """Sizes shared by the three recursions."""
 
-    def __init__(self, B: int, T0: int, H: int, na: int, n: int, block: int) -> None:
-        self.B, self.T0, self.H, self.N, self.na, self.n = B, T0, H, T0 + H, na, n
+    def __init__(self, T0: int, H: int, block: int) -> None:
+        self.N = T0 + H
         self.L = max(1, min(block, self.N))
         # Linear convolutions of length-N signals by circular ones: no wrap reaches index N.
         self.nfft = _next_fast_len(2 * self.N)
@@ -147,7 +147,7 @@ def _forward(
 ) -> Tensor:
     B, H, _ = offset.shape
     T0, na = y_init.shape[1], S.shape[-2] // 2
-    lay = _Layout(B, T0, H, na, n, block)
+    lay = _Layout(T0, H, block)
     N, L = lay.N, lay.L
     near, far_past = _split_weights(w, lay)
     # ybuf holds L - 1 zeros (the GL zero history), then y; the window of step k is
@@ -232,7 +232,7 @@ def _backward(
     needed)."""
     B, N = y.shape
     H, na = N - T0, S.shape[-2] // 2
-    lay = _Layout(B, T0, H, na, n, block)
+    lay = _Layout(T0, H, block)
     L = lay.L
     x, d_out, gain = _linearisation(S, y, z, out, T0, n)
     near, far_past = _split_weights(w, lay)
@@ -300,26 +300,24 @@ def _tangent(
     T0 = N - out.shape[1]
     H, na = N - T0, S.shape[-2] // 2
     R = next(t.shape[0] for t in (t_off, t_S, t_init, t_w) if t is not None)
-    lay = _Layout(B, T0, H, na, n, block)
+    lay = _Layout(T0, H, block)
     L, nfft = lay.L, lay.nfft
     x, d_out, gain = _linearisation(S, y, z, out, T0, n)
     # c(k): what y(k) moves by when d(k-na..k-1) stay put.
-    t_out = y.new_zeros(R, B, H, 2 * n)
-    if t_off is not None:
-        t_out = t_out + t_off
+    t_out = t_off
     if t_S is not None:  # (R, 2na, 2n) shared or (R, B, 2na, 2n)
-        t_out = t_out + x @ (t_S[:, None] if t_S.ndim == 3 else t_S)
-    c = (d_out * t_out).sum(-1)
-    # known(j): what ḋ(j) moves by when the simulated outputs stay put.
-    known = y.new_zeros(R, B, N)
-    if t_w is not None:  # (R, N) shared or (R, B, N)
-        tw_hat = torch.fft.rfft(t_w, n=nfft)
-        known = known + _conv(y, tw_hat[:, None] if t_w.ndim == 2 else tw_hat, nfft, N)
+        moved = x @ (t_S[:, None] if t_S.ndim == 3 else t_S)
+        t_out = moved if t_out is None else t_out + moved
+    c = y.new_zeros(R, B, H) if t_out is None else (d_out * t_out).sum(-1)
     ybuf = y.new_zeros(R * B, L - 1 + N)
     ydot = ybuf[:, L - 1 :]
     if t_init is not None:
         ydot[:, :T0] = t_init.reshape(R * B, T0)
-    ddot = known.reshape(R * B, N).clone()
+    # ḋ(j) starts as what it moves by when the simulated outputs stay put.
+    ddot = y.new_zeros(R * B, N)
+    if t_w is not None:  # (R, N) shared or (R, B, N)
+        tw_hat = torch.fft.rfft(t_w, n=nfft)
+        ddot += _conv(y, tw_hat[:, None] if t_w.ndim == 2 else tw_hat, nfft, N).reshape(R * B, N)
     w_hat = torch.fft.rfft(w, n=nfft)
     ddot[:, :T0] += _conv(ydot[:, :T0], w_hat.repeat(R, 1) if w.ndim == 2 else w_hat, nfft, T0)
     near, far_past = _split_weights(w, lay)

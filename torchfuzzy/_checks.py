@@ -17,6 +17,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .distributed import all_max, all_min, all_sum
+
 __all__ = [
     "as_btc",
     "as_io",
@@ -136,17 +138,20 @@ def check_excitation(u: Tensor, y: Tensor) -> None:
             f"the training data have {u.shape[1]} sample(s): nothing to identify a dynamic model "
             "from; use a longer recording (the lags alone need a few samples more than the orders)"
         )
-    signals = [(f"input {j + 1}", u[..., j]) for j in range(u.shape[-1])]
-    for name, x in [*signals, ("the output", y[..., 0])]:
-        x = x.double()
-        top = float(x.abs().max())
+    names = [f"input {j + 1}" for j in range(u.shape[-1])]
+    # Over every process's recordings in a sharded fit (the verdict must be the same on each).
+    x = torch.cat([u, y], dim=-1).double().reshape(-1, u.shape[-1] + 1)
+    tops, lows, highs = all_max(x.abs().amax(0)), all_min(x.amin(0)), all_max(x.amax(0))
+    means = all_sum(torch.stack([x.sum(0), x.new_full((x.shape[1],), float(x.shape[0]))]))
+    means = means[0] / means[1]
+    for i, name in enumerate([*names, "the output"]):
+        top, spread, mean = float(tops[i]), float(highs[i] - lows[i]), float(means[i])
         if top > _HUGE:
             raise ValueError(
                 f"{name} has values up to {top:.3g}: squares that large overflow float64 in the "
                 f"least-squares and cost computations; rescale it (the fit does not depend on "
                 f"the units), e.g. divide it by its largest magnitude, {top:.3g}"
             )
-        spread = float(x.max() - x.min())
         if top > 0 and top < _TINY and spread > 0:
             raise ValueError(
                 f"{name} has values of at most {top:.3g}: squares that small underflow float64; "
@@ -157,7 +162,7 @@ def check_excitation(u: Tensor, y: Tensor) -> None:
             what = "has no effect to estimate" if name != "the output" else "has nothing to explain"
             raise ValueError(
                 f"{name} does not vary on the training data (range {spread:.3g} around "
-                f"{float(x.mean()):.6g}): it {what}. "
+                f"{mean:.6g}): it {what}. "
                 + (
                     "Leave that input out, or train on data where it is excited."
                     if name != "the output"

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import shlex
 import signal
@@ -506,6 +507,13 @@ def _fit(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     out: Path = args.out
     device = _check_device(args.device)
+    if _join_torchrun(args, device):
+        try:
+            return _fit_recordings(args, device, started)
+        finally:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
     if len(args.data) > 1 or args.test is not None or args.validate is not None:
         return _fit_recordings(args, device, started)
     args.data = args.data[0]
@@ -562,14 +570,43 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _join_torchrun(args: argparse.Namespace, device: str) -> bool:
+    """Under ``torchrun`` with several processes: join its group (gloo on the CPU, NCCL on
+    CUDA) and keep only this process's block of the DATA files, in order. False otherwise."""
+    if int(os.environ.get("WORLD_SIZE", "1")) < 2:
+        return False
+    import datetime
+
+    import torch.distributed as dist
+
+    from .distributed import shard_bounds
+
+    if not dist.is_initialized():
+        backend = "nccl" if device.startswith("cuda") else "gloo"
+        if backend == "nccl":
+            import torch
+
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+        dist.init_process_group(backend, timeout=datetime.timedelta(seconds=args.dist_timeout))
+    world, rank = dist.get_world_size(), dist.get_rank()
+    start, stop = shard_bounds(len(args.data), world, rank)
+    args.all_data, args.data = list(args.data), list(args.data)[start:stop]
+    if rank != 0:  # rank 0 alone scores validation and test and writes
+        args.validate = args.test = None
+        args.tensorboard = False
+    return True
+
+
 def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> int:
     """``fit`` on several whole recordings (each its own experiment), with an optional
-    validation and test recording: nothing is split by ``--train-fraction``."""
+    validation and test recording: nothing is split by ``--train-fraction``. Under torchrun
+    this process has its block of the files (``args.all_data`` holds them all)."""
     from .experiment import format_summary, run_recordings
 
     tables = [_load_data(args, path=p) for p in args.data]
     sel = _select_for_fit(tables[0], args.inputs, args.output)
     train = [sel] + [_select_like(t, sel, tables[0], args, "training") for t in tables[1:]]
+    _check_same_columns(args, sel)
     for s_ in train:
         _check_excitation(s_, s_.u.shape[0])
     extra_sel = {}
@@ -578,8 +615,10 @@ def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> in
             extra_sel[role] = _select_like(_load_data(args, path=path), sel, tables[0], args, role)
     settings: dict[str, Any] = {name: getattr(args, name) for name in _setting_names()}
     settings["device"] = device
+    # Under torchrun each process says which block of the files it holds.
+    tag = f" [process {os.environ['RANK']}]" if hasattr(args, "all_data") else ""
     print(
-        f"torchfuzzy fit: {len(train)} training recording(s) "
+        f"torchfuzzy fit{tag}: {len(train)} training recording(s) "
         f"({', '.join(f'{p} ({s_.u.shape[0]} samples)' for p, s_ in zip(args.data, train))}), "
         f"{sel.describe()}"
         + "".join(f"; {role} {getattr(args, 'validate' if role == 'validation' else role)}"
@@ -592,7 +631,7 @@ def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> in
     def describe(path: Path, s_: _Selection) -> dict[str, Any]:
         return {"path": str(path), "n_samples": int(s_.u.shape[0])}
 
-    files = {"train": [describe(p, s_) for p, s_ in zip(args.data, train)]}
+    files = {"train": _gathered([describe(p, s_) for p, s_ in zip(args.data, train)])}
     for role, s_ in extra_sel.items():
         files[role] = describe(args.validate if role == "validation" else args.test, s_)
     try:
@@ -614,7 +653,9 @@ def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> in
                             "files": files}},
         )
     except ValueError as err:  # name the file, not only the recording's index
-        raise CLIError(_name_files(str(err), args.data)) from None
+        raise CLIError(_name_files(str(err), getattr(args, "all_data", args.data))) from None
+    if result is None:  # another rank of a torchrun fit: rank 0 reports and writes
+        return 0
     print(format_summary(result))
     for part in ("train", "validation", "test"):
         for rec in result["recordings"][part]:
@@ -629,6 +670,27 @@ def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> in
     if args.tensorboard:
         _tensorboard_hint(args.out)
     return 0
+
+
+def _gathered(items: list[Any]) -> list[Any]:
+    """Every torchrun process's ``items``, in rank order (``items`` without torchrun)."""
+    from .distributed import gather_list, group_of, sharded
+
+    with sharded(group_of(None)):
+        return gather_list(items)
+
+
+def _check_same_columns(args: argparse.Namespace, sel: _Selection) -> None:
+    """Under torchrun, every process's files must have the columns of rank 0's first file."""
+    if not hasattr(args, "all_data"):
+        return
+    mine = (list(sel.inputs), sel.output, str(args.data[0]))
+    for inputs, output, path in _gathered([mine]):
+        if (inputs, output) != (mine[0], mine[1]):
+            raise CLIError(
+                f"{path} has input(s) {inputs} and output {output!r}, but {mine[2]} has "
+                f"{mine[0]} and {mine[1]!r}: every training file must have the same columns"
+            )
 
 
 def _name_files(message: str, paths: Sequence[Path]) -> str:
@@ -898,6 +960,14 @@ def build_parser(*, fit_settings: bool = True) -> argparse.ArgumentParser:
     fit.add_argument(
         "--force", action="store_true", help="replace the results of an earlier fit in DIR"
     )
+    fit.add_argument(
+        "--dist-timeout",
+        type=float,
+        default=300.0,
+        metavar="S",
+        help="under torchrun: how long a process waits for the others at a collective before it "
+        "stops with an error (a process that died or failed)",
+    )
     fit.set_defaults(func=_fit)
 
     ev = sub.add_parser(
@@ -978,6 +1048,11 @@ def main(argv: list[str] | None = None) -> int:
     except (CLIError, ValueError, OSError, ImportError) as err:
         print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USAGE
+    except RuntimeError as err:
+        if type(err).__name__ != "PeerLostError":  # torchrun: another process failed
+            raise
+        print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt as err:
         what = "terminated" if isinstance(err, _Terminated) else "interrupted"
         print(

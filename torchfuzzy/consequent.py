@@ -22,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import check_finite, check_floating
+from .distributed import all_int, all_sum, world_size
 
 __all__ = ["IllConditionedWarning", "TSConsequent", "solve_consequents"]
 
@@ -94,7 +95,7 @@ def solve_consequents(
         )
     n_rules = memberships.shape[-1]
     n_unknowns = n_rules * (phi.shape[-1] + int(bias))
-    n_eq = target.numel()
+    n_eq = all_int(target.numel(), like=target)  # over every process's rows
     if n_eq < n_unknowns:
         warnings.warn(
             f"the least-squares problem has {n_eq} equations for {n_unknowns} unknowns "
@@ -155,6 +156,11 @@ def _solve_consequents(
     n_rules = memberships.shape[-1]
     y = target.reshape(-1)
     A, b, X = _normal_equations(phi, memberships, y, bias)
+    # Across processes the normal equations are the sum of every rank's (differentiably: VarPro
+    # solves them inside jacfwd); the design X stays each rank's own.
+    sharded = world_size() > 1
+    if sharded:
+        A, b, X = all_sum(A), all_sum(b), None
     y = y.to(A.dtype)
     m = A.shape[-1]
     diag = torch.diagonal(A)
@@ -188,6 +194,11 @@ def _solve_consequents(
             IllConditionedWarning,
             stacklevel=3,
         )
+        driver = "gelsd" if A.device.type == "cpu" else None
+        if sharded:  # no rank holds the whole design: the minimum-norm solution of the
+            # (ridged, scaled) normal equations, the same on every rank
+            z = torch.linalg.lstsq(M, (b / d)[:, None], driver=driver).solution[:, 0]
+            return (z / d).reshape(n_rules, -1)
         if X is None:  # the rare fallback needs the design itself, whatever its size
             X = _design(phi, memberships, bias)
         Xs = X / d
@@ -195,7 +206,6 @@ def _solve_consequents(
         if ridge > 0:
             Xs = torch.cat([Xs, (ridge**0.5) * eye], dim=0)
             rhs = torch.cat([y, y.new_zeros(m)])
-        driver = "gelsd" if X.device.type == "cpu" else None
         z = torch.linalg.lstsq(Xs, rhs[:, None], driver=driver).solution[:, 0]
     theta = z / d
     return theta.reshape(n_rules, -1)

@@ -21,11 +21,13 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import torch.distributed as dist
 from torch import Tensor
 
 from ._checks import as_io
 from ._io import finite_json, write_json_atomic, write_text_atomic
 from ._rundir import RunDir
+from .distributed import gather_list, group_of, sharded
 from .identification import FitHistory, alpha_profile, identify
 from .metrics import report
 from .model import FractionalTSModel, SimulationDivergedError
@@ -305,7 +307,7 @@ def run_recordings(
     overwrite: bool = True,
     signal_names: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
-) -> dict:
+) -> dict | None:
     """Fit on several whole recordings, each its own experiment, and score each one.
 
     The model is fitted on ``train`` (:func:`torchfuzzy.identify` with a list of recordings;
@@ -313,6 +315,11 @@ def run_recordings(
     the fit (monitoring only) and scored; ``test`` is only scored. Each recording is scored on
     its samples ``k >= max_lag``: one step ahead, and run free from its first ``max_lag``
     measured samples (its own past only: no recording is glued to another).
+
+    Under ``torchrun`` (``torch.distributed`` initialised with several processes) each process
+    passes its share of ``train`` (:func:`torchfuzzy.distributed.shard`); the fit is one
+    distributed fit, rank 0 scores every recording's metrics (gathered) and writes the run, and
+    the other ranks return ``None``.
 
     Returns:
         The ``metrics.json`` dictionary, written like :func:`run_experiment`'s (strict JSON,
@@ -337,9 +344,14 @@ def run_recordings(
         "validation": [validation_name],
         "test": [test_name],
     }
+    # Under torchrun each process brings its share of the training recordings (and names);
+    # rank 0 alone holds the run folder, logs, scores validation and test, and writes.
+    group = group_of(None)
+    lead = group is None or dist.get_rank(group) == 0
+    run_dir = RunDir(out_dir, overwrite=overwrite, run_files=RUN_FILES) if lead else None
     with (
-        RunDir(out_dir, overwrite=overwrite, run_files=RUN_FILES) as run,
-        _logger(run.tmp, tensorboard) as logger,
+        run_dir or contextlib.nullcontext(),
+        _logger(run_dir.tmp if run_dir else None, tensorboard and lead) as logger,
     ):
         started = time.perf_counter()
         model, history = identify(
@@ -347,22 +359,26 @@ def run_recordings(
         )
         fit_seconds = time.perf_counter() - started
         model.signals = signal_names
+        scored = {
+            part: [(label, *_score_recording(model, u, y, label))
+                   for label, (u, y) in zip(labels[part], recordings)]
+            for part, recordings in parts.items()
+        }
+        with sharded(group):  # every process's training recordings, in rank order
+            scored["train"] = gather_list(scored["train"])
+        if not lead:
+            return None
         result: dict[str, Any] = {
-            "run_id": run.run_id,
+            "run_id": run_dir.run_id,
             "name": name,
             **_model_summary(model, fit_seconds),
             "recordings": {},
         }
-        for part, recordings in parts.items():
-            scored = [
-                _score_recording(model, u, y, label)
-                for label, (u, y) in zip(labels[part], recordings)
-            ]
+        for part, items in scored.items():
             result["recordings"][part] = [
-                {"name": label, "n_samples": n, **metrics}
-                for label, (metrics, n, _) in zip(labels[part], scored)
+                {"name": label, "n_samples": n, **metrics} for label, metrics, n, _ in items
             ]
-            result[part] = _pooled([pieces for *_, pieces in scored]) if scored else None
+            result[part] = _pooled([pieces for *_, pieces in items]) if items else None
         result.update(_fit_details(model, history, settings), **(extra or {}))
         figures = {}
         if plots:
@@ -371,7 +387,7 @@ def run_recordings(
             figures["alpha"] = plot_alpha(
                 history.records, kept_alpha=float(model.alpha.detach())
             )
-        result = _write_run(run.tmp, run.run_id, model, history, result, figures)
+        result = _write_run(run_dir.tmp, run_dir.run_id, model, history, result, figures)
         if logger is not None:
             logger.close()
     return result

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import check_int, check_option
+from .distributed import all_max, all_min, all_sum
 
 __all__ = ["BASES", "InputFeatures"]
 
@@ -92,7 +93,7 @@ class InputFeatures(nn.Module):
                 finer than the data allow (a set with fewer than ``MIN_SET_MASS`` samples).
         """
         flat = u.reshape(-1, self.n_inputs)
-        low, high = flat.amin(0), flat.amax(0)
+        low, high = all_min(flat.amin(0)), all_max(flat.amax(0))  # over every process's data
         scale = torch.maximum(low.abs(), high.abs())
         tiny = (high - low) <= 1e-12 * scale.clamp_min(torch.finfo(u.dtype).tiny)
         if bool(tiny.any()):
@@ -104,7 +105,7 @@ class InputFeatures(nn.Module):
         self.low.copy_(low.to(self.low))
         self.high.copy_(high.to(self.high))
         if self.basis == "partition":
-            mass = self._memberships(flat[None]).sum(1)[0]  # (n_inputs, sets)
+            mass = all_sum(self._memberships(flat[None]).sum(1)[0])  # (n_inputs, sets)
             if bool((mass < MIN_SET_MASS).any()):
                 j, i = (int(v) + 1 for v in (mass < MIN_SET_MASS).nonzero()[0])
                 raise ValueError(

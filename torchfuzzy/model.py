@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from ._checks import as_btc, as_tensor, check_finite, check_floating, check_int, per_input
 from ._io import load_envelope, save_envelope
 from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_consequents
+from .distributed import all_int, all_max, all_min, row_mean, world_size
 from .features import InputFeatures
 from .fractional import GLDifference
 from .regressors import lag_regressor, max_lag, regressor_names
@@ -498,13 +499,19 @@ class FractionalTSModel(nn.Module):
         if self.features is not None:
             self.features.fit(u[samples][None])
         z = self._regressors(u, y)[..., list(self.antecedent)][rows]
-        mean = z.mean(0)
-        std = z.std(0, correction=0) if z.shape[0] > 1 else torch.ones_like(mean)
+        if world_size() > 1:  # moments over every process's rows
+            mean = row_mean(z)
+            std = row_mean((z - mean).square()).sqrt()
+            std = std if all_int(z.shape[0], like=z) > 1 else torch.ones_like(mean)
+        else:
+            mean = z.mean(0)
+            std = z.std(0, correction=0) if z.shape[0] > 1 else torch.ones_like(mean)
         std = torch.where(std > 0, std, torch.ones_like(std))
         self.z_mean.copy_(mean.to(self.z_mean.dtype))
         self.z_std.copy_(std.to(self.z_std.dtype))
         y = y[samples]
-        self.y_range.copy_(torch.stack([y.min(), y.max()]).to(self.y_range.dtype))
+        y_range = torch.stack([all_min(y.min()), all_max(y.max())])
+        self.y_range.copy_(y_range.to(self.y_range.dtype))
         return self
 
     def fit_consequents(

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from .distributed import all_any, all_sum, mean_square
+
 __all__ = ["LMResult", "LMState", "levenberg_marquardt", "residual_jacobian"]
 
 
@@ -90,7 +92,7 @@ def residual_jacobian(fn: Callable[[Tensor], Tensor], params: Tensor) -> Tensor:
 
 
 def _cost(r: Tensor) -> float:
-    value = float(r.detach().square().mean())
+    value = float(mean_square(r.detach()))
     return value if math.isfinite(value) else math.inf
 
 
@@ -113,6 +115,8 @@ def levenberg_marquardt(
 
     Args:
         fn: residual function ``p ↦ r``, ``(n_params,)`` → ``(n_residuals,)``, differentiable.
+            Inside :func:`torchfuzzy.distributed.sharded` it returns this process's residuals:
+            J is pooled over every process's, and JᵀJ and Jᵀr are summed over the processes.
         params: starting point.
         max_iter: cap on accepted-or-rejected Jacobian evaluations.
         cost_tol: stop once J <= cost_tol.
@@ -149,7 +153,7 @@ def levenberg_marquardt(
             reason = "cost_tol"
             break
         J = residual_jacobian(fn, p).detach()
-        if not bool(torch.isfinite(J).all()):
+        if all_any(not bool(torch.isfinite(J).all()), like=J):
             warnings.warn(
                 "non-finite Jacobian: Levenberg–Marquardt stops at the last good point",
                 RuntimeWarning,
@@ -157,8 +161,9 @@ def levenberg_marquardt(
             )
             reason = "nonfinite_jacobian"
             break
-        g = J.T @ r
-        H = J.T @ J
+        # Sharded: only the normal equations travel, never residuals or Jacobian rows.
+        g = all_sum(J.T @ r)
+        H = all_sum(J.T @ J)
         # Marquardt's scaling, per parameter: the parameters have different units (θ of the
         # y-lags, θ of the u-lags, raw α), so a floor relative to the largest diagonal would
         # undamp the small-unit ones once y is in Pa. Only an exactly dead direction gets 1.

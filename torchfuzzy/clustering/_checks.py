@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_real
+from ..distributed import all_int
 
 
 def _check_samples(Z: Any, name: str = "Z", *, min_rows: int = 1) -> Tensor:
@@ -92,10 +93,9 @@ def _check_init(init: Any, Z: Tensor, *, at_most_n: bool = True) -> Tensor:
     c = init.shape[0]
     if c < 1:
         raise ValueError("init must hold at least one centre (c >= 1); got c=0.")
-    if at_most_n and c > Z.shape[0]:
-        raise ValueError(
-            f"init has c={c} centres but Z has only N={Z.shape[0]} samples; use c <= N."
-        )
+    n = all_int(Z.shape[0], like=Z)  # every process's samples in a sharded fit
+    if at_most_n and c > n:
+        raise ValueError(f"init has c={c} centres but Z has only N={n} samples; use c <= N.")
     if not bool(torch.isfinite(init).all()):
         raise ValueError("init must be finite; it contains NaN or Inf.")
     return init.to(dtype=Z.dtype, device=Z.device)

@@ -18,6 +18,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ..distributed import all_sum, gather_rows, row_mean, row_offset, world_size
+
 
 def _sq_dist(Z: Tensor, z_sq: Tensor, C: Tensor) -> Tensor:
     """Squared distances (N, c) as ‖z‖² − 2 z·c + ‖c‖²: one matmul, O(N·c) memory.
@@ -43,16 +45,19 @@ def _membership_from_sq_dist(D: Tensor, m: float) -> Tensor:
     return R.div_(R.sum(1, keepdim=True))
 
 
-def _weighted_means(W: Tensor, Z: Tensor, previous: Tensor) -> Tensor:
-    """Σ_k W_ki z_k / Σ_k W_ki (eqs 15, 18); a column whose weights all vanish keeps its centre."""
-    mass = W.sum(0)
-    C = (W.T @ Z) / mass.clamp(min=torch.finfo(Z.dtype).tiny).unsqueeze(1)
+def _weighted_means(W: Tensor, Z: Tensor, previous: Tensor, sharded: bool = False) -> Tensor:
+    """Σ_k W_ki z_k / Σ_k W_ki (eqs 15, 18); a column whose weights all vanish keeps its centre.
+    ``sharded``: ``Z`` is this process's share of the samples, the sums run over every share."""
+    mass, moment = W.sum(0), W.T @ Z
+    if sharded:
+        mass, moment = all_sum(mass), all_sum(moment)
+    C = moment / mass.clamp(min=torch.finfo(Z.dtype).tiny).unsqueeze(1)
     return torch.where((mass > 0).unsqueeze(1), C, previous)
 
 
-def _centred(Z: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def _centred(Z: Tensor, sharded: bool = False) -> tuple[Tensor, Tensor, Tensor]:
     # Centring first limits the cancellation in ‖z‖² − 2 z·c + ‖c‖² for data far from 0.
-    mean = Z.mean(0)
+    mean = row_mean(Z) if sharded else Z.mean(0)
     Zc = Z - mean
     return Zc, (Zc * Zc).sum(1), mean
 
@@ -61,25 +66,35 @@ def _centred(Z: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 # (s the smallest stride that leaves at most this many): evenly spread over a recording, and
 # deterministic. FCM, the widths and K-means' returned labels still use every sample, so SKFCM's
 # final pass sees all the data. Below it nothing changes (DaISy recordings have ~1e3 samples).
+# Across processes this subsample (of the rows of every process, in rank order) is what is
+# gathered, so the sequential searches run alike on every rank on at most this many rows.
 MAX_SAMPLES = 50_000
 
 
-def _subsample(Z: Tensor, max_samples: int | None) -> Tensor:
-    """Every s-th row of ``Z`` with s = ceil(N / max_samples); ``Z`` itself when N is at most
-    ``max_samples`` (or it is ``None``)."""
-    n = Z.shape[0]
-    if max_samples is None or n <= max_samples:
-        return Z
-    return Z[:: -(-n // max_samples)]
+def _stride(n: int, max_samples: int | None) -> int:
+    return 1 if max_samples is None or n <= max_samples else -(-n // max_samples)
+
+
+def _subsample(Z: Tensor, max_samples: int | None) -> tuple[Tensor, int]:
+    """``(rows, s)``: every s-th row of ``Z`` with s = ceil(N / max_samples), ``Z`` itself when N
+    is at most ``max_samples`` (or it is ``None``). In a sharded fit N counts every process's
+    rows, and every process gets the same rows (a new tensor, never ``Z``)."""
+    if world_size() == 1:
+        s = _stride(Z.shape[0], max_samples)
+        return (Z if s == 1 else Z[::s]), s
+    first, total = row_offset(Z.shape[0], like=Z)
+    s = _stride(total, max_samples)
+    return gather_rows(Z[(-first) % s :: s]), s
 
 
 # Distances between centres (c×c, never N×N): the collapse report of the estimators.
 
 
 def _data_scale(Z: Tensor) -> float:
-    """RMS distance of the samples to their centroid: the unit of the collapse threshold."""
-    Zc = Z - Z.mean(0)
-    return math.sqrt(float((Zc * Zc).sum(1).mean()))
+    """RMS distance of the samples to their centroid (over every process's in a sharded fit):
+    the unit of the collapse threshold."""
+    Zc = Z - row_mean(Z)
+    return math.sqrt(float(row_mean((Zc * Zc).sum(1))))
 
 
 def _collapse(centers: Tensor, threshold: float) -> dict[str, Any] | None:

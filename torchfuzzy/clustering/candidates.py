@@ -95,9 +95,7 @@ def satisfactory_candidates(
     )
     max_centers = check_int(max_centers, "max_centers", 2)
     max_samples = check_int(max_samples, "max_samples", 2, allow_none=True)
-    Z_all = Z
-    Z = _subsample(Z, max_samples)
-    stride = 1 if Z is Z_all else -(-Z_all.shape[0] // max_samples)
+    Z, stride = _subsample(Z, max_samples)
     max_centers = min(max_centers, Z.shape[0])
 
     Zc, z_sq, _ = _centred(Z)

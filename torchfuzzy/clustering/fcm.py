@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_int, check_real
+from ..distributed import all_sum
 from ._checks import _check_init, _check_m, _check_samples
 from ._kernels import _centred, _membership_from_sq_dist, _sq_dist, _weighted_means
 
@@ -85,10 +86,11 @@ def fuzzy_widths(Z: Tensor, centers: Tensor, membership: Tensor, m: float = 2.0)
     Shape:
         ``Z``: ``(N, d)``; ``centers``: ``(c, d)``; ``membership``: ``(N, c)``; returns ``(c,)``.
     """
-    Zc, z_sq, mean = _centred(Z)
+    Zc, z_sq, mean = _centred(Z, sharded=True)
     D = _sq_dist(Zc, z_sq, centers.to(Z) - mean)
     Um = membership.to(Z).pow(m)
-    var = (Um * D).sum(0) / (Z.shape[1] * Um.sum(0).clamp(min=torch.finfo(Z.dtype).tiny))
+    mass = all_sum(torch.stack([(Um * D).sum(0), Um.sum(0)]))  # over every process's samples
+    var = mass[0] / (Z.shape[1] * mass[1].clamp(min=torch.finfo(Z.dtype).tiny))
     return (2.0 * var).sqrt()
 
 
@@ -149,7 +151,7 @@ def fcm(
     m = _check_m(m)
     tol = check_real(tol, "tol", low=0.0)
     max_iter = check_int(max_iter, "max_iter", 1)
-    Zc, z_sq, mean = _centred(Z)
+    Zc, z_sq, mean = _centred(Z, sharded=True)
     if isinstance(init, Tensor):
         C = _check_init(init, Z) - mean
     else:
@@ -162,7 +164,7 @@ def fcm(
         U0 = torch.rand(Z.shape[0], c, generator=g, dtype=Z.dtype, device=Z.device)
         U0 = U0 / U0.sum(1, keepdim=True)
         C = _weighted_means(
-            U0.pow(m), Zc, torch.zeros(c, Z.shape[1], dtype=Z.dtype, device=Z.device)
+            U0.pow(m), Zc, torch.zeros(c, Z.shape[1], dtype=Z.dtype, device=Z.device), True
         )
 
     history: list[float] = []
@@ -172,7 +174,7 @@ def fcm(
         D = _sq_dist(Zc, z_sq, C)
         U = _membership_from_sq_dist(D, m)
         Um = U * U if m == 2.0 else U.pow(m)
-        H = float(torch.dot(Um.reshape(-1), D.reshape(-1)))
+        H = float(all_sum(torch.dot(Um.reshape(-1), D.reshape(-1))))
         if history and abs(history[-1] - H) <= tol * abs(history[-1]):
             history.append(H)
             converged = True
@@ -180,7 +182,7 @@ def fcm(
         history.append(H)
         if n_iter >= max_iter:
             break
-        C = _weighted_means(Um, Zc, C)
+        C = _weighted_means(Um, Zc, C, sharded=True)
         n_iter += 1
     objective = torch.tensor(history, dtype=torch.float64)
     return FCMResult(C + mean, U, objective, n_iter, converged)

@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_int, check_option, check_real
+from ..distributed import all_sum
 from ._checks import _check_init, _check_samples
 from ._kernels import MAX_SAMPLES, _centred, _sq_dist, _subsample, _weighted_means
 
@@ -98,7 +99,7 @@ def kmeans(
     max_samples = check_int(max_samples, "max_samples", 1, allow_none=True)
 
     Z_all = Z
-    Z = _subsample(Z, max_samples)
+    Z, _ = _subsample(Z, max_samples)
     Zc, z_sq, mean = _centred(Z)
     C = C - mean
     c = C.shape[0]
@@ -135,4 +136,4 @@ def kmeans(
         z_sq = (Zc * Zc).sum(1)
     D = _sq_dist(Zc, z_sq, C)
     dmin, labels = D.min(1)
-    return KMeansResult(C + mean, labels, float(dmin.sum()), n_iter, converged)
+    return KMeansResult(C + mean, labels, float(all_sum(dmin.sum())), n_iter, converged)

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_int, check_option, check_real
+from ..distributed import all_int, all_sum
 from ._checks import _check_fit_samples, _check_m
 from ._kernels import _collapse, _data_scale, _min_pair_distance
 from .candidates import satisfactory_candidates
@@ -277,14 +278,15 @@ def _split_init(Z: Tensor, km: KMeansResult) -> Tensor:
     c = C.shape[0]
     diff = Z - C[labels]
     sse = torch.zeros(c, dtype=Z.dtype, device=Z.device).index_add_(0, labels, (diff * diff).sum(1))
-    j = int(sse.argmax())
+    j = int(all_sum(sse).argmax())  # sums over every process's samples in a sharded fit
     members = diff[labels == j]
-    if members.shape[0] < 2:
+    n_members = all_int(members.shape[0], like=Z)
+    if n_members < 2:
         v = torch.zeros(Z.shape[1], dtype=Z.dtype, device=Z.device)
         v[0] = 1.0
         step = torch.zeros((), dtype=Z.dtype, device=Z.device)
     else:
-        cov = members.T @ members / members.shape[0]
+        cov = all_sum(members.T @ members) / n_members
         evals, evecs = torch.linalg.eigh(cov)
         v = evecs[:, -1]
         v = v * torch.sign(v[v.abs().argmax()])  # fix eigh's arbitrary sign
@@ -422,7 +424,7 @@ class SKFCM:
         """
         Z = _check_fit_samples(Z)
         rule = self._validate(score)
-        N = Z.shape[0]
+        N = all_int(Z.shape[0], like=Z)  # every process's samples in a sharded fit
         max_clusters = min(int(self.max_clusters), N)
         threshold_collapse = float(self.collapse_tol) * _data_scale(Z)
 

@@ -16,6 +16,7 @@ import math
 import torch
 from torch import Tensor
 
+from ..distributed import row_mean
 from ..model import FractionalTSModel
 from ..simulate import SimulationDivergedError, free_run
 from .run import TrainingData
@@ -90,7 +91,7 @@ def one_rule_reference(
     t0 = max(data.starts)  # the data up to the last fitted row, and the fitted rows in it
     fit = data.fit[:, : t0 - model.max_lag]
     z = ref.antecedent_samples(u[:, :t0], y[:, :t0])[fit]
-    ref.set_rules(z.mean(0, keepdim=True), z.new_ones(1))
+    ref.set_rules(row_mean(z)[None], z.new_ones(1))
     ref.fit_consequents(u[:, :t0], y[:, :t0], ridge=ridge, rows=fit)
     return ref
 

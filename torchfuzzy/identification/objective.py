@@ -22,6 +22,7 @@ from torch import Tensor, nn
 from torch.func import functional_call
 
 from ..consequent import _solve_consequents
+from ..distributed import mean_square
 from ..model import FractionalTSModel
 from ..simulate import SimulationDivergedError, free_run
 
@@ -188,8 +189,8 @@ class Objective:
             fit = self._call(params, self.fit_args)
             hold = fit if self.hold_args is self.fit_args else self._call(params, self.hold_args)
         return (
-            float(_take(fit, self.fit_rows).square().mean()),
-            float(_take(hold, self.hold_rows).square().mean()),
+            float(mean_square(_take(fit, self.fit_rows))),
+            float(mean_square(_take(hold, self.hold_rows))),
         )
 
     def _call(self, params: dict[str, Tensor] | None, args: tuple) -> Tensor:

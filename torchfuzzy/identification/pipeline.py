@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from .._checks import as_io, check_excitation
+from ..distributed import all_int, group_of, rank, row_mean, row_offset, sharded
 from ..features import BASES, InputFeatures
 from ..model import FractionalTSModel
 from .checkpoint import DONE, load_checkpoint, restore
@@ -69,6 +70,7 @@ def identify(
     progress: bool | None = None,
     callback: Callable[[dict], None] | None = None,
     operating_point: tuple[Any, Any] | None = None,
+    process_group: Any = None,
     **overrides: Any,
 ) -> tuple[FractionalTSModel, FitHistory]:
     """Fit a fractional TS fuzzy model to training data.
@@ -105,6 +107,12 @@ def identify(
             callback: called with each iteration's record (raising interrupts the fit).
             operating_point: ``(u0, y0)``, the input levels and output level the model works
                 around, instead of what the ``offset`` setting computes from the data.
+            process_group: a ``torch.distributed`` group to fit on, each process giving its own
+                share of the recordings (:func:`torchfuzzy.distributed.shard`); default: the
+                default group where ``torch.distributed`` is initialised with several processes
+                (``torchrun``). Every sum over samples is all-reduced, every process returns the
+                same model, and only rank 0 writes the checkpoint, logs and shows progress
+                (:mod:`torchfuzzy.distributed`).
             **overrides: settings by name (below; also ``torchfuzzy fit --help``).
 
         Settings:
@@ -119,61 +127,65 @@ def identify(
                 or solver or focus (the valid names are listed), alpha0 outside its bounds, more
                 rules than the data allow, a bad holdout.
     """
-    u_t, y_t, lengths = _training_signals(u, y)
-    check_excitation(u_t, y_t)  # the end padding repeats samples: ranges are unchanged
-    device = u_t.device if device is None else torch.device(device)
-    u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
-    ckpt = None if resume is None else load_checkpoint(resume)
-    s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
-    show = _show_progress(progress)
-    # The whole fit runs in deviations from the operating point; the model gets it at the end.
-    with _phase(show, "structure search", "candidates") as tick:
-        u0, y0, structure = _structure_and_offset(
-            s, u_t, y_t, lengths, operating_point, ckpt, tick
+    group = group_of(process_group)
+    with sharded(group):
+        u_t, y_t, lengths, first = _training_signals(u, y)
+        check_excitation(u_t, y_t)  # the end padding repeats samples: ranges are unchanged
+        device = u_t.device if device is None else torch.device(device)
+        u_t, y_t = u_t.to(device=device, dtype=dtype), y_t.to(device=device, dtype=dtype)
+        ckpt = None if resume is None else load_checkpoint(resume)
+        s = Settings(**ckpt["settings"]) if ckpt else Settings.from_keywords(settings, **overrides)
+        lead = rank() == 0  # one process writes, logs and shows progress for the group
+        show = _show_progress(progress) and lead
+        # The whole fit runs in deviations from the operating point; the model gets it at the end.
+        with _phase(show, "structure search", "candidates") as tick:
+            u0, y0, structure = _structure_and_offset(
+                s, u_t, y_t, lengths, operating_point, ckpt, tick
+            )
+        u_t, y_t = u_t - u0, y_t - y0
+        model = _build(s, structure, u_t.shape[-1]).to(device=device, dtype=dtype)
+        val = None
+        if validation is not None:
+            u_v, y_v, rows = _validation(validation, model.max_lag)
+            u_v, y_v = u_v.to(device=device, dtype=dtype), y_v.to(device=device, dtype=dtype)
+            val = (u_v - u0, y_v - y0)
+            val = (*val, None if rows is None else rows.to(device))
+        n_fit = [
+            _n_fit(s, n, model.max_lag, None if lengths is None else first + i)
+            for i, n in enumerate(lengths or (u_t.shape[1],) * u_t.shape[0])
+        ]
+        data = TrainingData(u_t, y_t, n_fit, model.max_lag, lengths)
+        resolved = s.resolve(all_int(int(data.fit.sum())), model.n_regressors)
+        torch.manual_seed(s.seed)
+        if ckpt is None:
+            with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
+                history = initialise(model, data, s, resolved, tick)
+            history.structure = structure.report
+            stage, stage_state = next(iter(STAGES)), None
+        else:
+            history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
+        history.n_rules = int(model.n_rules)
+        run = Run(
+            model,
+            history,
+            s,
+            resolved,
+            checkpoint=checkpoint if lead else None,
+            checkpoint_every=checkpoint_every,
+            logger=logger if lead else None,
+            callback=callback,
+            progress=_progress_bar(s, show),
+            validation=val,
+            operating_point=(u0, y0),
         )
-    u_t, y_t = u_t - u0, y_t - y0
-    model = _build(s, structure, u_t.shape[-1]).to(device=device, dtype=dtype)
-    val = None
-    if validation is not None:
-        u_v, y_v, rows = _validation(validation, model.max_lag)
-        val = (u_v.to(device=device, dtype=dtype) - u0, y_v.to(device=device, dtype=dtype) - y0)
-        val = (*val, None if rows is None else rows.to(device))
-    n_fit = [
-        _n_fit(s, n, model.max_lag, None if lengths is None else i)
-        for i, n in enumerate(lengths or (u_t.shape[1],) * u_t.shape[0])
-    ]
-    data = TrainingData(u_t, y_t, n_fit, model.max_lag, lengths)
-    resolved = s.resolve(int(data.fit.sum()), model.n_regressors)
-    torch.manual_seed(s.seed)
-    if ckpt is None:
-        with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
-            history = initialise(model, data, s, resolved, tick)
-        history.structure = structure.report
-        stage, stage_state = next(iter(STAGES)), None
-    else:
-        history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
-    history.n_rules = int(model.n_rules)
-    run = Run(
-        model,
-        history,
-        s,
-        resolved,
-        checkpoint=checkpoint,
-        checkpoint_every=checkpoint_every,
-        logger=logger,
-        callback=callback,
-        progress=_progress_bar(s, show),
-        validation=val,
-        operating_point=(u0, y0),
-    )
-    if s.guard:
-        guard_state = None if ckpt is None else ckpt.get("guard")
-        run.guard = Guard(model, data, s.ridge, guard_state, stable_rules=s.stable_rules)
-    model = _run_stages(run, data, stage, stage_state)
-    history.fit_seconds = run.elapsed()
-    model.set_operating_point(u0, y0)
-    model.zero_grad(set_to_none=True)
-    return model, history
+        if s.guard:
+            guard_state = None if ckpt is None else ckpt.get("guard")
+            run.guard = Guard(model, data, s.ridge, guard_state, stable_rules=s.stable_rules)
+        model = _run_stages(run, data, stage, stage_state)
+        history.fit_seconds = run.elapsed()
+        model.set_operating_point(u0, y0)
+        model.zero_grad(set_to_none=True)
+        return model, history
 
 
 def _run_stages(
@@ -224,18 +236,28 @@ def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSMode
     )
 
 
-def _training_signals(u: Any, y: Any) -> tuple[Tensor, Tensor, tuple[int, ...] | None]:
-    """``(u, y, lengths)`` as ``(batch, time, ·)`` from a tensor pair (``lengths`` None) or,
-    with ``y=None``, a list of recordings (padded at the end; ``lengths`` their real samples,
-    and errors name the recording)."""
+def _training_signals(u: Any, y: Any) -> tuple[Tensor, Tensor, tuple[int, ...] | None, int]:
+    """``(u, y, lengths, first)`` as ``(batch, time, ·)`` from a tensor pair (``lengths`` None)
+    or, with ``y=None``, a list of recordings (padded at the end; ``lengths`` their real samples,
+    and errors name the recording, counted over every process's: this one's first is
+    ``first``)."""
     if y is not None:
         u_t, y_t = as_io(u, y)
-        return u_t, y_t, None
+        return u_t, y_t, None, 0
     if isinstance(u, Tensor) or not isinstance(u, Sequence):
         raise TypeError(
             "identify(u, y) needs y; or give a list of (u, y) recordings as u, without y"
         )
-    return stack_recordings(u)
+    first = row_offset(len(u))[0]
+    u_t, y_t, lengths = stack_recordings(u, first=first)
+    m = u_t.shape[-1]
+    if all_int(m, "min") != all_int(m, "max"):
+        raise ValueError(
+            f"the recordings of this process (from recording {first} on) have {m} input "
+            "column(s), another process's have a different number: every recording must have "
+            "the same inputs"
+        )
+    return u_t, y_t, lengths, first
 
 
 def _validation(validation: Any, max_lag: int) -> tuple[Tensor, Tensor, Tensor | None]:
@@ -368,7 +390,7 @@ def _operating_point(
             )
         return u0.expand(u.shape[-1]), y0
     if offset in ("mean", "auto"):
-        return u[real].mean(0), y[real].mean(0)
+        return row_mean(u[real]), row_mean(y[real])
     return u.new_zeros(u.shape[-1]), y.new_zeros(1)
 
 

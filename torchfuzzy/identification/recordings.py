@@ -13,24 +13,29 @@ Shape:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
 
 from .._checks import as_io
+from ..distributed import mean_square
+from ..simulate import SimulationDivergedError
 
 __all__ = ["pooled_mse", "split_groups", "stack_recordings"]
 
 
 def stack_recordings(
-    recordings: Sequence[tuple[object, object]], name: str = "recording"
+    recordings: Sequence[tuple[object, object]], name: str = "recording", first: int = 0
 ) -> tuple[Tensor, Tensor, tuple[int, ...]]:
     """Check ``[(u, y), …]`` and stack it, padded at the end, into one batch.
 
     Returns:
         ``(u, y, lengths)``: ``(n, longest, n_inputs)``, ``(n, longest, 1)`` and each
         recording's number of samples.
+
+    Errors count the recordings from ``first`` (this process's first in a sharded fit).
 
     Raises:
         TypeError, ValueError: naming the recording (from 0): not a ``(u, y)`` pair, a batch of
@@ -39,7 +44,7 @@ def stack_recordings(
     if isinstance(recordings, Tensor) or not len(recordings):
         raise ValueError(f"give the {name}s as a non-empty list of (u, y) pairs")
     us, ys = [], []
-    for i, pair in enumerate(recordings):
+    for i, pair in enumerate(recordings, start=first):
         if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
             raise TypeError(f"{name} {i} must be a (u, y) pair, got {type(pair).__name__}")
         u, y = as_io(*pair, u_name=f"{name} {i} u", y_name=f"{name} {i} y")
@@ -50,7 +55,7 @@ def stack_recordings(
             )
         if us and u.shape[-1] != us[0].shape[-1]:
             raise ValueError(
-                f"{name} {i} has {u.shape[-1]} input column(s) but {name} 0 has "
+                f"{name} {i} has {u.shape[-1]} input column(s) but {name} {first} has "
                 f"{us[0].shape[-1]}: every recording must have the same inputs"
             )
         us.append(u[0])
@@ -90,10 +95,10 @@ def split_groups(
 
 def pooled_mse(errors: list[Tensor]) -> Tensor:
     """Mean square over every entry of the tensors (one sum over all samples, not a mean of
-    per-experiment means)."""
+    per-experiment means), and over every process's recordings in a sharded fit."""
     if len(errors) == 1:
-        return errors[0].square().mean()
-    return torch.cat([e.reshape(-1) for e in errors]).square().mean()
+        return mean_square(errors[0])
+    return mean_square(torch.cat([e.reshape(-1) for e in errors]))
 
 
 def held_out_free_run(
@@ -104,9 +109,14 @@ def held_out_free_run(
     simulate: Callable[[Tensor, Tensor, Tensor], Tensor],
 ) -> Tensor:
     """MSE of the free runs of every experiment's samples ``t0 … T-1`` after its own measured
-    past, pooled; ``simulate(u_future, y_init, u_init)`` returns ŷ (it may raise)."""
+    past, pooled; ``simulate(u_future, y_init, u_init)`` returns ŷ, or raises
+    :class:`~torchfuzzy.simulate.SimulationDivergedError`, which makes the MSE ``inf`` (every
+    process of a sharded fit reaches the same pooled sum, whichever of them diverged)."""
     errors = []
     for idx, t0, T in split_groups(starts, lengths):
         u_g, y_g = u[idx, :T], y[idx, :T]
-        errors.append(y_g[:, t0:] - simulate(u_g[:, t0:], y_g[:, :t0], u_g[:, :t0]))
+        try:
+            errors.append(y_g[:, t0:] - simulate(u_g[:, t0:], y_g[:, :t0], u_g[:, :t0]))
+        except SimulationDivergedError:
+            errors.append(torch.full_like(y_g[:, t0:], math.inf))
     return pooled_mse(errors)

@@ -20,6 +20,7 @@ from torch import Tensor
 
 from ..clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
 from ..consequent import _solve_consequents
+from ..distributed import all_int, mean_square, row_mean
 from ..model import FractionalTSModel, SimulationDivergedError
 from .guard import local_models_stable
 from .history import FitHistory
@@ -68,7 +69,7 @@ def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
     def score(centers: Tensor, widths: Tensor) -> float:
         mu = install(centers, widths)
         y_hat = scratch.consequent(phi[held], mu[held])
-        return float((target[held] - y_hat).square().mean())
+        return float(mean_square(target[held] - y_hat))
 
     return score
 
@@ -124,7 +125,7 @@ def choose_rules(
     Z_head = Z_all[data.fit]
     if s.rules == 1 or (s.rules == "auto" and resolved.max_rules < 2):
         # One rule: the fractional ARX (also all that the rows support for an automatic count).
-        return Z_head.mean(0, keepdim=True), Z_head.new_ones(1), [], None
+        return row_mean(Z_head)[None], Z_head.new_ones(1), [], None
     if s.rules != "auto":
         return (*_fixed_count(Z_head, int(s.rules), s.alpha_w), [], None)
 
@@ -160,11 +161,11 @@ def _grow_from_one(
     """The rule count grown from one: c rules (candidates → K-means → FCM) replace the best so
     far only if they lower its held-out score by ``GROWTH_MARGIN``; growth ends after
     ``GROWTH_PATIENCE`` counts in a row without that, or at ``max_rules``."""
-    best = (Z.mean(0, keepdim=True), Z.new_ones(1))
+    best = (row_mean(Z)[None], Z.new_ones(1))
     best_score = score(*best)
     search = [{"n_clusters": 1, "score": _plain(best_score)}]
     misses = 0
-    for c in range(2, min(resolved.max_rules, Z.shape[0]) + 1):
+    for c in range(2, min(resolved.max_rules, all_int(Z.shape[0], like=Z)) + 1):
         centers, widths = _fixed_count(Z, c, s.alpha_w)
         value = score(centers, widths)
         search.append({"n_clusters": c, "score": _plain(value)})

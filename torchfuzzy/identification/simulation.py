@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from ..distributed import all_any, all_int
 from .objective import DIVERGED_AT_START, FreeRunResidual, Objective, nonlinear_names
 from .run import Run, TrainingData
 from .solvers import optimise
@@ -28,7 +29,7 @@ def windows(
         returns ``(u_win, y_win, u_warm, y_warm)``, each ``(Σ_b n_windows(b), ·, channels)``.
     """
     n_fit = [n_fit] * u.shape[0] if isinstance(n_fit, int) else list(n_fit)
-    width = min(width, *n_fit)
+    width = min(width, all_int(min(n_fit), "min", like=y))  # alike on every process
 
     def starts_of(n: int) -> list[int]:
         last = k0 + n - width
@@ -63,7 +64,7 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
     full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0], None if len(set(steps)) == 1 else steps)
     residual = FreeRunResidual(m)
     with torch.no_grad():
-        if not bool(torch.isfinite(residual(*full)).all()):
+        if all_any(not bool(torch.isfinite(residual(*full)).all()), like=y):
             warnings.warn(
                 "the prediction-stage model diverges in free run on the training data; "
                 "the simulation refinement is skipped",
@@ -71,7 +72,7 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
                 stacklevel=3,
             )
             return DIVERGED_AT_START
-    if s.sim_window is None or s.sim_window >= max(n_fit):
+    if s.sim_window is None or s.sim_window >= all_int(max(n_fit), "max", like=y):
         objective = Objective(residual, full, data.fit, full, data.held)
     else:
         wins = windows(u, y, k0, n_fit, s.sim_window)

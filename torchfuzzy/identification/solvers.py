@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..distributed import all_sum, sum_gradients, world_size
 from ..optim import LMState, levenberg_marquardt
 from .objective import (
     CALLBACK,
@@ -121,9 +122,17 @@ class TorchOptimiser(Solver):
 
         def closure() -> Tensor:
             opt.zero_grad()
-            loss = stage.objective.fit().square().mean()
+            # This process's share of the pooled mean square (the whole of it in one process):
+            # the shares' gradients add up to the pooled cost's, the step is the same everywhere.
+            e = stage.objective.fit()
+            if world_size() == 1:
+                share = e.square().mean()
+            else:
+                share = e.square().sum() / all_sum(e.new_tensor(float(e.numel())))
+            loss = all_sum(share.detach())
             if torch.isfinite(loss):
-                loss.backward()
+                share.backward()
+                sum_gradients(packer.parameters())
             return loss
 
         for it in range(start, max_iter):

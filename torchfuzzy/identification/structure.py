@@ -30,6 +30,7 @@ import torch
 from torch import Tensor
 
 from ..consequent import _solve_consequents
+from ..distributed import all_any, all_int, all_max, all_min, gather_list
 from ..functional import _alpha_tensor, _gl_difference, _linear_recursion, gl_weights
 from ..regressors import _k0, lag_regressor
 from .recordings import pooled_mse, split_groups
@@ -108,7 +109,8 @@ class LinearFreeRun:
         self.dy, self.du = d[..., :1], d[..., 1:]
         self.w = gl_weights(a, T)
         head = torch.cat([y[idx, :t0].reshape(-1) for idx, t0, _ in self.groups])
-        lo, hi = head.amin(), head.amax()
+        lo, hi = all_min(head.amin()), all_max(head.amax())  # over every process's recordings
+        self.first_start = all_int(min(self.starts), "min", like=y)
         self.centre = 0.5 * (lo + hi)
         self.bound = divergence_factor * torch.clamp(0.5 * (hi - lo), min=1e-300)
         # (i - j) for each group's tail × its samples, and its valid part (strict past); a long
@@ -123,7 +125,7 @@ class LinearFreeRun:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
         y = self.y
         k0 = _k0(na, nb, nk)
-        if min(self.starts) - k0 < na + sum(nb) + 1:
+        if self.first_start - k0 < na + sum(nb) + 1:
             return math.inf
         phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
         target = y[:, k0:, 0]
@@ -138,7 +140,7 @@ class LinearFreeRun:
         g = y.new_zeros(T + 1)
         for i in range(1, na + 1):
             g[i:] = g[i:] + theta[i - 1] * self.w[: T + 1 - i]
-        errors = []
+        errors, diverged = [], False
         for (idx, t0, n), lag in zip(self.groups, self.lags):
             c = phi[idx, t0 - k0 : n - k0, na:] @ theta[na:]  # (B, L): the input part, tail
             with torch.no_grad():
@@ -149,8 +151,12 @@ class LinearFreeRun:
             if not bool(torch.isfinite(y_sim).all()) or bool(
                 ((y_sim - self.centre).abs() > self.bound).any()
             ):
-                return math.inf
+                diverged = True
+                break
             errors.append(y[idx, t0:n, 0] - y_sim)
+        # Whether any process's run diverged is decided together, before the pooled sum.
+        if all_any(diverged, like=y):
+            return math.inf
         return float(pooled_mse(errors).sqrt())
 
 
@@ -338,6 +344,11 @@ def _check_length(
         )
 
 
+def _starts(t0: int | Sequence[int]) -> int | list[int]:
+    """The held-out starts for the report: of every process's recordings in a sharded fit."""
+    return t0 if isinstance(t0, int) else gather_list(t0)
+
+
 def choose_structure(
     s: Settings,
     u: Tensor,
@@ -383,7 +394,7 @@ def choose_structure(
             run = LinearFreeRun(u, y, alpha0, t0, lengths=lengths, ridge=s.ridge)
             rmse = run.rmse(na, nb, nk)
             given = Candidate(na, nb[::repeats], nk[::repeats], alpha0, rmse).to_dict()
-            report = {"best": given, "candidates": 1, "holdout_start": t0, "fixed": True}
+            report = {"best": given, "candidates": 1, "holdout_start": _starts(t0), "fixed": True}
         return Structure(na, nb[::repeats], nk[::repeats], alpha0, report)
     alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
     if isinstance(t0, int):
@@ -424,6 +435,6 @@ def choose_structure(
         "candidates": len(tried),
         "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
         "alpha_at_grid_end": at_bound,
-        "holdout_start": t0,
+        "holdout_start": _starts(t0),
     }
     return Structure(best.na, best.nb[::repeats], best.nk[::repeats], best.alpha, report)

@@ -135,6 +135,7 @@ CASES: list[tuple[str, Callable[[Path], object]]] = [
     ("N < c in FCM", lambda tmp: tf.fcm(_samples(3), 5)),
     ("time split fraction outside (0, 1)", lambda tmp: tf.time_split(*_data(), train_fraction=1.5)),
     ("metric of mismatched shapes", lambda tmp: tf.mse(torch.ones(5), torch.ones(4))),
+    ("fewer recordings than processes", lambda tmp: tf.distributed.shard_bounds(3, 4, 0)),
 ]
 
 

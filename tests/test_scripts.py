@@ -264,3 +264,28 @@ def test_check_cuda_without_a_gpu_says_so(tmp_path, capsys):
         pytest.skip("a CUDA device is present: the check would run")
     assert load_script("check_cuda").main(["--out", str(tmp_path)]) == 2
     assert "no CUDA device" in capsys.readouterr().err
+
+
+def test_bench_distributed_tiny(tmp_path):
+    """Two processes against one on small recordings: equal results, and the bytes sent per
+    LM iteration do not grow with the number of samples (only normal equations travel)."""
+    out = tmp_path / "bench"
+    args = ["--recordings", "2", "--samples", "300", "600", "--procs", "1", "2", "--timeout",
+            "600", "--set", "na=2", "nb=2", "nk=1", "rules=2", "guard=false", "max_iter=3",
+            "sim_max_iter=2",  # one model size at both lengths: the traffic depends on it
+            "--out", str(out)]
+    # a subprocess, as a user runs it: spawned workers import the script as __main__'s module
+    done = subprocess.run([sys.executable, str(SCRIPTS / "bench_distributed.py"), *args],
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = strict_json.load(out / "metrics.json")["rows"]
+    assert [(r["samples"], r["procs"], r["status"]) for r in rows] == [
+        (300, 1, "ok"), (300, 2, "ok"), (600, 1, "ok"), (600, 2, "ok")
+    ]
+    one, two = rows[1], rows[3]
+    assert one["max_rel_diff_vs_first"] <= 1e-9 and two["max_rel_diff_vs_first"] <= 1e-9
+    assert rows[0]["total_bytes"] == 0 and one["total_bytes"] > 0
+    # no collective in the stages carries samples: the largest is the same at both lengths
+    assert one["stages_largest_payload"] == two["stages_largest_payload"] > 0
+    assert one["per_iteration_bytes"]["prediction"] > 0
+    assert "B/LM it pred" in done.stdout

@@ -159,10 +159,11 @@ def _solve_consequents(
     # Across processes the normal equations are the sum of every rank's (differentiably: VarPro
     # solves them inside jacfwd); the design X stays each rank's own.
     sharded = world_size() > 1
-    if sharded:
-        A, b, X = all_sum(A), all_sum(b), None
-    y = y.to(A.dtype)
     m = A.shape[-1]
+    if sharded:  # one collective for both
+        Ab = all_sum(torch.cat([A.reshape(-1), b.reshape(-1)]))
+        A, b, X = Ab[: m * m].reshape(m, m), Ab[m * m :], None
+    y = y.to(A.dtype)
     diag = torch.diagonal(A)
     dmax = diag.detach().max()
     if not bool(dmax > 0):  # no data at all: every column is dead

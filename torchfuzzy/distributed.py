@@ -123,17 +123,23 @@ def shard_bounds(n_items: int, n_ranks: int, this_rank: int) -> tuple[int, int]:
 
 
 # Bytes this process has sent into all-reduces and gathers (what bench_distributed reports).
-_TRAFFIC = {"bytes": 0, "calls": 0}
+_TRAFFIC = {"bytes": 0, "calls": 0, "largest": 0}
 
 
-def traffic() -> dict[str, int]:
-    """``{"bytes", "calls"}``: the payload of this process's collectives so far."""
-    return dict(_TRAFFIC)
+def traffic(reset: bool = False) -> dict[str, int]:
+    """``{"bytes", "calls", "largest"}``: the payload of this process's collectives since the
+    start or the last reset (``largest``: of one call); ``reset`` starts counting anew."""
+    out = dict(_TRAFFIC)
+    if reset:
+        _TRAFFIC.update(bytes=0, calls=0, largest=0)
+    return out
 
 
 def _count(t: Tensor) -> None:
-    _TRAFFIC["bytes"] += t.numel() * t.element_size()
+    size = t.numel() * t.element_size()
+    _TRAFFIC["bytes"] += size
     _TRAFFIC["calls"] += 1
+    _TRAFFIC["largest"] = max(_TRAFFIC["largest"], size)
 
 
 class PeerLostError(RuntimeError):

@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from ..consequent import _solve_consequents
-from ..distributed import all_any, all_int, all_max, all_min, gather_list
+from ..distributed import all_int, all_max, all_min, gather_list
 from ..functional import _alpha_tensor, _gl_difference, _linear_recursion, gl_weights
 from ..regressors import _k0, lag_regressor
 from .recordings import pooled_mse, split_groups
@@ -154,10 +154,9 @@ class LinearFreeRun:
                 diverged = True
                 break
             errors.append(y[idx, t0:n, 0] - y_sim)
-        # Whether any process's run diverged is decided together, before the pooled sum.
-        if all_any(diverged, like=y):
-            return math.inf
-        return float(pooled_mse(errors).sqrt())
+        # A run that diverges on any process makes the pooled sum infinite on every one.
+        value = float(pooled_mse([y.new_full((1,), math.inf)] if diverged else errors).sqrt())
+        return value if math.isfinite(value) else math.inf
 
 
 def _dense_run(g: Tensor, lag: Tensor, c: Tensor, past: Tensor) -> Tensor:

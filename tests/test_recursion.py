@@ -1,16 +1,26 @@
 """The recursion kernel of the free run: the same run, gradients and Jacobians as autograd's record
-of the step-by-step loop, checked against that loop and by gradcheck (float64)."""
+of the step-by-step loop, checked against that loop and by gradcheck (float64), with the step
+loops of a single experiment on numpy (the CPU's path) and on torch (every other device's)."""
 
 from __future__ import annotations
+
+import warnings
 
 import pytest
 import torch
 
-from torchfuzzy import _recursion
+from torchfuzzy import _recursion, _recursion_steps
 from torchfuzzy import simulate as sim
 from torchfuzzy.model import FractionalTSModel
 
 D = torch.float64
+
+
+@pytest.fixture(params=["numpy", "torch"])
+def steps(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Which step loops a single experiment on the CPU runs; more experiments run torch's."""
+    monkeypatch.setattr(_recursion_steps, "NUMPY_ON_CPU", request.param == "numpy")
+    return request.param
 
 
 def _gl(alpha: float, n: int) -> torch.Tensor:
@@ -57,9 +67,17 @@ def _kernel(offset, S, y_init, w, n, block):
 
 @pytest.mark.parametrize(
     ("B", "T0", "H", "na", "block"),
-    [(1, 3, 200, 3, 32), (3, 7, 97, 2, 8), (2, 1, 50, 1, 64), (2, 40, 130, 4, 16)],
+    [
+        (1, 3, 200, 3, 32),
+        (1, 1, 90, 1, 7),
+        (3, 7, 97, 2, 8),
+        (2, 1, 50, 1, 64),
+        (2, 40, 130, 4, 16),
+    ],
 )
-def test_the_run_is_the_loops_run(B: int, T0: int, H: int, na: int, block: int) -> None:
+def test_the_run_is_the_loops_run(
+    B: int, T0: int, H: int, na: int, block: int, steps: str
+) -> None:
     offset, S, y_init, w = _problem(B, T0, H, na, 4)
     torch.testing.assert_close(
         _kernel(offset, S, y_init, w, 4, block),
@@ -69,8 +87,9 @@ def test_the_run_is_the_loops_run(B: int, T0: int, H: int, na: int, block: int) 
     )
 
 
-def test_reverse_and_forward_mode_pass_gradcheck() -> None:
-    offset, S, y_init, w = (t.requires_grad_() for t in _problem(2, 4, 30, 3, 3))
+@pytest.mark.parametrize("B", [1, 2])
+def test_reverse_and_forward_mode_pass_gradcheck(B: int, steps: str) -> None:
+    offset, S, y_init, w = (t.requires_grad_() for t in _problem(B, 4, 30, 3, 3))
 
     def f(o, s, yi, ww):
         return _recursion.recursion(o, s, yi, ww, 3, 8)
@@ -83,6 +102,74 @@ def test_reverse_and_forward_mode_pass_gradcheck() -> None:
         check_backward_ad=False,
         check_batched_grad=False,
     )
+
+
+@pytest.mark.parametrize("per_experiment", [False, True])
+def test_one_experiments_gradients_match_the_loop(per_experiment: bool, steps: str) -> None:
+    """One experiment's forward and adjoint steps (numpy on the CPU): the values and all four
+    gradients of the loop's, with S and w shared or given per experiment (the vmap fold)."""
+    offset, S, y_init, w = _problem(1, 6, 150, 3, 4, seed=4)
+    g = torch.randn(1, 156, generator=torch.Generator().manual_seed(5), dtype=D)
+
+    def run(fn, S_arg, w_arg):
+        args = [t.clone().requires_grad_() for t in (offset, S_arg, y_init, w_arg)]
+        y = fn(*args, 4, 16)
+        return y.detach(), torch.autograd.grad((y * g).sum(), args)
+
+    want_y, want = run(_loop, S, w)
+    if per_experiment:
+        got_y, got = run(_kernel, S[None], w[None])
+        got = tuple(t.reshape(r.shape) for t, r in zip(got, want))
+    else:
+        got_y, got = run(_kernel, S, w)
+    torch.testing.assert_close(got_y, want_y, rtol=0, atol=1e-12)
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_one_experiment_on_the_cpu_runs_no_torch_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The speed-up's premise: a single experiment's forward and adjoint steps on the CPU issue
+    no torch op per step (the tangent's always do, and so do several experiments')."""
+
+    def refused(*args):
+        raise AssertionError("the torch step loop ran")
+
+    monkeypatch.setattr(_recursion_steps, "_forward_torch", refused)
+    monkeypatch.setattr(_recursion_steps, "_adjoint_torch", refused)
+    for dtype in (torch.float32, D):
+        offset, S, y_init, w = (t.to(dtype) for t in _problem(1, 3, 60, 2, 3))
+        S.requires_grad_()
+        _kernel(offset, S, y_init, w, 3, 16).square().sum().backward()
+        assert S.grad is not None and torch.isfinite(S.grad).all()
+    with pytest.raises(AssertionError, match="torch step loop"):
+        _kernel(*_problem(2, 3, 60, 2, 3), 3, 16)
+
+
+def test_float32_one_experiment_matches_the_torch_steps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """In float32 the numpy path (Python floats inside a step) agrees with torch's float32 ops
+    to float32 rounding."""
+    offset, S, y_init, w = (t.float() for t in _problem(1, 3, 300, 3, 4, seed=6))
+    numpy_run = _kernel(offset, S, y_init, w, 4, 32)
+    monkeypatch.setattr(_recursion_steps, "NUMPY_ON_CPU", False)
+    torch.testing.assert_close(numpy_run, _kernel(offset, S, y_init, w, 4, 32))
+
+
+def test_a_diverging_run_overflows_as_with_torch_ops(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Overflow inside a numpy step gives the inf and nan torch's ops give, silently, so that
+    the divergence test after the block reports it."""
+    offset, S, y_init, w = _problem(1, 3, 400, 2, 2)
+    S[2:, 2:] = 3.0  # local models that amplify the lags: the run explodes
+    runs = []
+    for numpy_steps in (True, False):
+        monkeypatch.setattr(_recursion_steps, "NUMPY_ON_CPU", numpy_steps)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            runs.append(_kernel(offset, S, y_init, w, 2, 16))
+    got, want = runs
+    finite = torch.isfinite(want)
+    assert not finite.all() and finite[0, :50].all()
+    torch.testing.assert_close(torch.isfinite(got), finite, rtol=0, atol=0)
+    torch.testing.assert_close(got[finite], want[finite], rtol=1e-12, atol=0)
 
 
 def _scaled(fn, offset, S, y_init, w):
@@ -121,10 +208,11 @@ def _fitted_model() -> tuple[FractionalTSModel, torch.Tensor]:
     return model, u
 
 
-def test_simulate_gradients_match_the_recorded_loop(monkeypatch) -> None:
+@pytest.mark.parametrize("experiments", [1, 2])
+def test_simulate_gradients_match_the_recorded_loop(monkeypatch, experiments: int) -> None:
     """model.simulate's gradients with respect to α, the widths, θ and u are the loop's."""
     model, u = _fitted_model()
-    u = u.clone().requires_grad_()
+    u = u[:experiments].clone().requires_grad_()
     scheduler, consequent = model._require_rules()
 
     def grads():

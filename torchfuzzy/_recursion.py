@@ -25,7 +25,9 @@ gradients of ``offset``, ``S``, ``w`` and the warm-up) is one product or FFT aft
 Time is cut into blocks of L steps. The far past's part of each difference, Σ_{i>=L} w_i y(k-i),
 only reads samples before the block and is one FFT product per block; the last L samples enter
 through one dot product with a sliding window, so a step costs O(L) and writes straight into
-preallocated buffers (the per-step op count, not the arithmetic, is the cost on a CPU).
+preallocated buffers. The per-step calls, not the arithmetic, are the cost on a CPU: the step
+loops (:mod:`torchfuzzy._recursion_steps`) run a single experiment's on numpy views of the
+buffers there, and torch ops on every other device and for batches.
 
 Shape:
     ``offset`` ``(B, H, 2n)``; ``S`` ``(2 na, 2n)`` or ``(B, 2 na, 2n)``, rows in window order
@@ -43,6 +45,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._recursion_steps import adjoint_steps, forward_steps, tangent_steps
 from .functional import _next_fast_len
 
 __all__ = ["default_block", "recursion"]
@@ -120,13 +123,6 @@ class _FarPast:
         return _FarPast(self.weights.repeat(r, 1))
 
 
-def _windows(buf: Tensor, first: int, count: int, width: int, step: int = 1) -> tuple[Tensor, ...]:
-    """``count`` views ``buf[..., j : j + width]`` (last dim, j = first, first + step, …) of a
-    contiguous ``(R, T)`` buffer, made in one call (a view per step costs an op per step)."""
-    R, T = buf.shape
-    return buf.as_strided((R, count, width), (T, step, 1), buf.storage_offset() + first).unbind(1)
-
-
 def _cheap_views(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Run ``fn`` under inference mode, where the thousands of per-step views of its buffers
     cost half as much, and hand back ordinary tensors (clones)."""
@@ -146,7 +142,7 @@ def _forward(
     offset: Tensor, S: Tensor, y_init: Tensor, w: Tensor, n: int, block: int, on_block: Any
 ) -> Tensor:
     B, H, _ = offset.shape
-    T0, na = y_init.shape[1], S.shape[-2] // 2
+    T0 = y_init.shape[1]
     lay = _Layout(T0, H, block)
     N, L = lay.N, lay.L
     near, far_past = _split_weights(w, lay)
@@ -160,35 +156,13 @@ def _forward(
     d_warm = _conv(y_init, torch.fft.rfft(w, n=lay.nfft), lay.nfft, T0)
     z[:, :T0, 1] = d_warm
     z[:, :T0, 0] = d_warm * d_warm
-    z_flat = z.view(B, 2 * N)
-    xs = _windows(z_flat, 2 * (T0 - na), H, 2 * na, step=2)
-    d_slot = z[:, T0:, 1].unbind(1)
-    sq_slot = z[:, T0:, 0].unbind(1)
-    y_slot = ybuf[:, L - 1 + T0 :, None, None].unbind(1)
-    y_win = _windows(ybuf, T0, H, L)
     # out(k) starts as offset(k) and d(k) as its far past: each step adds to them in place.
     out = offset.transpose(0, 1).clone()
-    out_h = out.unbind(0)
-    logit_h = out[..., :n].unsqueeze(2).unbind(0)  # (B, 1, n)
-    local_h = out[..., n:].unsqueeze(-1).unbind(0)  # (B, n, 1)
-    shared_S, shared_w = S.ndim == 2, w.ndim == 1
-    if not shared_S:
-        xs = tuple(x[:, None] for x in xs)
-        out_h = out[:, :, None].unbind(0)
+    steps = forward_steps(ybuf, z, out, S, near, T0, n)
     for start in lay.starts:
         stop = min(start + L, N)
         z[:, start:stop, 1] = far_past(y[:, :start], stop)[:, start:]
-        for h in range(start - T0, stop - T0):
-            if shared_S:
-                out_h[h].addmm_(xs[h], S)
-            else:
-                out_h[h].baddbmm_(xs[h], S)
-            torch.bmm(torch.softmax(logit_h[h], -1), local_h[h], out=y_slot[h])
-            if shared_w:
-                d_slot[h].addmv_(y_win[h], near)
-            else:
-                d_slot[h].add_(torch.linalg.vecdot(y_win[h], near))
-            torch.mul(d_slot[h], d_slot[h], out=sq_slot[h])
+        steps(start, stop)
         if on_block is not None:
             on_block(y[:, start:stop], start - T0)
     # The derivatives linearise at these very values (a one-rule softmax is exactly 1 here, so a
@@ -231,8 +205,7 @@ def _backward(
     """Gradients of ``Σ g · y`` with respect to ``(offset, S, y_init, w)`` (``None`` where not
     needed)."""
     B, N = y.shape
-    H, na = N - T0, S.shape[-2] // 2
-    lay = _Layout(T0, H, block)
+    lay = _Layout(T0, N - T0, block)
     L = lay.L
     x, d_out, gain = _linearisation(S, y, z, out, T0, n)
     near, far_past = _split_weights(w, lay)
@@ -242,25 +215,14 @@ def _backward(
     dbar = dbuf[:, :N]
     ybar = g.new_empty(B, N)
     ybar[:, :T0] = g[:, :T0]
-    d_win = _windows(dbuf, T0, H, L)
-    lag_win = _windows(dbuf, T0 - na, H, na)
-    yb_slot = ybar[:, T0:].unbind(1)
-    yb_col = ybar[:, T0:, None].unbind(1)
-    gain_h = gain.unbind(1)
     far = g[:, T0:].clone()
-    far_h = far.unbind(1)
-    shared_w = w.ndim == 1
+    steps = adjoint_steps(dbuf, ybar, far, gain, near, T0)
     for start in reversed(lay.starts):
         stop = min(start + L, N)
         if stop < N:  # the far future Σ_{m >= k + L} w_{m-k} d̄(m), in reversed time
             future = far_past(dbar[:, stop:].flip(-1), N - start)
             far[:, start - T0 : stop - T0] += future[:, N - stop :].flip(-1)
-        for h in range(stop - 1 - T0, start - 1 - T0, -1):
-            if shared_w:
-                torch.addmv(far_h[h], d_win[h], near, out=yb_slot[h])
-            else:
-                torch.add(far_h[h], torch.linalg.vecdot(d_win[h], near), out=yb_slot[h])
-            lag_win[h].addcmul_(gain_h[h], yb_col[h])
+        steps(start, stop)
     grads: list[Tensor | None] = [None, None, None, None]
     yb = ybar[:, T0:, None]
     if needs[0]:
@@ -276,7 +238,7 @@ def _backward(
         nfft = lay.nfft
         spec = torch.fft.rfft(dbar, n=nfft) * torch.fft.rfft(y, n=nfft).conj()
         dw = torch.fft.irfft(spec, n=nfft)[:, :N]
-        grads[3] = dw.sum(0) if shared_w else dw
+        grads[3] = dw.sum(0) if w.ndim == 1 else dw
     return tuple(grads)
 
 
@@ -298,7 +260,7 @@ def _tangent(
     tangent argument has a leading ``R`` dim (``None``: zero); returns ``(R, B, N)``."""
     B, N = y.shape
     T0 = N - out.shape[1]
-    H, na = N - T0, S.shape[-2] // 2
+    H = N - T0
     R = next(t.shape[0] for t in (t_off, t_S, t_init, t_w) if t is not None)
     lay = _Layout(T0, H, block)
     L, nfft = lay.L, lay.nfft
@@ -323,21 +285,11 @@ def _tangent(
     near, far_past = _split_weights(w, lay)
     if w.ndim == 2:
         near, far_past = near.repeat(R, 1), far_past.repeat(R)
-    y_slot = ydot[:, T0:].view(R, B, H).unbind(2)
-    c_h = c.unbind(2)
-    y_win = _windows(ybuf, T0, H, L)
-    d_slot = ddot[:, T0:].unbind(1)
-    lag_win = tuple(v.view(R, B, na) for v in _windows(ddot, T0 - na, H, na))
-    gain_h = gain.unbind(1)
+    steps = tangent_steps(ybuf, ddot, c, gain, near, T0)
     for start in lay.starts:
         stop = min(start + L, N)
         ddot[:, start:stop] += far_past(ydot[:, :start], stop)[:, start:]
-        for h in range(start - T0, stop - T0):
-            torch.add(c_h[h], torch.linalg.vecdot(lag_win[h], gain_h[h]), out=y_slot[h])
-            if w.ndim == 1:
-                d_slot[h].addmv_(y_win[h], near)
-            else:
-                d_slot[h].add_(torch.linalg.vecdot(y_win[h], near))
+        steps(start, stop)
     return ydot.reshape(R, B, N)
 
 

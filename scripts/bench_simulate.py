@@ -1,7 +1,9 @@
-"""Benchmark FractionalTSModel.simulate against two baselines, in the same run.
+"""Benchmark FractionalTSModel.simulate against three baselines, in the same run.
 
 - ``simulate``: the recursion kernel (torchfuzzy/_recursion.py), whose backward and forward-mode
   rules are the adjoint and tangent recursions;
+- ``e9fb0a3``: the kernel as it was at commit e9fb0a3: its step loops in torch ops on the CPU too
+  (``_recursion_steps.NUMPY_ON_CPU = False``, what other devices run) and blocks of √N steps;
 - ``loop``: the same blockwise long-memory loop with autograd recording every step (what
   ``simulate`` ran before the kernel, and still runs under torch.export/torch.compile);
 - ``naive``: one step at a time, recomputing the full O(k) Grünwald–Letnikov sum
@@ -20,6 +22,8 @@ Writes runs/bench_simulate/results.txt (the printed table).
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import platform
 import statistics
 import sys
@@ -30,6 +34,7 @@ from pathlib import Path
 
 import torch
 
+from torchfuzzy import _recursion_steps
 from torchfuzzy import simulate as sim
 from torchfuzzy.model import FractionalTSModel
 
@@ -82,6 +87,18 @@ def loop_simulate(
         sim._RECURSION = True
 
 
+def e9fb0a3_simulate(
+    model: FractionalTSModel, u: torch.Tensor, y_init: torch.Tensor, u_init: torch.Tensor
+) -> torch.Tensor:
+    """The free run as the kernel at e9fb0a3 ran it: torch step loops, blocks of max(32, √N)."""
+    _recursion_steps.NUMPY_ON_CPU = False
+    try:
+        block = max(32, math.isqrt(y_init.shape[1] + u.shape[1]))
+        return model.simulate(u, y_init, u_init, block_size=block)
+    finally:
+        _recursion_steps.NUMPY_ON_CPU = True
+
+
 def at_rest(model: FractionalTSModel, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     k0 = model.max_lag
     return u.new_zeros(u.shape[0], k0, 1), u.new_zeros(u.shape[0], k0, u.shape[-1])
@@ -128,15 +145,17 @@ def main(argv: list[str] | None = None) -> int:
 
     model = make_model(args.rules, args.na, args.nb, args.seed)
     header = (
-        f"{'T':>7} {'mode':>8} {'simulate s':>11} {'loop s':>9} {'naive s':>9} "
-        f"{'loop/sim':>9} {'naive/sim':>10} {'max|Δ| loop':>12} {'max|Δ| naive':>13}"
+        f"{'T':>7} {'mode':>8} {'simulate s':>11} {'e9fb0a3 s':>10} {'loop s':>9} {'naive s':>9} "
+        f"{'e9fb/sim':>9} {'loop/sim':>9} {'naive/sim':>10} {'max|Δ| e9fb':>12} "
+        f"{'max|Δ| loop':>12} {'max|Δ| naive':>13}"
     )
     lines = [
         f"simulate benchmark, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC",
         f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, "
-        f"torch {torch.__version__}, Python {platform.python_version()}",
+        f"torch {torch.__version__}, Python {platform.python_version()}; load average "
+        f"{os.getloadavg()[0]:.2f} at the start",
         f"model: {args.rules} rules, na={args.na}, nb={args.nb}, float64, median of "
-        f"{args.repeats} (simulate, loop) / {args.naive_repeats} (naive) runs; "
+        f"{args.repeats} (simulate, e9fb0a3, loop) / {args.naive_repeats} (naive) runs; "
         "'grad' = forward + backward of sum(ŷ²)",
         "",
         header,
@@ -149,7 +168,12 @@ def main(argv: list[str] | None = None) -> int:
         for mode in ("no-grad", "grad"):
             t_sim, y_sim = timed(partial(run_mode, partial(model.simulate, u), mode, model),
                                  args.repeats)
-            cells = [f"{T:>7} {mode:>8} {t_sim:>11.4f}"]
+            t_old, y_old = timed(
+                partial(run_mode, partial(e9fb0a3_simulate, model, u, *rest), mode, model),
+                args.repeats,
+            )
+            cells = [f"{T:>7} {mode:>8} {t_sim:>11.4f} {t_old:>10.4f}"]
+            old = (f"{t_old / t_sim:>9.2f}", f"{float((y_sim - y_old).abs().max()):>12.1e}")
             if T <= args.loop_max:
                 t_loop, y_loop = timed(
                     partial(run_mode, partial(loop_simulate, model, u, *rest), mode, model),
@@ -168,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
                          f"{float((y_sim - y_naive).abs().max()):>13.1e}")
             else:
                 naive = (f"{'-':>9}", f"{'-':>10}", f"{'-':>13}")
-            row = " ".join([*cells, loop[0], naive[0], loop[1], naive[1], loop[2], naive[2]])
+            row = " ".join([*cells, loop[0], naive[0], old[0], loop[1], naive[1], old[1],
+                            loop[2], naive[2]])
             print(row, flush=True)
             lines.append(row)
     # A batch of windows, each with a measured past as long as itself (the simulation stage's
@@ -178,20 +203,21 @@ def main(argv: list[str] | None = None) -> int:
     u = torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
     y_init = 0.1 * torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
     u_init = torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
-    t_sim, y_sim = timed(
-        lambda: run_mode(lambda: model.simulate(u, y_init, u_init), "grad", model), args.repeats
-    )
-    t_loop, y_loop = timed(
-        lambda: run_mode(lambda: loop_simulate(model, u, y_init, u_init), "grad", model),
-        args.repeats,
-    )
-    row = (
-        f"{W} windows × {steps} steps (warm-up {steps}), grad: simulate {t_sim:.4f} s, "
-        f"loop {t_loop:.4f} s, loop/sim {t_loop / t_sim:.2f}, "
-        f"max|Δ| {float((y_sim - y_loop).abs().max()):.1e}"
+    rows = {}
+    for name, fn in (("simulate", model.simulate), ("e9fb0a3", partial(e9fb0a3_simulate, model)),
+                     ("loop", partial(loop_simulate, model))):
+        rows[name] = timed(
+            partial(run_mode, partial(fn, u, y_init, u_init), "grad", model), args.repeats
+        )
+    t_sim, y_sim = rows["simulate"]
+    row = f"{W} windows × {steps} steps (warm-up {steps}), grad: simulate {t_sim:.4f} s" + "".join(
+        f", {name} {t:.4f} s ({name}/sim {t / t_sim:.2f}, max|Δ| "
+        f"{float((y_sim - y).abs().max()):.1e})"
+        for name, (t, y) in rows.items() if name != "simulate"
     )
     print("\n" + row, flush=True)
-    lines += ["", row]
+    lines += ["", row, f"load average {os.getloadavg()[0]:.2f} at the end"]
+    print(lines[-1])
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.txt").write_text("\n".join(lines) + "\n")
     print(f"\nwritten to {args.out / 'results.txt'}")

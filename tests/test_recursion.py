@@ -87,8 +87,11 @@ def test_the_run_is_the_loops_run(
     )
 
 
-@pytest.mark.parametrize("B", [1, 2])
-def test_reverse_and_forward_mode_pass_gradcheck(B: int, steps: str) -> None:
+@pytest.mark.parametrize(("B", "numpy_steps"), [(1, True), (1, False), (2, True)])
+def test_reverse_and_forward_mode_pass_gradcheck(
+    B: int, numpy_steps: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(_recursion_steps, "NUMPY_ON_CPU", numpy_steps)
     offset, S, y_init, w = (t.requires_grad_() for t in _problem(B, 4, 30, 3, 3))
 
     def f(o, s, yi, ww):
@@ -177,13 +180,21 @@ def _scaled(fn, offset, S, y_init, w):
     return lambda p: fn(offset * p[0], S * p[1], y_init * p[2], w * p[3], 3, 16)
 
 
-def test_jacfwd_and_the_backward_match_the_loop() -> None:
-    offset, S, y_init, w = _problem(2, 5, 120, 3, 3, seed=1)
+@pytest.mark.parametrize("B", [1, 2])
+def test_jacfwd_and_the_backward_match_the_loop(B: int) -> None:
+    offset, S, y_init, w = _problem(B, 5, 120, 3, 3, seed=1)
     p = torch.tensor([1.0, 1.1, 0.9, 1.05], dtype=D)
     kernel, loop = _scaled(_kernel, offset, S, y_init, w), _scaled(_loop, offset, S, y_init, w)
     expected = torch.func.jacfwd(loop)(p)
     torch.testing.assert_close(torch.func.jacfwd(kernel)(p), expected, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(torch.func.jacrev(kernel)(p), expected, rtol=1e-10, atol=1e-12)
+    # torch.func.grad runs the adjoint unbatched (for one experiment, its numpy steps).
+    torch.testing.assert_close(
+        torch.func.grad(lambda q: kernel(q).square().sum())(p),
+        torch.func.grad(lambda q: loop(q).square().sum())(p),
+        rtol=1e-10,
+        atol=1e-12,
+    )
 
 
 def test_vmap_over_the_model_is_one_run_per_model() -> None:

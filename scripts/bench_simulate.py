@@ -15,6 +15,7 @@ the same length, as the simulation stage's ``sim_window`` batches are) forward +
 
     python scripts/bench_simulate.py                  # T = 1e3, 1e4, 1e5
     python scripts/bench_simulate.py --lengths 1000 --repeats 3
+    python scripts/bench_simulate.py --threads 1      # on a shared machine
 
 Writes runs/bench_simulate/results.txt (the printed table).
 """
@@ -140,8 +141,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--na", type=int, default=3)
     p.add_argument("--nb", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's); 1 on a shared machine, where two "
+                        "threads contend with other processes for the cores")
     p.add_argument("--out", type=Path, default=Path("runs/bench_simulate"))
     args = p.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
 
     model = make_model(args.rules, args.na, args.nb, args.seed)
     header = (

@@ -185,7 +185,8 @@ def _tangent_torch(
 def _forward_numpy(
     ybuf: Tensor, z: Tensor, out: Tensor, S: Tensor, near: Tensor, T0: int, n: int
 ) -> Steps:
-    y, zf, o_all = _np(ybuf)[0], _np(z).reshape(-1), _np(out)[:, 0]
+    # torch's view() (not numpy's reshape, which may copy) keeps the writes in the buffers.
+    y, zf, o_all = _np(ybuf)[0], _np(z.view(-1)), _np(out)[:, 0]
     S_ = _np(S.reshape(S.shape[-2:]).contiguous())
     near_ = _np(near.reshape(-1).contiguous())
     L, na = near_.shape[0], S.shape[-2] // 2

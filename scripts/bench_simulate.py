@@ -15,7 +15,7 @@ the same length, as the simulation stage's ``sim_window`` batches are) forward +
 
     python scripts/bench_simulate.py                  # T = 1e3, 1e4, 1e5
     python scripts/bench_simulate.py --lengths 1000 --repeats 3
-    python scripts/bench_simulate.py --threads 1      # on a shared machine
+    python scripts/bench_simulate.py --threads 1 --cpu-time    # on a shared machine
 
 Writes runs/bench_simulate/results.txt (the printed table).
 """
@@ -116,12 +116,14 @@ def run_mode(fn, mode: str, model: FractionalTSModel):
     return out.detach()
 
 
-def timed(fn, repeats: int) -> tuple[float, torch.Tensor]:
+def timed(fn, repeats: int, clock=time.perf_counter) -> tuple[float, torch.Tensor]:
+    """Median time of ``fn`` by ``clock``: the wall clock, or ``time.process_time`` (this
+    process's CPU time, which other processes on a shared machine do not stretch)."""
     times, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times), out
 
 
@@ -144,10 +146,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's); 1 on a shared machine, where two "
                         "threads contend with other processes for the cores")
+    p.add_argument("--cpu-time", action="store_true",
+                   help="time by this process's CPU time instead of the wall clock (with "
+                        "--threads 1, on a shared machine)")
     p.add_argument("--out", type=Path, default=Path("runs/bench_simulate"))
     args = p.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    time_it = partial(timed, clock=time.process_time if args.cpu_time else time.perf_counter)
 
     model = make_model(args.rules, args.na, args.nb, args.seed)
     header = (
@@ -160,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, "
         f"torch {torch.__version__}, Python {platform.python_version()}; load average "
         f"{os.getloadavg()[0]:.2f} at the start",
+        f"clock: {'CPU time of this process' if args.cpu_time else 'wall clock'}",
         f"model: {args.rules} rules, na={args.na}, nb={args.nb}, float64, median of "
         f"{args.repeats} (simulate, e9fb0a3, loop) / {args.naive_repeats} (naive) runs; "
         "'grad' = forward + backward of sum(ŷ²)",
@@ -172,16 +179,16 @@ def main(argv: list[str] | None = None) -> int:
         u = torch.randn(1, T, 1, generator=torch.Generator().manual_seed(T), dtype=torch.float64)
         rest = at_rest(model, u)
         for mode in ("no-grad", "grad"):
-            t_sim, y_sim = timed(partial(run_mode, partial(model.simulate, u), mode, model),
+            t_sim, y_sim = time_it(partial(run_mode, partial(model.simulate, u), mode, model),
                                  args.repeats)
-            t_old, y_old = timed(
+            t_old, y_old = time_it(
                 partial(run_mode, partial(e9fb0a3_simulate, model, u, *rest), mode, model),
                 args.repeats,
             )
             cells = [f"{T:>7} {mode:>8} {t_sim:>11.4f} {t_old:>10.4f}"]
             old = (f"{t_old / t_sim:>9.2f}", f"{float((y_sim - y_old).abs().max()):>12.1e}")
             if T <= args.loop_max:
-                t_loop, y_loop = timed(
+                t_loop, y_loop = time_it(
                     partial(run_mode, partial(loop_simulate, model, u, *rest), mode, model),
                     args.repeats,
                 )
@@ -190,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 loop = (f"{'-':>9}", f"{'-':>9}", f"{'-':>12}")
             if T <= args.naive_max:
-                t_naive, y_naive = timed(
+                t_naive, y_naive = time_it(
                     partial(run_mode, partial(naive_simulate, model, u), mode, model),
                     args.naive_repeats,
                 )
@@ -212,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = {}
     for name, fn in (("simulate", model.simulate), ("e9fb0a3", partial(e9fb0a3_simulate, model)),
                      ("loop", partial(loop_simulate, model))):
-        rows[name] = timed(
+        rows[name] = time_it(
             partial(run_mode, partial(fn, u, y_init, u_init), "grad", model), args.repeats
         )
     t_sim, y_sim = rows["simulate"]

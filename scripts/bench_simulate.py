@@ -1,7 +1,9 @@
-"""Benchmark FractionalTSModel.simulate against two baselines, in the same run.
+"""Benchmark FractionalTSModel.simulate against three baselines, in the same run.
 
 - ``simulate``: the recursion kernel (torchfuzzy/_recursion.py), whose backward and forward-mode
   rules are the adjoint and tangent recursions;
+- ``e9fb0a3``: the kernel as it was at commit e9fb0a3: its step loops in torch ops on the CPU too
+  (``_recursion_steps.NUMPY_ON_CPU = False``, what other devices run) and blocks of √N steps;
 - ``loop``: the same blockwise long-memory loop with autograd recording every step (what
   ``simulate`` ran before the kernel, and still runs under torch.export/torch.compile);
 - ``naive``: one step at a time, recomputing the full O(k) Grünwald–Letnikov sum
@@ -13,6 +15,7 @@ the same length, as the simulation stage's ``sim_window`` batches are) forward +
 
     python scripts/bench_simulate.py                  # T = 1e3, 1e4, 1e5
     python scripts/bench_simulate.py --lengths 1000 --repeats 3
+    python scripts/bench_simulate.py --threads 1 --cpu-time    # on a shared machine
 
 Writes runs/bench_simulate/results.txt (the printed table).
 """
@@ -20,6 +23,8 @@ Writes runs/bench_simulate/results.txt (the printed table).
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import platform
 import statistics
 import sys
@@ -30,6 +35,7 @@ from pathlib import Path
 
 import torch
 
+from torchfuzzy import _recursion_steps
 from torchfuzzy import simulate as sim
 from torchfuzzy.model import FractionalTSModel
 
@@ -82,6 +88,18 @@ def loop_simulate(
         sim._RECURSION = True
 
 
+def e9fb0a3_simulate(
+    model: FractionalTSModel, u: torch.Tensor, y_init: torch.Tensor, u_init: torch.Tensor
+) -> torch.Tensor:
+    """The free run as the kernel at e9fb0a3 ran it: torch step loops, blocks of max(32, √N)."""
+    _recursion_steps.NUMPY_ON_CPU = False
+    try:
+        block = max(32, math.isqrt(y_init.shape[1] + u.shape[1]))
+        return model.simulate(u, y_init, u_init, block_size=block)
+    finally:
+        _recursion_steps.NUMPY_ON_CPU = True
+
+
 def at_rest(model: FractionalTSModel, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     k0 = model.max_lag
     return u.new_zeros(u.shape[0], k0, 1), u.new_zeros(u.shape[0], k0, u.shape[-1])
@@ -98,12 +116,14 @@ def run_mode(fn, mode: str, model: FractionalTSModel):
     return out.detach()
 
 
-def timed(fn, repeats: int) -> tuple[float, torch.Tensor]:
+def timed(fn, repeats: int, clock=time.perf_counter) -> tuple[float, torch.Tensor]:
+    """Median time of ``fn`` by ``clock``: the wall clock, or ``time.process_time`` (this
+    process's CPU time, which other processes on a shared machine do not stretch)."""
     times, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times), out
 
 
@@ -123,20 +143,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--na", type=int, default=3)
     p.add_argument("--nb", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's); 1 on a shared machine, where two "
+                        "threads contend with other processes for the cores")
+    p.add_argument("--cpu-time", action="store_true",
+                   help="time by this process's CPU time instead of the wall clock (with "
+                        "--threads 1, on a shared machine)")
     p.add_argument("--out", type=Path, default=Path("runs/bench_simulate"))
     args = p.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    time_it = partial(timed, clock=time.process_time if args.cpu_time else time.perf_counter)
 
     model = make_model(args.rules, args.na, args.nb, args.seed)
     header = (
-        f"{'T':>7} {'mode':>8} {'simulate s':>11} {'loop s':>9} {'naive s':>9} "
-        f"{'loop/sim':>9} {'naive/sim':>10} {'max|Δ| loop':>12} {'max|Δ| naive':>13}"
+        f"{'T':>7} {'mode':>8} {'simulate s':>11} {'e9fb0a3 s':>10} {'loop s':>9} {'naive s':>9} "
+        f"{'e9fb/sim':>9} {'loop/sim':>9} {'naive/sim':>10} {'max|Δ| e9fb':>12} "
+        f"{'max|Δ| loop':>12} {'max|Δ| naive':>13}"
     )
     lines = [
         f"simulate benchmark, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC",
         f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, "
-        f"torch {torch.__version__}, Python {platform.python_version()}",
+        f"torch {torch.__version__}, Python {platform.python_version()}; load average "
+        f"{os.getloadavg()[0]:.2f} at the start",
+        f"clock: {'CPU time of this process' if args.cpu_time else 'wall clock'}",
         f"model: {args.rules} rules, na={args.na}, nb={args.nb}, float64, median of "
-        f"{args.repeats} (simulate, loop) / {args.naive_repeats} (naive) runs; "
+        f"{args.repeats} (simulate, e9fb0a3, loop) / {args.naive_repeats} (naive) runs; "
         "'grad' = forward + backward of sum(ŷ²)",
         "",
         header,
@@ -147,11 +179,16 @@ def main(argv: list[str] | None = None) -> int:
         u = torch.randn(1, T, 1, generator=torch.Generator().manual_seed(T), dtype=torch.float64)
         rest = at_rest(model, u)
         for mode in ("no-grad", "grad"):
-            t_sim, y_sim = timed(partial(run_mode, partial(model.simulate, u), mode, model),
+            t_sim, y_sim = time_it(partial(run_mode, partial(model.simulate, u), mode, model),
                                  args.repeats)
-            cells = [f"{T:>7} {mode:>8} {t_sim:>11.4f}"]
+            t_old, y_old = time_it(
+                partial(run_mode, partial(e9fb0a3_simulate, model, u, *rest), mode, model),
+                args.repeats,
+            )
+            cells = [f"{T:>7} {mode:>8} {t_sim:>11.4f} {t_old:>10.4f}"]
+            old = (f"{t_old / t_sim:>9.2f}", f"{float((y_sim - y_old).abs().max()):>12.1e}")
             if T <= args.loop_max:
-                t_loop, y_loop = timed(
+                t_loop, y_loop = time_it(
                     partial(run_mode, partial(loop_simulate, model, u, *rest), mode, model),
                     args.repeats,
                 )
@@ -160,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 loop = (f"{'-':>9}", f"{'-':>9}", f"{'-':>12}")
             if T <= args.naive_max:
-                t_naive, y_naive = timed(
+                t_naive, y_naive = time_it(
                     partial(run_mode, partial(naive_simulate, model, u), mode, model),
                     args.naive_repeats,
                 )
@@ -168,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
                          f"{float((y_sim - y_naive).abs().max()):>13.1e}")
             else:
                 naive = (f"{'-':>9}", f"{'-':>10}", f"{'-':>13}")
-            row = " ".join([*cells, loop[0], naive[0], loop[1], naive[1], loop[2], naive[2]])
+            row = " ".join([*cells, loop[0], naive[0], old[0], loop[1], naive[1], old[1],
+                            loop[2], naive[2]])
             print(row, flush=True)
             lines.append(row)
     # A batch of windows, each with a measured past as long as itself (the simulation stage's
@@ -178,20 +216,21 @@ def main(argv: list[str] | None = None) -> int:
     u = torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
     y_init = 0.1 * torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
     u_init = torch.randn(W, steps, 1, generator=g, dtype=torch.float64)
-    t_sim, y_sim = timed(
-        lambda: run_mode(lambda: model.simulate(u, y_init, u_init), "grad", model), args.repeats
-    )
-    t_loop, y_loop = timed(
-        lambda: run_mode(lambda: loop_simulate(model, u, y_init, u_init), "grad", model),
-        args.repeats,
-    )
-    row = (
-        f"{W} windows × {steps} steps (warm-up {steps}), grad: simulate {t_sim:.4f} s, "
-        f"loop {t_loop:.4f} s, loop/sim {t_loop / t_sim:.2f}, "
-        f"max|Δ| {float((y_sim - y_loop).abs().max()):.1e}"
+    rows = {}
+    for name, fn in (("simulate", model.simulate), ("e9fb0a3", partial(e9fb0a3_simulate, model)),
+                     ("loop", partial(loop_simulate, model))):
+        rows[name] = time_it(
+            partial(run_mode, partial(fn, u, y_init, u_init), "grad", model), args.repeats
+        )
+    t_sim, y_sim = rows["simulate"]
+    row = f"{W} windows × {steps} steps (warm-up {steps}), grad: simulate {t_sim:.4f} s" + "".join(
+        f", {name} {t:.4f} s ({name}/sim {t / t_sim:.2f}, max|Δ| "
+        f"{float((y_sim - y).abs().max()):.1e})"
+        for name, (t, y) in rows.items() if name != "simulate"
     )
     print("\n" + row, flush=True)
-    lines += ["", row]
+    lines += ["", row, f"load average {os.getloadavg()[0]:.2f} at the end"]
+    print(lines[-1])
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.txt").write_text("\n".join(lines) + "\n")
     print(f"\nwritten to {args.out / 'results.txt'}")

@@ -73,13 +73,13 @@ class Int(_Kind):
 
     @property
     def metavar(self) -> str:  # type: ignore[override]
-        return "N|none" if self.optional else "auto|N" if self.auto else "N"
+        return "|".join(["auto"] * self.auto + ["N"] + ["none"] * self.optional)
 
     def check(self, name: str, value: Any) -> Any:
         if self.auto and value == AUTO:
             return value
         if self.auto and isinstance(value, str):
-            raise ValueError(f"{name} must be 'auto' or an int >= {self.minimum}, got {value!r}")
+            raise ValueError(f"{name} must be {self.describe()}, got {value!r}")
         return check_int(value, name, self.minimum, allow_none=self.optional)
 
     def parse(self, text: str) -> Any:
@@ -90,8 +90,8 @@ class Int(_Kind):
         return self._parsed(text, int, self.describe())
 
     def describe(self) -> str:
-        base = f"an integer >= {self.minimum}"
-        return f"'none' or {base}" if self.optional else f"'auto' or {base}" if self.auto else base
+        words = ["'auto'"] * self.auto + ["'none'"] * self.optional
+        return " or ".join([*words, f"an integer >= {self.minimum}"])
 
 
 @dataclass(frozen=True)
@@ -367,12 +367,16 @@ class Settings:
     sim_max_iter: int = _setting(
         30, Int(0), "simulation", "iteration cap of the simulation stage"
     )
-    sim_window: int | None = _setting(
-        None,
-        Int(2, optional=True),
+    sim_window: int | str | None = _setting(
+        AUTO,
+        Int(2, optional=True, auto=True),
         "simulation",
-        "fit on overlapping free runs of this many steps, each warmed up by its measured past "
-        "(none: one run over the training data)",
+        "fit on overlapping free runs of this many steps in lock-step, each carrying the exact "
+        "long memory of its whole measured past, the held-out cost on such windows over the "
+        "held-out rows (none: one run over the training data, the held-out rows scored in it); "
+        "'auto': none while no experiment has more than 16384 fitted rows, else windows of 512 "
+        "steps, at most 32 of them over each experiment's fitted rows and 32 over its held-out "
+        "rows, evenly spread, so that the stage's cost stops growing with the length",
     )
     # stopping
     patience: int = _setting(

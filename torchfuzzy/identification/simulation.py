@@ -1,83 +1,258 @@
 """The simulation stage: α, widths and θ refined on the free-run error, backpropagated through
-the simulation (one-step J is biased by output noise; the output error is not, SPEC §4)."""
+the simulation (one-step J is biased by output noise; the output error is not, SPEC §4).
+
+On long recordings the stage fits many short free runs in lock-step (``sim_window``): each
+window of W steps carries the exact long memory of its whole measured past, and costs O(W),
+not O(its past) (:func:`window_free_run`). The measured past enters a window's differences
+Δ^α ŷ(k) only as the sum r(k) = Σ_{s < t - na} w_{k-s} y(s), known before the run; one unit
+sample placed ``na + W`` steps before the window, with r as that window's own GL weights beyond
+that lag, adds exactly r(k) to every difference, and no real sample is ever that far from the
+step it enters. So the recursion sees a warm-up of 2 na + W samples instead of the whole past.
+
+Shape:
+    ``u`` ``(batch, time, n_inputs)``, ``y`` ``(batch, time, 1)``: the training experiments; a
+    window is ``(experiment, first simulated sample)``; ŷ ``(windows, W, 1)``.
+"""
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
+from ..functional import _causal_conv_fft
+from ..model import FractionalTSModel
+from ..regressors import lag_regressor
+from ..simulate import (
+    SimulationDivergedError,
+    _divergence_bound,
+    _gl_weights,
+    _recursion_run,
+    _step_terms,
+)
 from .objective import DIVERGED_AT_START, FreeRunResidual, Objective, nonlinear_names
 from .run import Run, TrainingData
+from .settings import AUTO, Settings
 from .solvers import optimise
 
-__all__ = ["simulation_stage", "windows"]
+__all__ = [
+    "AUTO_MAX_WINDOWS",
+    "AUTO_MIN_ROWS",
+    "AUTO_WIDTH",
+    "WindowedResidual",
+    "auto_window",
+    "held_out_windows",
+    "is_long",
+    "simulation_stage",
+    "window_free_run",
+    "window_starts",
+]
+
+# sim_window="auto": one free run over the training data while every experiment has at most
+# AUTO_MIN_ROWS fitted rows (every DaISy recording, the demo); beyond, windows of AUTO_WIDTH
+# steps, at most AUTO_MAX_WINDOWS of them over the fitted rows and as many over the held-out
+# rows, so that the stage's cost stops growing with the length.
+AUTO_MIN_ROWS = 16384
+AUTO_WIDTH = 512
+AUTO_MAX_WINDOWS = 32
+# Steps per block of a window's recursion: its batch (windows × LM's tangents) makes each
+# step's flops, not its op count, the cost, so longer blocks than free_run's √N (fewer FFTs of
+# the far past) pay; measured on windows of 512 and 1024 steps.
+WINDOW_BLOCK = 128
+
+Window = tuple[int, int]
 
 
-def windows(
-    u: Tensor, y: Tensor, k0: int, n_fit: int | Sequence[int], width: int
-) -> tuple[Tensor, ...]:
-    """Overlapping free-run windows inside the fitted rows (``n_fit``: of every experiment, or
-    one count per experiment), each with its whole measured past as warm-up (zero-padded in
-    front to one length, which is the GL zero history), so the batch of short runs keeps the
-    long memory exactly.
+def auto_window(s: Settings, data: TrainingData) -> int | None:
+    """The window length the stage fits on (``None``: one run over the training data)."""
+    if s.sim_window == AUTO:
+        return AUTO_WIDTH if is_long(data) else None
+    return s.sim_window
 
-    Shape:
-        returns ``(u_win, y_win, u_warm, y_warm)``, each ``(Σ_b n_windows(b), ·, channels)``.
+
+def window_starts(first: int, stop: int, width: int, most: int | None = None) -> list[int]:
+    """First samples of windows of ``width`` steps inside ``[first, stop)``: every
+    ``width // 2`` from ``first``, and one that ends at ``stop``; with ``most``, that many of
+    them evenly spread (the first and the last kept), a deterministic subsample."""
+    last = stop - width
+    starts = list(range(first, last + 1, max(1, width // 2))) or [first]
+    if starts[-1] != last and last > first:
+        starts.append(last)
+    if most is not None and len(starts) > most:
+        spread = (len(starts) - 1) / max(most - 1, 1)
+        starts = [starts[round(i * spread)] for i in range(most)]
+    return starts
+
+
+def window_free_run(
+    model: FractionalTSModel,
+    u: Tensor,
+    y: Tensor,
+    windows: Sequence[Window],
+    width: int,
+    *,
+    divergence_factor: float | None = 100.0,
+) -> Tensor:
+    """Free runs of ``width`` steps from each window's start, each warmed up by the whole
+    measured past of its experiment, in lock-step (module docstring).
+
+    The same runs as :func:`~torchfuzzy.simulate.free_run` of ``u[b, t:t+W]`` after
+    ``y[b, :t]``, ``u[b, :t]``, to rounding, in O(time log time + windows · W) time and memory;
+    differentiable (reverse and forward mode) with respect to the model's parameters.
+
+    Args:
+        model: a model with rules.
+        u, y: the measured experiments (trusted: checked by the caller).
+        windows: ``(experiment, t)`` with ``max_lag <= t`` and ``t + width <= time``.
+        width: steps per window, W >= 1.
+        divergence_factor: as for ``free_run``.
+
+    Returns:
+        ŷ ``(len(windows), width, 1)``.
+
+    Raises:
+        SimulationDivergedError: a window's run left the bound or became non-finite.
     """
-    n_fit = [n_fit] * u.shape[0] if isinstance(n_fit, int) else list(n_fit)
-    width = min(width, *n_fit)
+    scheduler, consequent = model._require_rules()
+    k0, na, W, T = model.max_lag, model.na, width, u.shape[1]
+    device = u.device
+    b = torch.tensor([w[0] for w in windows], device=device)[:, None]
+    t = torch.tensor([w[1] for w in windows], device=device)[:, None]
+    # The input part of φ: Δ^α of every whole experiment, then each window's rows and lags.
+    du = model.gl.difference(model._lift(u))
+    du_win = du[b, t + torch.arange(-k0, W, device=device)]  # (n, k0 + W, channels)
+    phi_u = lag_regressor(
+        du_win.new_zeros(*du_win.shape[:2], 1), du_win, na, model._channel_nb, model._channel_nk
+    )[..., na:]
+    step_matrix, offset = _step_terms(model, scheduler, consequent, phi_u)
+    bound = _divergence_bound(model.y_range, divergence_factor)
+    if not na:  # no feedback: each step is its own softmax
+        logit, local = offset.split(scheduler.n_rules, dim=-1)
+        y_hat = (torch.softmax(logit, dim=-1) * local).sum(-1)
+        _raise_if_diverged(y_hat, *bound)
+        return y_hat[..., None]
+    w = _gl_weights(model, T, u.dtype)
+    lead = t + torch.arange(-na, W, device=device)  # the samples whose differences are read
+    measured = y[b, lead, 0]  # (n, na + W)
+    # r(k): the whole difference minus the part from t - na on (both of measured samples).
+    far = _causal_conv_fft(y[..., 0], w)[b, lead] - _causal_conv_fft(measured, w[: na + W])
+    gap = na + W - 1  # zeros between the unit sample and the window's own samples
+    weights = torch.cat([w[: gap + 1].expand(len(windows), -1), far], dim=1)
+    y_init = torch.cat([y.new_ones(len(windows), 1), y.new_zeros(len(windows), gap),
+                        measured[:, :na]], dim=1)
+    return _recursion_run(
+        offset,
+        step_matrix,
+        y_init[..., None],
+        weights,
+        scheduler.n_rules,
+        WINDOW_BLOCK,
+        bound,
+    )
 
-    def starts_of(n: int) -> list[int]:
-        last = k0 + n - width
-        starts = list(range(k0, last + 1, max(1, width // 2))) or [k0]
-        if starts[-1] != last and last > k0:
-            starts.append(last)
-        return starts
 
-    per_experiment = [starts_of(n) for n in n_fit]
-    T0 = max(starts[-1] for starts in per_experiment)
-    pieces: list[list[Tensor]] = [[], [], [], []]
-    for b, starts in enumerate(per_experiment):
-        for t in starts:
-            pad = T0 - t
-            pieces[0].append(u[b, t : t + width])
-            pieces[1].append(y[b, t : t + width])
-            pieces[2].append(torch.nn.functional.pad(u[b, :t], (0, 0, pad, 0)))
-            pieces[3].append(torch.nn.functional.pad(y[b, :t], (0, 0, pad, 0)))
-    return tuple(torch.stack(p) for p in pieces)
+@torch.no_grad()
+def _raise_if_diverged(y_hat: Tensor, centre: float, bound: float) -> None:
+    bad = ~torch.isfinite(y_hat)
+    if math.isfinite(bound):
+        bad |= (y_hat - centre).abs() > bound
+    if bool(bad.any()):
+        window, step = (int(i) for i in bad.nonzero()[0])
+        raise SimulationDivergedError(step, window, float(y_hat[window, step]), bound)
+
+
+class WindowedResidual(nn.Module):
+    """Free-run residuals y - ŷ of the windows ``(windows, W)`` (:func:`window_free_run`); a
+    trial point that diverges gives an all-inf residual, which every solver rejects."""
+
+    def __init__(self, model: FractionalTSModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, u: Tensor, y: Tensor, windows: Sequence[Window], width: int) -> Tensor:
+        b = torch.tensor([w[0] for w in windows], device=y.device)[:, None]
+        t = torch.tensor([w[1] for w in windows], device=y.device)[:, None]
+        target = y[b, t + torch.arange(width, device=y.device), 0]
+        try:
+            return target - window_free_run(self.model, u, y, windows, width)[..., 0]
+        except SimulationDivergedError:
+            return torch.full_like(target, math.inf)
 
 
 def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> str:
     """Run the stage on ``data`` (resuming from ``stage_state``); returns its stop reason.
 
     Skipped, with a warning, when the model from the earlier stages already diverges in free
-    run on the training data.
+    run on the training data (on its windows, where it fits windows).
     """
     m, s = run.model, run.s
     u, y, n_fit = data.u, data.y, data.n_fit
     k0 = m.max_lag
-    steps = tuple(n - k0 for n in data.lengths)  # each run stops at its recording's end
-    full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0], None if len(set(steps)) == 1 else steps)
-    residual = FreeRunResidual(m)
-    with torch.no_grad():
-        if not bool(torch.isfinite(residual(*full)).all()):
-            warnings.warn(
-                "the prediction-stage model diverges in free run on the training data; "
-                "the simulation refinement is skipped",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            return DIVERGED_AT_START
-    if s.sim_window is None or s.sim_window >= max(n_fit):
-        objective = Objective(residual, full, data.fit, full, data.held)
+    width = auto_window(s, data)
+    if width is not None and width >= max(n_fit):
+        width = None
+    if width is None:
+        steps = tuple(n - k0 for n in data.lengths)  # each run stops at its recording's end
+        full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0], None if len(set(steps)) == 1 else steps)
+        objective = Objective(FreeRunResidual(m), full, data.fit, full, data.held)
     else:
-        wins = windows(u, y, k0, n_fit, s.sim_window)
-        objective = Objective(residual, wins, slice(None), full, data.held)
+        objective = _windowed_objective(m, s, data, width)
+    with torch.no_grad():
+        start = objective.residual(*objective.fit_args)
+    if not bool(torch.isfinite(start).all()):
+        warnings.warn(
+            "the prediction-stage model diverges in free run on the training data; "
+            "the simulation refinement is skipped",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return DIVERGED_AT_START
     names = [
         f"model.{n}"
         for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")
     ]
     return optimise(run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state)
+
+
+def _windowed_objective(
+    m: FractionalTSModel, s: Settings, data: TrainingData, width: int
+) -> Objective:
+    """Windows of ``width`` steps over every experiment's fitted rows, and windows over its
+    held-out rows for the held-out cost (``"auto"``: at most ``AUTO_MAX_WINDOWS`` of each)."""
+    most = AUTO_MAX_WINDOWS if s.sim_window == AUTO else None
+    width = min(width, *data.n_fit)
+    fit = [
+        (b, t)
+        for b, n in enumerate(data.n_fit)
+        for t in window_starts(m.max_lag, m.max_lag + n, width, most)
+    ]
+    held, held_width = held_out_windows(data, width, most)
+    u, y = data.u, data.y
+    return Objective(
+        WindowedResidual(m), (u, y, fit, width), slice(None), (u, y, held, held_width), slice(None)
+    )
+
+
+def held_out_windows(
+    data: TrainingData, width: int = AUTO_WIDTH, most: int | None = AUTO_MAX_WINDOWS
+) -> tuple[list[Window], int]:
+    """``(windows, W)``: windows of ``width`` steps (fewer where a held-out tail is shorter)
+    over every experiment's held-out rows, at most ``most`` per experiment."""
+    spans = list(zip(data.starts, data.lengths))
+    width = min(width, *(stop - first for first, stop in spans))
+    held = [
+        (b, t)
+        for b, (first, stop) in enumerate(spans)
+        for t in window_starts(first, stop, width, most)
+    ]
+    return held, width
+
+
+def is_long(data: TrainingData) -> bool:
+    """Whether the held-out free runs of the pipeline's choices run on windows
+    (:func:`held_out_windows`) instead of over whole tails: some experiment has more than
+    ``AUTO_MIN_ROWS`` fitted rows."""
+    return max(data.n_fit) > AUTO_MIN_ROWS

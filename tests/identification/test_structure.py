@@ -59,6 +59,43 @@ def test_a_long_tail_runs_by_fft_to_the_dense_solve(monkeypatch, na, nb, nk):
     assert run.rmse(na, (nb,), (nk,)) == pytest.approx(dense, rel=1e-10)
 
 
+@pytest.mark.parametrize("span", [None, (3, 4)])
+def test_the_fft_path_and_its_qr_factor_give_the_dense_numbers(monkeypatch, span):
+    """Issue 12: on the FFT path the measured past's share is computed once per α and the least
+    squares of every candidate inside ``span`` come from one QR factor; two recordings of
+    different lengths (each its own group) and a candidate outside the span (its own solve)
+    agree with the dense path."""
+    from torchfuzzy.identification import structure
+
+    u1, y1 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=1)
+    u2, y2 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=2)
+    u = torch.stack([u1, torch.cat([u2[:330], u2[329:330].expand(70)])])[..., None]
+    y = torch.stack([y1, torch.cat([y2[:330], y2[329:330].expand(70)])])[..., None]
+    args = (u, y, 0.5, (250, 260))
+    candidates = [(2, (2,), (1,)), (3, (1,), (0,)), (1, (3,), (1,)), (4, (2,), (1,))]
+    dense = [LinearFreeRun(*args, lengths=(400, 330)).rmse(*c) for c in candidates]
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    run = LinearFreeRun(*args, lengths=(400, 330), span=span)
+    assert run.lags == [None, None] and (run.factor is None) == (span is None)
+    assert run._theta(4, (2,), (1,)) is None  # na = 4 is outside the span: solved on its own
+    fast = [run.rmse(*c) for c in candidates]
+    assert fast == pytest.approx(dense, rel=1e-10)
+
+
+def test_a_long_tail_is_scored_on_its_first_tail_max_samples(monkeypatch):
+    """The FFT path scores the first TAIL_MAX samples of a tail, after the whole measured past:
+    the same as a recording that ends there."""
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    short = LinearFreeRun(u[:, :310], y[:, :310], 0.5, 250).rmse(2, (2,), (1,))
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    monkeypatch.setattr(structure, "TAIL_MAX", 60)
+    capped = LinearFreeRun(u, y, 0.5, 250, span=(2, 3)).rmse(2, (2,), (1,))
+    assert capped == pytest.approx(short, rel=1e-10)
+
+
 def _growing(n: int = 60) -> tuple[torch.Tensor, torch.Tensor]:
     """An unstable recording: its held-out tail leaves 100 × the training range."""
     t = torch.arange(n, dtype=torch.float64)

@@ -30,7 +30,13 @@ import torch
 from torch import Tensor
 
 from ..consequent import _solve_consequents
-from ..functional import _alpha_tensor, _gl_difference, _linear_recursion, gl_weights
+from ..functional import (
+    _alpha_tensor,
+    _causal_conv_fft,
+    _gl_difference,
+    _series_inverse,
+    gl_weights,
+)
 from ..regressors import _k0, lag_regressor
 from .recordings import pooled_mse, split_groups
 from .settings import Settings
@@ -40,9 +46,15 @@ from .settings import Settings
 ALPHA_STEPS = 10
 
 # Above this many (tail × length) entries a held-out free run is solved by FFT products
-# (functional._linear_recursion, O(N log N)) instead of the dense triangular system (O(N²)
-# memory); below it, the dense path the development recordings have always taken.
+# (O(N log N)) instead of the dense triangular system (O(N²) memory), and the least squares of
+# every candidate come from one QR factor per α; below it, the dense path the development
+# recordings have always taken.
 DENSE_MAX = 1 << 22
+
+# On the FFT path the held-out free run scores at most this many samples of each tail (its
+# first ones, after the whole measured past): a candidate then costs O(1), not O(N), beyond
+# recordings of about 4 · TAIL_MAX samples (training samples).
+TAIL_MAX = 4096
 
 __all__ = [
     "Candidate",
@@ -86,6 +98,10 @@ class LinearFreeRun:
         ridge: relative ridge of the LS solve.
         divergence_factor: a run leaving centre ± factor · half-range of the training output
             counts as diverged (SPEC §5.3).
+        span: ``(na, lags)``: on the FFT path, the QR factor of the fitted rows is computed
+            once for the output lags 1..na and the input lags 0..lags-1 of every input, and a
+            candidate inside that span takes its least squares from it (``None``: each
+            candidate solves its own).
     """
 
     def __init__(
@@ -98,6 +114,7 @@ class LinearFreeRun:
         lengths: Sequence[int] | None = None,
         ridge: float = 1e-8,
         divergence_factor: float = 100.0,
+        span: tuple[int, int] | None = None,
     ) -> None:
         B, T = y.shape[:2]
         self.u, self.y, self.ridge = u, y, ridge
@@ -118,6 +135,50 @@ class LinearFreeRun:
             idx[t0:n, None] - idx[None, :n] if (n - t0) * n <= DENSE_MAX else None
             for _, t0, n in self.groups
         ]
+        # FFT path: the measured past's share of Δ^α ŷ(k), Σ_{j<t0} w_{k-j} y(j), is the same
+        # for every candidate at this α (up to the end of the scored tail).
+        self.past: dict[int, Tensor] = {}
+        for g, ((rows, t0, n), lag) in enumerate(zip(self.groups, self.lags)):
+            if lag is None:
+                stop = min(n, t0 + TAIL_MAX)
+                past = torch.nn.functional.pad(y[rows, :t0, 0], (0, stop - t0))
+                self.past[g] = _causal_conv_fft(past, self.w[:stop])
+        self.factor = None if span is None or not self.past else self._factor(*span)
+
+    def _factor(self, na: int, lags: int) -> tuple[int, int, Tensor] | None:
+        """``(na, lags, R)``: R of the QR factorisation of [φ | y] over the fitted rows k >= k0
+        of the span's φ (R^T R is its Gram matrix: every candidate's normal equations are a
+        part of it)."""
+        m, T = self.du.shape[-1], self.y.shape[1]
+        k0 = max(na, lags - 1)
+        if min(self.starts) <= k0:
+            return None
+        phi = lag_regressor(self.dy, self.du, na, (lags,) * m, (0,) * m)
+        row = torch.arange(T - k0, device=phi.device)[None, :]
+        fit = row < torch.tensor(self.starts, device=phi.device)[:, None] - k0
+        X = torch.cat([phi[fit], self.y[:, k0:][fit]], dim=-1)
+        return na, lags, torch.linalg.qr(X, mode="r").R
+
+    def _theta(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> Tensor | None:
+        """θ from the span's factor, with the few rows below the span's first row added as
+        they are; ``None`` when the candidate is outside the span."""
+        if self.factor is None:
+            return None
+        span_na, lags, R = self.factor
+        if na > span_na or any(b and k + b > lags for b, k in zip(nb, nk)):
+            return None
+        cols = list(range(na)) + [
+            span_na + j * lags + lag
+            for j, (b, k) in enumerate(zip(nb, nk))
+            for lag in range(k, k + b)
+        ]
+        k0, first = _k0(na, nb, nk), max(span_na, lags - 1)
+        low = lag_regressor(self.dy[:, :first], self.du[:, :first], na, nb, nk)  # rows k0 … first-1
+        phi = torch.cat([R[:, cols], low.reshape(-1, len(cols))])
+        target = torch.cat([R[:, -1], self.y[:, k0:first, 0].reshape(-1)])
+        return _solve_consequents(
+            phi, phi.new_ones(phi.shape[0], 1), target, ridge=self.ridge, bias=False
+        )[0]
 
     def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> float:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
@@ -125,33 +186,69 @@ class LinearFreeRun:
         k0 = _k0(na, nb, nk)
         if min(self.starts) - k0 < na + sum(nb) + 1:
             return math.inf
-        phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
-        target = y[:, k0:, 0]
-        row = torch.arange(phi.shape[1], device=y.device)[None, :]
-        fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
-        ones = phi.new_ones(*phi.shape[:-1], 1)
-        theta = _solve_consequents(
-            phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=False
-        )[0]
-        # g(d) = Σ_i θ_yi w_{d-i}: ŷ(k) depends on y(k-d) through Δ^α y(k-i).
-        T = y.shape[1]
-        g = y.new_zeros(T + 1)
-        for i in range(1, na + 1):
-            g[i:] = g[i:] + theta[i - 1] * self.w[: T + 1 - i]
+        theta = self._theta(na, nb, nk)
+        phi = None
+        if theta is None or any(lag is not None for lag in self.lags):
+            phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
+        if theta is None:
+            target = y[:, k0:, 0]
+            row = torch.arange(phi.shape[1], device=y.device)[None, :]
+            fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
+            ones = phi.new_ones(*phi.shape[:-1], 1)
+            theta = _solve_consequents(
+                phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=False
+            )[0]
         errors = []
-        for (idx, t0, n), lag in zip(self.groups, self.lags):
-            c = phi[idx, t0 - k0 : n - k0, na:] @ theta[na:]  # (B, L): the input part, tail
+        for g, ((idx, t0, n), lag) in enumerate(zip(self.groups, self.lags)):
             with torch.no_grad():
                 if lag is None:
-                    y_sim = _linear_recursion(g, c, y[idx, :t0, 0])
+                    stop = min(n, t0 + TAIL_MAX)
+                    y_sim = self._fft_run(g, theta, na, nb, nk, idx, t0, stop)
                 else:
-                    y_sim = _dense_run(g, lag, c, y[idx, :t0, 0])
+                    stop = n
+                    y_sim = _dense_run(
+                        _feedback(theta, self.w, na, y.shape[1] + 1),
+                        lag,
+                        phi[idx, t0 - k0 : n - k0, na:] @ theta[na:],  # the tail's input part
+                        y[idx, :t0, 0],
+                    )
             if not bool(torch.isfinite(y_sim).all()) or bool(
                 ((y_sim - self.centre).abs() > self.bound).any()
             ):
                 return math.inf
-            errors.append(y[idx, t0:n, 0] - y_sim)
+            errors.append(y[idx, t0:stop, 0] - y_sim)
         return float(pooled_mse(errors).sqrt())
+
+    def _fft_run(
+        self,
+        g: int,
+        theta: Tensor,
+        na: int,
+        nb: tuple[int, ...],
+        nk: tuple[int, ...],
+        rows: slice | list[int],
+        t0: int,
+        stop: int,
+    ) -> Tensor:
+        """Group ``g``'s free run over samples t0 … stop-1: the input part and the measured
+        past's share (``self.past``) as the forcing of the tail's own recursion, whose
+        solution is one product with the series inverse of 1 - Σ g(d) z^d."""
+        k0, L = _k0(na, nb, nk), stop - t0
+        window = slice(t0 - k0, stop)
+        phi = lag_regressor(self.dy[rows, window], self.du[rows, window], na, nb, nk)
+        past = self.past[g]
+        share = sum(theta[i - 1] * past[:, t0 - i : stop - i] for i in range(1, na + 1))
+        forcing = phi[..., na:] @ theta[na:] + share
+        h = _series_inverse(torch.cat([theta.new_ones(1), -_feedback(theta, self.w, na, L)[1:]]), L)
+        return _causal_conv_fft(forcing, h)
+
+
+def _feedback(theta: Tensor, w: Tensor, na: int, n: int) -> Tensor:
+    """g(d) = Σ_i θ_i w_{d-i}, d = 0 … n-1: ŷ(k) depends on ŷ(k-d) through Δ^α ŷ(k-i)."""
+    g = theta.new_zeros(n)
+    for i in range(1, min(na, n - 1) + 1):
+        g[i:] = g[i:] + theta[i - 1] * w[: n - i]
+    return g
 
 
 def _dense_run(g: Tensor, lag: Tensor, c: Tensor, past: Tensor) -> Tensor:
@@ -202,7 +299,12 @@ def search_structure(
     nb_grid = [tuple(nb)] if nb is not None else _per_input(range(1, max_order + 1), m)
     nk_first = [tuple(nk)] if nk is not None else _per_input([1], m)
     tried: list[Candidate] = []
-    runs = {a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge) for a in alphas}
+    # Every candidate of the grid lies in this span of lags (the QR factor's columns).
+    lags = max(b + k for b in (nb or (max_order,)) for k in (nk or (max_delay,)))
+    span = (max(na_grid), lags)
+    runs = {
+        a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, span=span) for a in alphas
+    }
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
         for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):

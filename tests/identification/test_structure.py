@@ -3,6 +3,7 @@ search finds the orders, delay and α of a known fractional ARX on its held-out 
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -210,3 +211,30 @@ def test_alpha_profile_reports_the_free_run_beside_the_one_step_cost():
     assert best["alpha"] == 0.6 and best["free_run"] < 1e-14
     assert min(profile, key=lambda r: r["holdout"])["alpha"] == 0.6
     assert all(r["free_run"] > 1e-8 for r in profile if r["alpha"] != 0.6)
+
+
+def test_on_long_data_the_alpha_profile_scores_held_out_windows(monkeypatch):
+    """Beyond AUTO_MIN_ROWS fitted rows the profile's free run is the held-out windows' (each
+    after its whole measured past), as the fit scores them: still exact at the true order."""
+    from torchfuzzy.identification import alpha_profile, simulation
+    from torchfuzzy.identification.run import TrainingData
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    m = FractionalTSModel(1, 2, 2, 1, alpha=0.5).double()
+    m.fit_standardization(u, y)
+    m.set_rules(torch.zeros(1, 4, dtype=torch.float64), 1.0)
+    whole = alpha_profile(m, u, y, [0.4, 0.8])
+    monkeypatch.setattr(simulation, "AUTO_MIN_ROWS", 100)
+    monkeypatch.setattr(simulation, "AUTO_WIDTH", 20)
+    profile = alpha_profile(m, u, y, [0.4, 0.6, 0.8])
+    assert profile[1]["free_run"] < 1e-14
+    assert [r["free_run"] for r in (profile[0], profile[2])] != [r["free_run"] for r in whole]
+    probe = copy.deepcopy(m)
+    probe.alpha = 0.8
+    n_fit = round(398 * 0.75)
+    probe.fit_consequents(u[:, : 2 + n_fit], y[:, : 2 + n_fit], ridge=1e-8)
+    data = TrainingData(u, y, n_fit, 2)
+    with torch.no_grad():
+        r = simulation.WindowedResidual(probe)(u, y, *simulation.held_out_windows(data))
+    assert profile[2]["free_run"] == pytest.approx(float(r.square().mean()), rel=1e-8)

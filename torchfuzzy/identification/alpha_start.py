@@ -6,6 +6,7 @@ Shows whether the data determine α at all, and where a local search on α shoul
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 
 import torch
@@ -14,6 +15,8 @@ from torch import Tensor
 from ..consequent import _solve_consequents
 from ..model import FractionalTSModel
 from ..simulate import SimulationDivergedError, free_run
+from .run import TrainingData
+from .simulation import WindowedResidual, held_out_windows, is_long
 
 __all__ = ["alpha_profile"]
 
@@ -34,9 +37,11 @@ def alpha_profile(
     The consequents are refitted by least squares on the first ``1 - holdout`` of the rows; the
     one-step J is reported there (``fit``) and on the rest (``holdout``), and the free-run MSE
     over the held-out rows, warmed up by the measured past (``free_run``; ``None`` where the run
-    diverges). Under white output noise the one-step profile's minimum is biased (the regressor
-    holds noisy outputs), the free-run one is not. The model itself is left unchanged; grid
-    values outside the model's ``alpha_bounds`` are skipped.
+    diverges; on long data, beyond ``simulation.AUTO_MIN_ROWS`` fitted rows, the windows of
+    :func:`~.simulation.held_out_windows` over them, each after its whole measured past, as the
+    fit scores them). Under white output noise the one-step profile's minimum is biased (the
+    regressor holds noisy outputs), the free-run one is not. The model itself is left
+    unchanged; grid values outside the model's ``alpha_bounds`` are skipped.
 
     Returns:
         One dict ``{"alpha", "fit", "holdout", "free_run"}`` per grid value.
@@ -46,6 +51,7 @@ def alpha_profile(
     rows = y.shape[1] - probe.max_lag
     n_fit = round(rows * (1.0 - holdout))
     lo, hi = probe.gl.alpha_bounds
+    data = TrainingData(u, y, n_fit, probe.max_lag)
     out = []
     for a in alphas:
         if not lo < a < hi:
@@ -62,16 +68,21 @@ def alpha_profile(
                 "alpha": float(a),
                 "fit": float(e[:, :n_fit].square().mean()),
                 "holdout": float(e[:, n_fit:].square().mean()),
-                "free_run": _held_out_free_run(probe, u, y, probe.max_lag + n_fit),
+                "free_run": _held_out_free_run(probe, data),
             }
         )
     return out
 
 
-def _held_out_free_run(model: FractionalTSModel, u: Tensor, y: Tensor, t0: int) -> float | None:
-    """Free-run MSE over samples t0… from the measured past (deviation coordinates)."""
+def _held_out_free_run(model: FractionalTSModel, data: TrainingData) -> float | None:
+    """Free-run MSE over the held-out rows from the measured past (deviation coordinates)."""
+    if is_long(data):
+        residual = WindowedResidual(model)(data.u, data.y, *held_out_windows(data))
+        cost = float(residual.square().mean())
+        return cost if math.isfinite(cost) else None
+    t0 = data.starts[0]
     try:
-        y_sim = free_run(model, u[:, t0:], y_init=y[:, :t0], u_init=u[:, :t0])
+        y_sim = free_run(model, data.u[:, t0:], y_init=data.y[:, :t0], u_init=data.u[:, :t0])
     except SimulationDivergedError:
         return None
-    return float((y[:, t0:] - y_sim).square().mean())
+    return float((data.y[:, t0:] - y_sim).square().mean())

@@ -87,6 +87,15 @@ def test_a_window_has_free_runs_derivatives():
     got, want = jacfwd(windowed)(params), jacfwd(reference)(params)
     for name in names:
         torch.testing.assert_close(got[name], want[name], rtol=1e-9, atol=1e-11)
+    # reverse mode (the torch optimisers' solvers) too
+    weights = torch.linspace(-1.0, 1.0, len(windows) * width, dtype=torch.float64)
+    grads = []
+    for fn in (window_free_run, _reference):
+        model.zero_grad()
+        (fn(model, u, y, windows, width).reshape(-1) * weights).sum().backward()
+        grads.append([p.grad.clone() for n, p in model.named_parameters() if n in names])
+    for g_win, g_ref in zip(*grads):
+        torch.testing.assert_close(g_win, g_ref, rtol=1e-9, atol=1e-11)
 
 
 def test_no_output_lags_and_divergence():

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
 
-from ..functional import _causal_conv_fft
+from ..functional import _gl_difference
 from ..model import FractionalTSModel
 from ..regressors import lag_regressor
 from ..simulate import (
@@ -117,13 +117,18 @@ def window_free_run(
         SimulationDivergedError: a window's run left the bound or became non-finite.
     """
     scheduler, consequent = model._require_rules()
-    k0, na, W, T = model.max_lag, model.na, width, u.shape[1]
+    k0, na, W = model.max_lag, model.na, width
     device = u.device
     b = torch.tensor([w[0] for w in windows], device=device)[:, None]
     t = torch.tensor([w[1] for w in windows], device=device)[:, None]
+    gl = model.gl
+
+    def difference(x: Tensor, alpha: Tensor) -> Tensor:
+        return _gl_difference(x, alpha, dim=1, h=gl.h, memory=gl.memory, method=gl.method)
+
     # The input part of φ: Δ^α of every whole experiment, then each window's rows and lags.
-    du = model.gl.difference(model._lift(u))
-    du_win = du[b, t + torch.arange(-k0, W, device=device)]  # (n, k0 + W, channels)
+    lifted, rows = model._lift(u), t + torch.arange(-k0, W, device=device)
+    du_win = _of_alpha(lambda a: difference(lifted, a)[b, rows], model.alpha)
     phi_u = lag_regressor(
         du_win.new_zeros(*du_win.shape[:2], 1), du_win, na, model._channel_nb, model._channel_nk
     )[..., na:]
@@ -134,11 +139,14 @@ def window_free_run(
         y_hat = (torch.softmax(logit, dim=-1) * local).sum(-1)
         _raise_if_diverged(y_hat, *bound)
         return y_hat[..., None]
-    w = _gl_weights(model, T, u.dtype)
     lead = t + torch.arange(-na, W, device=device)  # the samples whose differences are read
-    measured = y[b, lead, 0]  # (n, na + W)
+    measured = y[b, lead]  # (n, na + W, 1)
     # r(k): the whole difference minus the part from t - na on (both of measured samples).
-    far = _causal_conv_fft(y[..., 0], w)[b, lead] - _causal_conv_fft(measured, w[: na + W])
+    far = _of_alpha(
+        lambda a: (difference(y, a)[b, lead] - difference(measured, a))[..., 0], model.alpha
+    )
+    measured = measured[..., 0]
+    w = _gl_weights(model, na + W, u.dtype)
     gap = na + W - 1  # zeros between the unit sample and the window's own samples
     weights = torch.cat([w[: gap + 1].expand(len(windows), -1), far], dim=1)
     y_init = torch.cat([y.new_ones(len(windows), 1), y.new_zeros(len(windows), gap),
@@ -152,6 +160,42 @@ def window_free_run(
         WINDOW_BLOCK,
         bound,
     )
+
+
+def _of_alpha(fn: Callable[[Tensor], Tensor], alpha: Tensor) -> Tensor:
+    """``fn(alpha)``, differentiable in α through one derivative computed once.
+
+    Under ``jacfwd`` every parameter's tangent runs through ``fn``; Δ^α of a whole recording
+    would then be one FFT, and one buffer of its length, per tangent. Only α moves it, so its
+    derivative is one column, broadcast over the tangents (:class:`_OfAlpha`).
+    """
+    return _OfAlpha.apply(alpha, fn)[0]
+
+
+class _OfAlpha(torch.autograd.Function):
+    """``(fn(α), ∂fn/∂α)`` for a 0-d α; its derivatives scale the second output."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(alpha, fn):  # type: ignore[override]
+        return torch.func.jvp(fn, (alpha,), (torch.ones_like(alpha),))
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):  # type: ignore[override]
+        ctx.mark_non_differentiable(output[1])
+        ctx.save_for_backward(output[1])
+        ctx.save_for_forward(output[1])
+
+    @staticmethod
+    def backward(ctx, grad, _):  # type: ignore[override]
+        (slope,) = ctx.saved_tensors
+        return (grad * slope).sum(), None
+
+    @staticmethod
+    def jvp(ctx, tangent, _):  # type: ignore[override]
+        (slope,) = ctx.saved_tensors
+        return slope * tangent, None
 
 
 @torch.no_grad()

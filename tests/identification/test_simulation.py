@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.func import jacfwd
 
-from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy import FractionalTSModel, fractional_hammerstein, identify
 from torchfuzzy.identification import simulation
 from torchfuzzy.identification.run import TrainingData
 from torchfuzzy.identification.simulation import (
@@ -165,3 +165,31 @@ def test_held_out_windows_tile_each_tail():
     for b, t in held:
         assert data.starts[b] <= t and t + width <= data.lengths[b]
     assert (0, 200 - 30) in held and (1, 150 - 30) in held
+
+
+def test_on_long_data_the_rule_growth_scores_the_held_out_windows(monkeypatch):
+    """Beyond AUTO_MIN_ROWS the free-run rule score is the held-out windows' MSE, each window
+    after its whole measured past (free_run one at a time as the reference)."""
+    from torchfuzzy.identification.rules import free_run_scorer
+
+    u, y, _ = fractional_hammerstein(
+        400, alpha=0.5, nonlinearity="tanh", excitation="steps", noise=0.01, seed=1
+    )
+    model = FractionalTSModel(1, 2, 2, 1, alpha=0.5).double()
+    u, y = model._check_io(u, y)
+    model.fit_standardization(u, y)
+    z = model.antecedent_samples(u, y).reshape(-1, model.n_antecedents)
+    model.set_rules(z[[50, 250]], torch.tensor([1.5, 2.0], dtype=torch.float64))
+    data = TrainingData(u, y, 290, model.max_lag)
+    monkeypatch.setattr(simulation, "AUTO_MIN_ROWS", 200)
+    monkeypatch.setattr(simulation, "AUTO_WIDTH", 40)
+    score = free_run_scorer(model, data, ridge=1e-8, stable_rules=False)
+    centers, widths = model.scheduler.centers.detach(), model.scheduler.widths.detach()
+    value = score(centers, widths)
+    scratch = model  # the same rules, θ re-solved on the fitted rows as the scorer does
+    scratch.fit_consequents(u[:, : data.starts[0]], y[:, : data.starts[0]], ridge=1e-8)
+    held, width = held_out_windows(data, 40, simulation.AUTO_MAX_WINDOWS)
+    with torch.no_grad():
+        ref = _reference(scratch, u, y, held, width)
+        targets = torch.cat([y[b : b + 1, t : t + width] for b, t in held])
+    assert value == pytest.approx(float((targets - ref).square().mean()), rel=1e-9)

@@ -236,5 +236,5 @@ def test_on_long_data_the_alpha_profile_scores_held_out_windows(monkeypatch):
     probe.fit_consequents(u[:, : 2 + n_fit], y[:, : 2 + n_fit], ridge=1e-8)
     data = TrainingData(u, y, n_fit, 2)
     with torch.no_grad():
-        r = simulation.WindowedResidual(probe)(u, y, *simulation.held_out_windows(data))
+        r = simulation.WindowedResidual(probe)(u, y, *simulation.long_held_out(data))
     assert profile[2]["free_run"] == pytest.approx(float(r.square().mean()), rel=1e-8)

@@ -16,7 +16,7 @@ from ..consequent import _solve_consequents
 from ..model import FractionalTSModel
 from ..simulate import SimulationDivergedError, free_run
 from .run import TrainingData
-from .simulation import WindowedResidual, held_out_windows, is_long
+from .simulation import WindowedResidual, long_held_out
 
 __all__ = ["alpha_profile"]
 
@@ -38,7 +38,7 @@ def alpha_profile(
     one-step J is reported there (``fit``) and on the rest (``holdout``), and the free-run MSE
     over the held-out rows, warmed up by the measured past (``free_run``; ``None`` where the run
     diverges; on long data, beyond ``simulation.AUTO_MIN_ROWS`` fitted rows, the windows of
-    :func:`~.simulation.held_out_windows` over them, each after its whole measured past, as the
+    :func:`~.simulation.long_held_out` over them, each after its whole measured past, as the
     fit scores them). Under white output noise the one-step profile's minimum is biased (the
     regressor holds noisy outputs), the free-run one is not. The model itself is left
     unchanged; grid values outside the model's ``alpha_bounds`` are skipped.
@@ -76,8 +76,9 @@ def alpha_profile(
 
 def _held_out_free_run(model: FractionalTSModel, data: TrainingData) -> float | None:
     """Free-run MSE over the held-out rows from the measured past (deviation coordinates)."""
-    if is_long(data):
-        residual = WindowedResidual(model)(data.u, data.y, *held_out_windows(data))
+    held = long_held_out(data)
+    if held is not None:
+        residual = WindowedResidual(model)(data.u, data.y, *held)
         cost = float(residual.square().mean())
         return cost if math.isfinite(cost) else None
     t0 = data.starts[0]

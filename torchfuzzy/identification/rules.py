@@ -25,7 +25,7 @@ from .guard import local_models_stable
 from .history import FitHistory
 from .run import TrainingData
 from .settings import Resolved, Settings
-from .simulation import WindowedResidual, held_out_windows, is_long
+from .simulation import WindowedResidual, long_held_out
 
 __all__ = ["SCORERS", "choose_rules", "initialise"]
 
@@ -78,12 +78,12 @@ def free_run_scorer(
     model: FractionalTSModel, data: TrainingData, ridge: float, stable_rules: bool = True
 ) -> ScoreFn:
     """Held-out free-run MSE: the tail simulated after its measured past (on long data, the
-    windows of :func:`~.simulation.held_out_windows` over it, each after its measured past, as
+    windows of :func:`~.simulation.long_held_out` over it, each after its measured past, as
     the simulation stage scores them); a run that diverges, or a rule base with an unstable
     local model, scores ``inf`` (what a plant model must do, SPEC §5.3)."""
     scratch, _, install = _scratch_solver(model, data, ridge)
     residual = WindowedResidual(scratch)
-    held = held_out_windows(data) if is_long(data) else None
+    held = long_held_out(data)
 
     def simulate(u: Tensor, y_w: Tensor, u_w: Tensor) -> Tensor:
         return scratch.simulate(u, y_init=y_w, u_init=u_w)

@@ -46,6 +46,7 @@ __all__ = [
     "auto_window",
     "held_out_windows",
     "is_long",
+    "long_held_out",
     "simulation_stage",
     "window_free_run",
     "window_starts",
@@ -281,10 +282,10 @@ def _windowed_objective(
 
 
 def held_out_windows(
-    data: TrainingData, width: int = AUTO_WIDTH, most: int | None = AUTO_MAX_WINDOWS
+    data: TrainingData, width: int, most: int | None
 ) -> tuple[list[Window], int]:
     """``(windows, W)``: windows of ``width`` steps (fewer where a held-out tail is shorter)
-    over every experiment's held-out rows, at most ``most`` per experiment."""
+    over every experiment's held-out rows, at most ``most`` per experiment (``None``: all)."""
     spans = list(zip(data.starts, data.lengths))
     width = min(width, *(stop - first for first, stop in spans))
     held = [
@@ -295,8 +296,15 @@ def held_out_windows(
     return held, width
 
 
+def long_held_out(data: TrainingData) -> tuple[list[Window], int] | None:
+    """The held-out windows that the pipeline's choices are scored on for long data
+    (:func:`is_long`): ``AUTO_MAX_WINDOWS`` of ``AUTO_WIDTH`` steps per experiment, as
+    ``sim_window="auto"`` scores them; ``None`` for short data (whole tails)."""
+    return held_out_windows(data, AUTO_WIDTH, AUTO_MAX_WINDOWS) if is_long(data) else None
+
+
 def is_long(data: TrainingData) -> bool:
     """Whether the held-out free runs of the pipeline's choices run on windows
-    (:func:`held_out_windows`) instead of over whole tails: some experiment has more than
+    (:func:`long_held_out`) instead of over whole tails: some experiment has more than
     ``AUTO_MIN_ROWS`` fitted rows."""
     return max(data.n_fit) > AUTO_MIN_ROWS

@@ -136,13 +136,15 @@ class LinearFreeRun:
             for _, t0, n in self.groups
         ]
         # FFT path: the measured past's share of Δ^α ŷ(k), Σ_{j<t0} w_{k-j} y(j), is the same
-        # for every candidate at this α (up to the end of the scored tail).
+        # for every candidate at this α: Δ^α y(k) less the tail's own part (a short product).
         self.past: dict[int, Tensor] = {}
         for g, ((rows, t0, n), lag) in enumerate(zip(self.groups, self.lags)):
             if lag is None:
                 stop = min(n, t0 + TAIL_MAX)
-                past = torch.nn.functional.pad(y[rows, :t0, 0], (0, stop - t0))
-                self.past[g] = _causal_conv_fft(past, self.w[:stop])
+                tail = _causal_conv_fft(y[rows, t0:stop, 0], self.w[: stop - t0])
+                past = self.dy[rows, :stop, 0].clone()
+                past[:, t0:] -= tail
+                self.past[g] = past
         self.factor = None if span is None or not self.past else self._factor(*span)
 
     def _factor(self, na: int, lags: int) -> tuple[int, int, Tensor] | None:

@@ -33,7 +33,24 @@ CONFIGS = {
     # rule growth, input features, the guard, torch optimisers, windowed free runs
     "optimisers": {"input_features": "auto", "solver": "lbfgs", "sim_solver": "adam",
                    "sim_window": 64},
+    # the paper's SKFCM growth (its K-means split and collapse checks) on one-step scores
+    "skfcm": {"rule_score": "one_step", "max_rules": 4, "focus": "prediction"},
+    # the long-recording paths on short ones (LONG below): the structure search's FFT runs
+    # and shared QR factor, windowed free runs in the rules' score and the simulation stage
+    "long": {"rules": 2},
 }
+LONG = {"simulation": {"AUTO_MIN_ROWS": 100, "AUTO_WIDTH": 48, "AUTO_MAX_WINDOWS": 3},
+        "structure": {"DENSE_MAX": 1000, "TAIL_MAX": 40}}
+
+
+def _thresholds(config: str) -> None:
+    """Lower the long-data thresholds in this process (the "long" configuration)."""
+    if config == "long":
+        from torchfuzzy.identification import simulation, structure
+
+        for module, values in (("simulation", simulation), ("structure", structure)):
+            for name, value in LONG[module].items():
+                setattr(values, name, value)
 
 
 def recordings(n: int = 4) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -57,10 +74,11 @@ def _summary(model: tf.FractionalTSModel, history) -> dict:
     }
 
 
-def _fit_shard(rank: int, world: int, settings: dict) -> dict:
+def _fit_shard(rank: int, world: int, config: str) -> dict:
+    _thresholds(config)
     mine = D.shard(recordings())
     assert len(mine) == len(range(*D.shard_bounds(4, world, rank)))
-    model, history = tf.identify(mine, **SMALL, **settings)
+    model, history = tf.identify(mine, **SMALL, **CONFIGS[config])
     return _summary(model, history)
 
 
@@ -97,13 +115,20 @@ def _structures_close(a, b) -> bool:
 
 
 @pytest.mark.parametrize("config", list(CONFIGS))
-def test_two_processes_fit_what_one_process_fits(config, tmp_path):
+def test_two_processes_fit_what_one_process_fits(config, tmp_path, monkeypatch):
     """Every quantity summed over samples is all-reduced, so the decisions (structure, rule
     count, early stops, the guard) and the numbers agree to rounding."""
     torch.set_num_threads(1)
+    if config == "long":
+        from torchfuzzy.identification import simulation, structure
+
+        for name, value in LONG["simulation"].items():
+            monkeypatch.setattr(simulation, name, value)
+        for name, value in LONG["structure"].items():
+            monkeypatch.setattr(structure, name, value)
     model, history = tf.identify(recordings(), **SMALL, **CONFIGS[config])
     one = _summary(model, history)
-    results, _ = run_ranks(_fit_shard, 2, CONFIGS[config], tmp=tmp_path, timeout=120, wall=600)
+    results, _ = run_ranks(_fit_shard, 2, config, tmp=tmp_path, timeout=120, wall=600)
     for status, *rest in results:
         assert status == "ok", rest
     ranks = [value for _, value in results]

@@ -117,7 +117,8 @@ def _design(phi: Tensor, memberships: Tensor, bias: bool) -> Tensor:
     if bias:
         phi = torch.cat([phi, phi.new_ones(phi.shape[0], 1)], dim=-1)
     # X[k, l*q + j] = μ̄_l(k) φ̃_j(k): the row-wise Kronecker product of eq 19.
-    return (mu[:, :, None] * phi[:, None, :]).reshape(phi.shape[0], -1)
+    # (explicit sizes: a process of a sharded fit may hold no rows of a sum)
+    return (mu[:, :, None] * phi[:, None, :]).reshape(phi.shape[0], mu.shape[1] * phi.shape[1])
 
 
 # Above this many equations the normal equations are summed over chunks of this many rows, so the

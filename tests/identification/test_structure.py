@@ -3,6 +3,7 @@ search finds the orders, delay and α of a known fractional ARX on its held-out 
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -57,6 +58,43 @@ def test_a_long_tail_runs_by_fft_to_the_dense_solve(monkeypatch, na, nb, nk):
     run = LinearFreeRun(u, y, 0.5, 250)
     assert run.lags == [None]
     assert run.rmse(na, (nb,), (nk,)) == pytest.approx(dense, rel=1e-10)
+
+
+@pytest.mark.parametrize("span", [None, (3, 4)])
+def test_the_fft_path_and_its_qr_factor_give_the_dense_numbers(monkeypatch, span):
+    """Issue 12: on the FFT path the measured past's share is computed once per α and the least
+    squares of every candidate inside ``span`` come from one QR factor; two recordings of
+    different lengths (each its own group) and a candidate outside the span (its own solve)
+    agree with the dense path."""
+    from torchfuzzy.identification import structure
+
+    u1, y1 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=1)
+    u2, y2 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=2)
+    u = torch.stack([u1, torch.cat([u2[:330], u2[329:330].expand(70)])])[..., None]
+    y = torch.stack([y1, torch.cat([y2[:330], y2[329:330].expand(70)])])[..., None]
+    args = (u, y, 0.5, (250, 260))
+    candidates = [(2, (2,), (1,)), (3, (1,), (0,)), (1, (3,), (1,)), (4, (2,), (1,))]
+    dense = [LinearFreeRun(*args, lengths=(400, 330)).rmse(*c) for c in candidates]
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    run = LinearFreeRun(*args, lengths=(400, 330), span=span)
+    assert run.lags == [None, None] and (run.factor is None) == (span is None)
+    assert run._theta(4, (2,), (1,)) is None  # na = 4 is outside the span: solved on its own
+    fast = [run.rmse(*c) for c in candidates]
+    assert fast == pytest.approx(dense, rel=1e-10)
+
+
+def test_a_long_tail_is_scored_on_its_first_tail_max_samples(monkeypatch):
+    """The FFT path scores the first TAIL_MAX samples of a tail, after the whole measured past:
+    the same as a recording that ends there."""
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    short = LinearFreeRun(u[:, :310], y[:, :310], 0.5, 250).rmse(2, (2,), (1,))
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    monkeypatch.setattr(structure, "TAIL_MAX", 60)
+    capped = LinearFreeRun(u, y, 0.5, 250, span=(2, 3)).rmse(2, (2,), (1,))
+    assert capped == pytest.approx(short, rel=1e-10)
 
 
 def _growing(n: int = 60) -> tuple[torch.Tensor, torch.Tensor]:
@@ -173,3 +211,30 @@ def test_alpha_profile_reports_the_free_run_beside_the_one_step_cost():
     assert best["alpha"] == 0.6 and best["free_run"] < 1e-14
     assert min(profile, key=lambda r: r["holdout"])["alpha"] == 0.6
     assert all(r["free_run"] > 1e-8 for r in profile if r["alpha"] != 0.6)
+
+
+def test_on_long_data_the_alpha_profile_scores_held_out_windows(monkeypatch):
+    """Beyond AUTO_MIN_ROWS fitted rows the profile's free run is the held-out windows' (each
+    after its whole measured past), as the fit scores them: still exact at the true order."""
+    from torchfuzzy.identification import alpha_profile, simulation
+    from torchfuzzy.identification.run import TrainingData
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    m = FractionalTSModel(1, 2, 2, 1, alpha=0.5).double()
+    m.fit_standardization(u, y)
+    m.set_rules(torch.zeros(1, 4, dtype=torch.float64), 1.0)
+    whole = alpha_profile(m, u, y, [0.4, 0.8])
+    monkeypatch.setattr(simulation, "AUTO_MIN_ROWS", 100)
+    monkeypatch.setattr(simulation, "AUTO_WIDTH", 20)
+    profile = alpha_profile(m, u, y, [0.4, 0.6, 0.8])
+    assert profile[1]["free_run"] < 1e-14
+    assert [r["free_run"] for r in (profile[0], profile[2])] != [r["free_run"] for r in whole]
+    probe = copy.deepcopy(m)
+    probe.alpha = 0.8
+    n_fit = round(398 * 0.75)
+    probe.fit_consequents(u[:, : 2 + n_fit], y[:, : 2 + n_fit], ridge=1e-8)
+    data = TrainingData(u, y, n_fit, 2)
+    with torch.no_grad():
+        r = simulation.WindowedResidual(probe)(u, y, *simulation.long_held_out(data))
+    assert profile[2]["free_run"] == pytest.approx(float(r.square().mean()), rel=1e-8)

@@ -117,9 +117,13 @@ class LinearFreeRun:
         span: tuple[int, int] | None = None,
     ) -> None:
         B, T = y.shape[:2]
-        self.u, self.y, self.ridge = u, y, ridge
         self.starts = (t0,) * B if isinstance(t0, int) else tuple(t0)
         self.groups = split_groups(self.starts, (T,) * B if lengths is None else lengths)
+        if all((n - t0) * n > DENSE_MAX for _, t0, n in self.groups):
+            # FFT path only: nothing after the scored tails is read, so Δ^α stops there.
+            T = max(min(n, t0 + TAIL_MAX) for _, t0, n in self.groups)
+            u, y = u[:, :T], y[:, :T]
+        self.u, self.y, self.ridge = u, y, ridge
         a = _alpha_tensor(alpha, dtype=y.dtype, device=y.device)
         d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
         self.dy, self.du = d[..., :1], d[..., 1:]

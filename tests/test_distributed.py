@@ -308,3 +308,22 @@ def test_the_cli_under_torchrun_writes_what_one_process_writes(tmp_path):
         b.pop(key, None)
     assert _structures_close(a, b), (a, b)
     assert [r["name"] for r in b["recordings"]["train"]] == list(map(str, files[:4]))
+
+
+def test_a_bad_file_on_one_process_fails_the_cli_run_and_leaves_no_files(tmp_path):
+    files = _write_csvs(tmp_path)
+    lines = files[3].read_text().splitlines()
+    lines[9] = "nan,nan"
+    files[3].write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node=2",
+         "-m", "torchfuzzy", "fit", *map(str, files[:4]), "--out", str(out),
+         "--max-order", "2", "--max-iter", "2", "--sim-max-iter", "1"],
+        capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert done.returncode != 0
+    text = done.stdout + done.stderr
+    assert f"{files[3]}, line 10, column 1: non-finite value nan" in text  # rank 1's own error
+    assert "another process of the fit failed" in text  # rank 0 stops, not hangs
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in files)

@@ -212,11 +212,7 @@ def all_min(x: Tensor) -> Tensor:
 
 def all_any(flag: bool, like: Tensor | None = None) -> bool:
     """Whether ``flag`` holds on any rank (a decision every rank must take alike)."""
-    g = _group()
-    if g is None:
-        return bool(flag)
-    device = like.device if like is not None else _device(g)
-    return bool(_reduce(torch.tensor([float(flag)], device=device), dist.ReduceOp.MAX, g) > 0)
+    return all_int(int(bool(flag)), "max", like=like) > 0
 
 
 def all_int(value: int, op: str = "sum", like: Tensor | None = None) -> int:
@@ -260,10 +256,7 @@ def gather_rows(x: Tensor) -> Tensor:
     g = _group()
     if g is None:
         return x
-    n = torch.tensor([x.shape[0]], dtype=torch.int64, device=x.device)
-    counts = [torch.zeros_like(n) for _ in range(dist.get_world_size(g))]
-    _collective(dist.all_gather, counts, n, group=g)
-    sizes = [int(c) for c in counts]
+    sizes = _row_counts(x.shape[0], x.device, g)
     longest = max(sizes)
     padded = x.new_zeros(longest, *x.shape[1:])
     padded[: x.shape[0]] = x
@@ -273,17 +266,21 @@ def gather_rows(x: Tensor) -> Tensor:
     return torch.cat([p[:s] for p, s in zip(parts, sizes)])
 
 
+def _row_counts(n_rows: int, device: torch.device, group: Any) -> list[int]:
+    """Every rank's ``n_rows``, in rank order."""
+    n = torch.tensor([int(n_rows)], dtype=torch.int64, device=device)
+    counts = [torch.zeros_like(n) for _ in range(dist.get_world_size(group))]
+    _collective(dist.all_gather, counts, n, group=group)
+    return [int(c) for c in counts]
+
+
 def row_offset(n_rows: int, like: Tensor | None = None) -> tuple[int, int]:
     """``(first, total)``: the global index of this rank's first row and the rows of all ranks
     (rows numbered in rank order)."""
     g = _group()
     if g is None:
         return 0, int(n_rows)
-    device = like.device if like is not None else _device(g)
-    n = torch.tensor([int(n_rows)], dtype=torch.int64, device=device)
-    counts = [torch.zeros_like(n) for _ in range(dist.get_world_size(g))]
-    _collective(dist.all_gather, counts, n, group=g)
-    sizes = [int(c) for c in counts]
+    sizes = _row_counts(n_rows, like.device if like is not None else _device(g), g)
     return sum(sizes[: dist.get_rank(g)]), sum(sizes)
 
 

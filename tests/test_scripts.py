@@ -289,3 +289,22 @@ def test_bench_distributed_tiny(tmp_path):
     assert one["stages_largest_payload"] == two["stages_largest_payload"] > 0
     assert one["per_iteration_bytes"]["prediction"] > 0
     assert "B/LM it pred" in done.stdout
+
+
+def test_bench_units_quick(tmp_path, robot_arm_path):
+    """The units study on the robot arm: every method and units row, strict JSON, and the fit
+    around the training means the same in every units (the property the study measures)."""
+    out = tmp_path / "units"
+    doc = load_script("bench_units").main(
+        ["--data", str(robot_arm_path.parent), "--only", "robot_arm", "--quick", "--out", str(out)]
+    )
+    assert strict_json.load(out / "metrics.json")["results"] == json.loads(
+        json.dumps(doc["results"])
+    )
+    rows = {r["method"]: r for r in doc["results"]}
+    assert set(rows) == {"fuzzy (default, offset auto)", "fuzzy offset=mean", "arx"}
+    mean = rows["fuzzy offset=mean"]
+    fits = [u["fit"] for u in mean["units"].values()]
+    assert len(fits) == 4 and all(math.isfinite(f) for f in fits)
+    assert mean["spread"] <= 1e-6 * max(1.0, abs(fits[0])), fits
+    assert "| robot_arm | fuzzy offset=mean |" in (out / "results.md").read_text()

@@ -655,3 +655,25 @@ def test_fit_names_the_file_of_a_too_short_recording(
     assert run(argv) == 2
     line = one_error_line(capsys.readouterr().err)
     assert f"recording 1 ({short}) has 5 samples" in line
+
+
+def test_fit_says_when_the_model_depends_on_the_units_zero(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Where --offset auto keeps the units' zero, the fit says that the model would differ in
+    other units and names the option that does not; around the training means it says nothing."""
+    g = torch.Generator().manual_seed(0)
+    u = (3.0 + 4.0 * torch.rand(10, generator=g, dtype=torch.float64)).repeat_interleave(40)
+    y = torch.zeros(400, dtype=torch.float64)
+    for k in range(1, 400):  # at rest at 0 before the recording: the units' zero is physical
+        y[k] = 0.9 * y[k - 1] + 0.3 * u[k - 1]
+    y += 0.01 * torch.randn(400, generator=g, dtype=torch.float64)
+    data = write_csv(tmp_path / "plant.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    fast = ["--max-order", "2", "--max-delay", "1", "--rules", "1", "--max-iter", "3",
+            "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
+    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
+    text = capsys.readouterr().out
+    assert "--offset auto kept the units' zero" in text and "--offset mean fits one model" in text
+    assert run(["fit", data, "--out", tmp_path / "mean", *fast, "--offset", "mean"]) == 0
+    assert "units' zero" not in capsys.readouterr().out
+

@@ -101,3 +101,29 @@ def test_a_given_operating_point_is_used():
     assert model.operating_point[1].tolist() == [40.0]
     with pytest.raises(ValueError, match="operating_point must be"):
         identify(u[:400], y[:400], operating_point=([1.0, 2.0], 0.0), progress=False)
+
+
+def _through_the_origin(n: int = 400, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """A plant whose zero is physical: at rest at 0 before the recording (the zero history the
+    model assumes), steps of u between 3 and 7 from the first sample on."""
+    g = torch.Generator().manual_seed(seed)
+    u = (3.0 + 4.0 * torch.rand(n // 40, generator=g, dtype=F64)).repeat_interleave(40)
+    y = torch.zeros(n, dtype=F64)
+    for k in range(1, n):
+        y[k] = 0.9 * y[k - 1] + 0.3 * u[k - 1]
+    return u, y + 0.01 * torch.randn(n, generator=g, dtype=F64)
+
+
+def test_auto_records_what_it_compared():
+    """offset="auto" keeps both held-out RMSEs in the structure report (the CLI's note rests on
+    them); the units' zero wins where it is the plant's rest, and a fixed offset compares
+    nothing."""
+    u, y = _through_the_origin()
+    kw = dict(max_order=2, max_delay=1, rules=1, max_iter=3, sim_max_iter=2, progress=False)
+    _, history = identify(u, y, **kw)
+    compared = history.structure["offset_rmse"]
+    assert set(compared) == {"mean", "none"}
+    assert history.structure["offset"] == "none"
+    assert compared["none"] < compared["mean"]
+    _, history = identify(u, y, offset="mean", **kw)
+    assert history.structure["offset"] == "mean" and "offset_rmse" not in history.structure

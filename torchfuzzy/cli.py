@@ -560,6 +560,17 @@ def _fit(args: argparse.Namespace) -> int:
         f"({time.perf_counter() - started:.1f} s in all, with the baselines and figures); "
         f"results in {out}/"
     )
+    search = st.get("search") or {}  # None for a fixed structure
+    compared = search.get("offset_rmse") or {}
+    if search.get("offset") == "none" and compared.get("mean") is not None:
+        # The units' zero won the held-out comparison: say that this model, unlike one around
+        # the training means, would differ in other units (°C or K), and how to avoid it.
+        print(
+            f"note: --offset auto kept the units' zero as the operating point (held-out free-run "
+            f"RMSE {compared['none']:.4g} against {compared['mean']:.4g} around the training "
+            "means), so this model depends on where the units put zero (°C and K give different "
+            "models); --offset mean fits one model whatever the units"
+        )
     if result["test"]["simulation"].get("diverged"):
         _warn(
             f"the model's free run diverges on the test part (step "

@@ -306,11 +306,12 @@ def _structure_and_offset(
         real = sample_mask(lengths, u.shape[1], u.device)
     options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     first = None if s.input_features in ("none", "auto") else s.input_features
-    best = None
+    best, rmse = None, {}
     for offset in options:
         u0, y0 = _operating_point(offset, u, y, real, given)
         structure = _search(s, u - u0, y - y0, t0, lengths, first, tick)
-        if best is None or _rmse(structure) < _rmse(best[2]):
+        rmse[offset] = _rmse(structure)
+        if best is None or rmse[offset] < _rmse(best[2]):
             best = (u0, y0, structure, offset)
     u0, y0, structure, offset = best
     if s.input_features == "auto":
@@ -329,7 +330,13 @@ def _structure_and_offset(
                 structure = candidate
     if structure.report is not None:
         structure.report["offset"] = "given" if given is not None else offset
+        if len(rmse) > 1:  # what "auto" compared, so that a user sees what the choice rests on
+            structure.report["offset_rmse"] = {k: _finite(v) for k, v in rmse.items()}
     return u0, y0, structure
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
 
 
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:

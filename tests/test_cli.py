@@ -677,3 +677,20 @@ def test_fit_says_when_the_model_depends_on_the_units_zero(
     assert run(["fit", data, "--out", tmp_path / "mean", *fast, "--offset", "mean"]) == 0
     assert "units' zero" not in capsys.readouterr().out
 
+
+def test_the_program_exits_with_mains_code_and_a_frozen_heap(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``torchfuzzy`` (``cli.run``) exits with main's status, the heap frozen so that the
+    interpreter's teardown skips collecting torch's objects; ``main`` alone leaves it alone."""
+    import gc
+
+    monkeypatch.setattr(cli, "main", lambda argv=None: 3)
+    before = gc.get_freeze_count()
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            cli.run()
+        assert exit_.value.code == 3
+        assert gc.get_freeze_count() > before
+    finally:
+        gc.unfreeze()

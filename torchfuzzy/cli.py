@@ -1045,6 +1045,22 @@ def _command(argv: Sequence[str]) -> str | None:
     return next((a for a in argv if not a.startswith("-")), None)
 
 
+def run() -> NoReturn:
+    """The ``torchfuzzy`` program (and ``python -m torchfuzzy``): :func:`main`, then exit.
+
+    Before the interpreter's own teardown the heap is frozen (``gc.freeze``): every output is
+    written and closed by then, and the final collections over torch's (and, after a
+    forward-mode Jacobian, ``torch._dynamo``'s) objects otherwise cost 0.7-1.6 s of every
+    command. The exit handlers and stream flushes still run; only cyclic garbage is left to
+    the operating system. :func:`main` itself, called from Python, leaves the heap alone.
+    """
+    import gc
+
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (2 for usage and data errors)."""
     argv = sys.argv[1:] if argv is None else argv

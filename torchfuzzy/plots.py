@@ -608,4 +608,9 @@ def save_figure(
     if not dpi > 0:
         raise ValueError(f"dpi must be positive, got {dpi!r}")
     meta = dict(metadata or {})
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi, metadata=meta))
+    # zlib level 3 instead of Pillow's 6: the PNG stays lossless and ~20 % larger, and encoding
+    # four figures takes ~0.15 s less, a tenth of a cold `torchfuzzy demo`'s own work.
+    png = {"compress_level": 3}
+    return atomic_write(
+        path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi, metadata=meta, pil_kwargs=png)
+    )

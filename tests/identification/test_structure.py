@@ -238,3 +238,23 @@ def test_on_long_data_the_alpha_profile_scores_held_out_windows(monkeypatch):
     with torch.no_grad():
         r = simulation.WindowedResidual(probe)(u, y, *simulation.long_held_out(data))
     assert profile[2]["free_run"] == pytest.approx(float(r.square().mean()), rel=1e-8)
+
+
+def test_runs_sharing_the_signals_spectra_give_the_same_numbers(monkeypatch):
+    """Issue 12: on the FFT path runs at several α over the same signals share their spectra
+    (the α refinement transforms only the weights); Δ^α, the weights and every RMSE are the
+    same, bit for bit, as each run's own transforms."""
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    spectra: dict = {}
+    for alpha in (0.3, 0.55, 0.9):
+        own = LinearFreeRun(u, y, alpha, 250)
+        shared = LinearFreeRun(u, y, alpha, 250, spectra=spectra)
+        assert torch.equal(own.dy, shared.dy) and torch.equal(own.du, shared.du)
+        assert torch.equal(own.w, shared.w)
+        for c in [(2, (2,), (1,)), (3, (1,), (0,))]:
+            assert own.rmse(*c) == shared.rmse(*c)
+    assert len(spectra) == 1  # one spectrum of (y, u), computed by the first run

@@ -44,7 +44,9 @@ from ..functional import (
     _alpha_tensor,
     _causal_conv_fft,
     _gl_difference,
+    _next_fast_len,
     _series_inverse,
+    _weights,
     gl_weights,
 )
 from ..regressors import _k0, lag_regressor
@@ -112,6 +114,9 @@ class LinearFreeRun:
             once for the output lags 1..na and the input lags 0..lags-1 of every input, and a
             candidate inside that span takes its least squares from it (``None``: each
             candidate solves its own).
+        spectra: a cache of the signals' spectra shared by the runs of several α over the same
+            ``u``, ``y`` and ``t0``: on the FFT path Δ^α then transforms only the weights
+            (:func:`_difference`, the same values as ``_gl_difference``).
     """
 
     def __init__(
@@ -125,19 +130,24 @@ class LinearFreeRun:
         ridge: float = 1e-8,
         divergence_factor: float = 100.0,
         span: tuple[int, int] | None = None,
+        spectra: dict[int, Tensor] | None = None,
     ) -> None:
         B, T = y.shape[:2]
         self.starts = (t0,) * B if isinstance(t0, int) else tuple(t0)
         self.groups = split_groups(self.starts, (T,) * B if lengths is None else lengths)
-        if all((n - t0) * n > DENSE_MAX for _, t0, n in self.groups):
+        fft_only = all((n - t0) * n > DENSE_MAX for _, t0, n in self.groups)
+        if fft_only:
             # FFT path only: nothing after the scored tails is read, so Δ^α stops there.
             T = max(min(n, t0 + TAIL_MAX) for _, t0, n in self.groups)
             u, y = u[:, :T], y[:, :T]
         self.u, self.y, self.ridge = u, y, ridge
         a = _alpha_tensor(alpha, dtype=y.dtype, device=y.device)
-        d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
+        if fft_only and spectra is not None:
+            d, self.w = _difference(torch.cat([y, u], dim=-1), a, spectra)
+        else:
+            d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
+            self.w = gl_weights(a, T)
         self.dy, self.du = d[..., :1], d[..., 1:]
-        self.w = gl_weights(a, T)
         head = torch.cat([y[idx, :t0].reshape(-1) for idx, t0, _ in self.groups])
         lo, hi = all_min(head.amin()), all_max(head.amax())  # over every process's recordings
         self.first_start = all_int(min(self.starts), "min", like=y)
@@ -270,6 +280,20 @@ class LinearFreeRun:
         return _causal_conv_fft(forcing, h)
 
 
+def _difference(x: Tensor, alpha: Tensor, spectra: dict[int, Tensor]) -> tuple[Tensor, Tensor]:
+    """``(Δ^α x along time, the GL weights)``: ``_gl_difference``'s FFT product, operation for
+    operation, with x's spectrum taken from ``spectra`` (computed on first use). The α
+    refinement evaluates ~130 orders on the same signals: two of its five transforms of the
+    whole recording are then done once."""
+    T = x.shape[1]
+    w = _weights(alpha, T)
+    nfft = _next_fast_len(2 * T - 1)
+    if nfft not in spectra:
+        spectra[nfft] = torch.fft.rfft(x.movedim(1, -1), n=nfft)
+    d = torch.fft.irfft(spectra[nfft] * torch.fft.rfft(w, n=nfft), n=nfft)[..., :T]
+    return d.movedim(-1, 1), w
+
+
 def _feedback(theta: Tensor, w: Tensor, na: int, n: int) -> Tensor:
     """g(d) = Σ_i θ_i w_{d-i}, d = 0 … n-1: ŷ(k) depends on ŷ(k-d) through Δ^α ŷ(k-i)."""
     g = theta.new_zeros(n)
@@ -329,8 +353,10 @@ def search_structure(
     # Every candidate of the grid lies in this span of lags (the QR factor's columns).
     lags = max(b + k for b in (nb or (max_order,)) for k in (nk or (max_delay,)))
     span = (max(na_grid), lags)
+    spectra: dict[int, Tensor] = {}  # of u and y, for every α's run
     runs = {
-        a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, span=span) for a in alphas
+        a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, span=span, spectra=spectra)
+        for a in alphas
     }
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
@@ -357,7 +383,9 @@ def search_structure(
             if len(tops) == refine:
                 break
         for c in tops:
-            tried.extend(_refine_alpha(u, y, t0, lengths, c, sorted(alphas), ridge, tick))
+            tried.extend(
+                _refine_alpha(u, y, t0, lengths, c, sorted(alphas), ridge, tick, spectra)
+            )
     return _parsimonious(tried), tried
 
 
@@ -383,8 +411,10 @@ def _refine_alpha(
     grid: list[float],
     ridge: float,
     tick: Callable[[], None] | None = None,
+    spectra: dict[int, Tensor] | None = None,
 ) -> list[Candidate]:
-    """Golden-section search of α between the grid neighbours of ``start``'s α."""
+    """Golden-section search of α between the grid neighbours of ``start``'s α (``spectra``:
+    :class:`LinearFreeRun`'s cache)."""
     i = grid.index(start.alpha)
     lo = grid[i - 1] if i > 0 else grid[0]
     hi = grid[i + 1] if i + 1 < len(grid) else grid[-1]
@@ -396,7 +426,7 @@ def _refine_alpha(
             start.nb,
             start.nk,
             a,
-            LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge).rmse(
+            LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, spectra=spectra).rmse(
                 start.na, start.nb, start.nk
             ),
         )

@@ -76,3 +76,20 @@ def test_non_finite_steps_are_rejected():
     assert math.isfinite(result.cost)
     with pytest.raises(ValueError, match="starting point is not finite"):
         levenberg_marquardt(fn, torch.tensor([3.0], dtype=torch.float64))
+
+
+def test_evaluate_scores_the_trial_points_to_the_same_run():
+    """``evaluate`` (the residual without derivatives) gives the costs of the start and of every
+    trial point, ``fn`` only the Jacobians: the run is the one ``fn`` alone makes."""
+    start = torch.tensor([-1.2, 1.0], dtype=torch.float64)
+    plain = levenberg_marquardt(rosenbrock, start, max_iter=30, rel_tol=0.0)
+    points = []
+
+    def evaluate(p):
+        points.append(p)
+        return rosenbrock(p)
+
+    result = levenberg_marquardt(rosenbrock, start, max_iter=30, rel_tol=0.0, evaluate=evaluate)
+    assert torch.equal(result.params, plain.params) and result.history == plain.history
+    assert len(points) >= 1 + len(result.history)  # the start, then every trial point
+    assert any(p is result.params for p in points)

@@ -110,6 +110,7 @@ def levenberg_marquardt(
     bounds: tuple[Tensor, Tensor] | None = None,
     state: LMState | None = None,
     callback: Callable[[LMState], bool | None] | None = None,
+    evaluate: Callable[[Tensor], Tensor] | None = None,
 ) -> LMResult:
     """Minimise J(p) = mean(fn(p)²) by Levenberg–Marquardt (Marquardt's diagonal scaling).
 
@@ -129,6 +130,8 @@ def levenberg_marquardt(
         callback: called with the state after every iteration (logging, checkpoints, early
             stopping); returning ``True`` stops the run (reason ``"callback"``), raising
             interrupts it, and the last state it saw resumes it exactly.
+        evaluate: ``fn`` without derivatives, for the costs of the start and the trial points
+            (default ``fn``; the same values: a caller may keep what it computes).
 
     Returns:
         :class:`LMResult`.
@@ -138,8 +141,9 @@ def levenberg_marquardt(
     """
     if state is None:
         state = LMState(params.detach().clone(), float(lam))
+    evaluate = fn if evaluate is None else evaluate
     p = state.params
-    r = fn(p).detach()
+    r = evaluate(p).detach()
     cost = _cost(r)
     if not math.isfinite(cost):
         raise ValueError(
@@ -177,7 +181,7 @@ def levenberg_marquardt(
             p_new = p + step
             if bounds is not None:
                 p_new = torch.maximum(torch.minimum(p_new, bounds[1]), bounds[0])
-            r_new = fn(p_new).detach()
+            r_new = evaluate(p_new).detach()
             cost_new = _cost(r_new)
             if cost_new < cost:
                 accepted = True

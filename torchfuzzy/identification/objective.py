@@ -38,6 +38,7 @@ __all__ = [
     "Objective",
     "OneStepResidual",
     "Packer",
+    "memberships",
     "nonlinear_names",
 ]
 
@@ -72,7 +73,7 @@ class OneStepResidual(nn.Module):
     def forward(self, u: Tensor, y: Tensor) -> Tensor:
         m = self.model
         phi = m._regressors(u, y)
-        mu = m.scheduler(m._standardise(phi))
+        mu = memberships(m, phi)
         target = y[:, m.max_lag :]
         if self.varpro:
             f = self.fit
@@ -85,6 +86,27 @@ class OneStepResidual(nn.Module):
         else:
             y_hat = m.consequent(phi, mu)
         return (target - y_hat)[..., 0]
+
+
+# Above this many regression rows (batch × time) the memberships are computed over chunks of
+# this many time steps: the scheduler's (rows, rules, dims) intermediates, times jacfwd's tangents,
+# are what set the prediction stage's peak memory on long data (3 GiB at 5e5 rows). Each row's
+# memberships are its own, so the chunks give the same values; at or below it (every DaISy
+# recording) the scheduler runs on all rows at once, as always.
+MEMBERSHIP_CHUNK = 1 << 15
+
+
+def memberships(model: FractionalTSModel, phi: Tensor) -> Tensor:
+    """The normalised memberships of φ's rows, ``(batch, time, n_rules)``, in chunks of
+    ``MEMBERSHIP_CHUNK`` time steps on long data."""
+    batch, T = phi.shape[:2]
+    if batch * T <= MEMBERSHIP_CHUNK:
+        return model.scheduler(model._standardise(phi))
+    step = max(1, MEMBERSHIP_CHUNK // batch)
+    return torch.cat(
+        [model.scheduler(model._standardise(phi[:, i : i + step])) for i in range(0, T, step)],
+        dim=1,
+    )
 
 
 class FreeRunResidual(nn.Module):
@@ -183,10 +205,18 @@ class Objective:
     def fit(self, params: dict[str, Tensor] | None = None) -> Tensor:
         return _take(self._call(params, self.fit_args), self.fit_rows)
 
-    def costs(self, params: dict[str, Tensor] | None = None) -> tuple[float, float]:
-        """``(J on the fitted rows, J on the held-out rows)``, without gradients."""
+    def fit_residuals(self, params: dict[str, Tensor] | None = None) -> Tensor:
+        """The residual module's whole output on the fit arguments, detached (what :meth:`fit`
+        takes its rows from, and what :meth:`costs` can be given)."""
+        return self._call(params, self.fit_args).detach()
+
+    def costs(
+        self, params: dict[str, Tensor] | None = None, fitted: Tensor | None = None
+    ) -> tuple[float, float]:
+        """``(J on the fitted rows, J on the held-out rows)``, without gradients; ``fitted`` is
+        :meth:`fit_residuals` at ``params`` when the caller has it (not evaluated again)."""
         with torch.no_grad():
-            fit = self._call(params, self.fit_args)
+            fit = self._call(params, self.fit_args) if fitted is None else fitted
             hold = fit if self.hold_args is self.fit_args else self._call(params, self.hold_args)
         return (
             float(mean_square(_take(fit, self.fit_rows))),

@@ -30,6 +30,7 @@ from .objective import (
     EarlyStop,
     Objective,
     Packer,
+    _take,
 )
 from .run import Run
 
@@ -47,9 +48,10 @@ class _Stage:
     stopper: EarlyStop
     refresh: Callable[[], None] | None
 
-    def observe(self, p: Tensor) -> tuple[float, float, bool]:
-        """Costs at ``p`` and whether the held-out stop fires."""
-        cost, hold = self.objective.costs(self.packer.unflat(p))
+    def observe(self, p: Tensor, fitted: Tensor | None = None) -> tuple[float, float, bool]:
+        """Costs at ``p`` and whether the held-out stop fires (``fitted``: the objective's
+        fit residuals at ``p``, when already evaluated)."""
+        cost, hold = self.objective.costs(self.packer.unflat(p), fitted)
         return cost, hold, self.stopper.update(p, hold)
 
 
@@ -74,11 +76,22 @@ class LevenbergMarquardt(Solver):
         s, packer = stage.run.s, stage.packer
         p0 = packer.flat()
 
+        objective = stage.objective
+
         def fn(p: Tensor) -> Tensor:
-            return stage.objective.fit(packer.unflat(p)).reshape(-1)
+            return objective.fit(packer.unflat(p)).reshape(-1)
+
+        # The residuals of LM's last trial point: the accepted one is the point the callback
+        # scores, whose fit cost then needs no second evaluation (one per iteration).
+        trial: dict[str, Tensor] = {}
+
+        def evaluate(p: Tensor) -> Tensor:
+            trial["p"], trial["r"] = p, objective.fit_residuals(packer.unflat(p))
+            return _take(trial["r"], objective.fit_rows).reshape(-1)
 
         def callback(st: LMState) -> bool:
-            cost, hold, stop = stage.observe(st.params)
+            fitted = trial["r"] if trial.get("p") is st.params else None
+            cost, hold, stop = stage.observe(st.params, fitted)
             last = st.history[-1]
             packer.load(st.params)
             stage.run.record(
@@ -101,6 +114,7 @@ class LevenbergMarquardt(Solver):
             cost_tol=s.cost_tol,
             state=state,
             callback=callback,
+            evaluate=evaluate,
         ).reason
 
 

@@ -258,3 +258,29 @@ def test_runs_sharing_the_signals_spectra_give_the_same_numbers(monkeypatch):
         for c in [(2, (2,), (1,)), (3, (1,), (0,))]:
             assert own.rmse(*c) == shared.rmse(*c)
     assert len(spectra) == 1  # one spectrum of (y, u), computed by the first run
+
+
+def test_the_alpha_refinement_reuses_the_runs_of_orders_it_met_to_the_same_search(monkeypatch):
+    """Issue 12: the refined structures mostly walk the same golden-section orders; on the FFT
+    path each order's run (its transforms) is built once and reused, to the same candidates."""
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    built = []
+    init = LinearFreeRun.__init__
+
+    def counting(self, *args, **kwargs):
+        built.append(args[2])
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(LinearFreeRun, "__init__", counting)
+    kw = dict(na=None, nb=None, nk=(1,), alphas=alpha_grid((0.0, 1.5)), max_order=3)
+    best, tried = search_structure(u, y, 300, **kw)
+    reused = len(built)
+    monkeypatch.setattr(structure, "REFINE_KEEP", 0)
+    built.clear()
+    best_again, tried_again = search_structure(u, y, 300, **kw)
+    assert tried == tried_again and best == best_again
+    assert reused < len(built)  # some orders were met again

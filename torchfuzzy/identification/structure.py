@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -56,6 +57,9 @@ from .settings import Settings
 # Golden-section steps of the α refinement: the bracket shrinks to 0.618^10 ≈ 1 % of two grid
 # steps, finer than the later free-run stage needs to start from.
 ALPHA_STEPS = 10
+
+# The α refinement keeps the runs of its last this many orders (a golden search's points, twice).
+REFINE_KEEP = 2 * (ALPHA_STEPS + 2)
 
 # Above this many (tail × length) entries a held-out free run is solved by FFT products
 # (O(N log N)) instead of the dense triangular system (O(N²) memory), and the least squares of
@@ -382,10 +386,9 @@ def search_structure(
                 tops.append(c)
             if len(tops) == refine:
                 break
+        refined = _RefineRuns(u, y, t0, lengths, ridge, spectra)
         for c in tops:
-            tried.extend(
-                _refine_alpha(u, y, t0, lengths, c, sorted(alphas), ridge, tick, spectra)
-            )
+            tried.extend(_refine_alpha(c, sorted(alphas), refined, tick))
     return _parsimonious(tried), tried
 
 
@@ -402,34 +405,54 @@ def _parsimonious(tried: list[Candidate]) -> Candidate:
     return min(near, key=lambda c: (c.na + sum(c.nb), c.rmse))
 
 
+class _RefineRuns:
+    """The one-rule runs of the α refinement by α, each built once while it is among the last
+    ``REFINE_KEEP`` (FFT path only). The structures refined start mostly from the same grid
+    bracket and take the same golden-section steps, so most of their orders are another's: each
+    such order then costs its least squares and tail run, not a transform of the recording."""
+
+    def __init__(
+        self,
+        u: Tensor,
+        y: Tensor,
+        t0: int | Sequence[int],
+        lengths: Sequence[int] | None,
+        ridge: float,
+        spectra: dict[int, Tensor],
+    ) -> None:
+        self.args, self.lengths, self.ridge, self.spectra = (u, y), lengths, ridge, spectra
+        self.t0 = t0
+        self.runs: OrderedDict[float, LinearFreeRun] = OrderedDict()
+
+    def __call__(self, alpha: float) -> LinearFreeRun:
+        run = self.runs.get(alpha)
+        if run is not None:
+            self.runs.move_to_end(alpha)
+            return run
+        run = LinearFreeRun(
+            *self.args, alpha, self.t0, lengths=self.lengths, ridge=self.ridge, spectra=self.spectra
+        )
+        if all(lag is None for lag in run.lags):  # a dense run's lag matrices are large
+            self.runs[alpha] = run
+            if len(self.runs) > REFINE_KEEP:
+                self.runs.popitem(last=False)
+        return run
+
+
 def _refine_alpha(
-    u: Tensor,
-    y: Tensor,
-    t0: int | Sequence[int],
-    lengths: Sequence[int] | None,
     start: Candidate,
     grid: list[float],
-    ridge: float,
+    runs: _RefineRuns,
     tick: Callable[[], None] | None = None,
-    spectra: dict[int, Tensor] | None = None,
 ) -> list[Candidate]:
-    """Golden-section search of α between the grid neighbours of ``start``'s α (``spectra``:
-    :class:`LinearFreeRun`'s cache)."""
+    """Golden-section search of α between the grid neighbours of ``start``'s α."""
     i = grid.index(start.alpha)
     lo = grid[i - 1] if i > 0 else grid[0]
     hi = grid[i + 1] if i + 1 < len(grid) else grid[-1]
     out: list[Candidate] = []
 
     def cost(a: float) -> float:
-        c = Candidate(
-            start.na,
-            start.nb,
-            start.nk,
-            a,
-            LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, spectra=spectra).rmse(
-                start.na, start.nb, start.nk
-            ),
-        )
+        c = Candidate(start.na, start.nb, start.nk, a, runs(a).rmse(start.na, start.nb, start.nk))
         out.append(c)
         if tick is not None:
             tick()

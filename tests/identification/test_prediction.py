@@ -62,3 +62,35 @@ def test_an_accepted_point_is_scored_from_the_residuals_lm_computed(data, monkey
     again, history_again = identify(*data, **settings)
     assert trace(history) == trace(history_again)
     assert torch.equal(model.consequent.theta, again.consequent.theta)
+
+
+def test_lms_residual_of_the_fitted_rows_alone_is_the_masks(data, monkeypatch):
+    """On long data whose fitted rows are each experiment's first n, LM's residual (and so its
+    Jacobian) runs the memberships and ŷ over those rows alone: the same values as the whole
+    residual's fitted rows."""
+    u, y = data
+    model, _ = identify(u, y, **SMALL, rules=3, max_iter=0, focus="prediction")
+    u3, y3 = u[None, :, None].double(), y[None, :, None].double()
+    fit = TrainingData(u3, y3, 150, model.max_lag).fit
+    names = ["model.gl.raw_alpha", "model.scheduler.raw_widths"]
+
+    def jacobian(res):
+        obj = Objective(res, (u3, y3), fit, (u3, y3), ~fit)
+        params = dict(res.named_parameters())
+        p0 = torch.cat([params[n].detach().reshape(-1) for n in names])
+
+        def fn(p):
+            return obj.fit({names[0]: p[:1].reshape(params[names[0]].shape),
+                            names[1]: p[1:].reshape(params[names[1]].shape)})
+
+        return fn(p0).detach(), jacfwd(fn)(p0)
+
+    r_mask, J_mask = jacobian(OneStepResidual(model, 1e-8, varpro=True, fit=fit))
+    monkeypatch.setattr(objective, "MEMBERSHIP_CHUNK", 16)  # 198 rows count as long
+    res = OneStepResidual(model, 1e-8, varpro=True, fit=fit)
+    assert res.head == 150
+    r_head, J_head = jacobian(res)
+    assert torch.equal(r_head, r_mask)
+    torch.testing.assert_close(J_head, J_mask, rtol=1e-12, atol=0.0)
+    two = torch.stack([fit[0], fit[0] & (torch.arange(fit.shape[1]) < 120)])
+    assert OneStepResidual(model, 1e-8, varpro=True, fit=two).head is None  # not one slice

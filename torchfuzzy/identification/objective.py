@@ -69,17 +69,31 @@ class OneStepResidual(nn.Module):
         self.ridge = ridge
         self.varpro = varpro
         self.fit = fit
+        # Long data whose experiments all fit their first n rows: the fitted rows are a slice,
+        # and ``fitted_only`` computes the memberships and ŷ over them alone (LM's Jacobian does
+        # not need the held-out quarter); ``None`` otherwise, and on short data.
+        n = int(fit[0].sum())
+        prefix = torch.arange(fit.shape[1], device=fit.device) < n
+        long = fit.shape[0] * fit.shape[1] > MEMBERSHIP_CHUNK
+        self.head = n if long and bool((fit == prefix).all()) else None
 
-    def forward(self, u: Tensor, y: Tensor) -> Tensor:
+    def forward(self, u: Tensor, y: Tensor, fitted_only: bool = False) -> Tensor:
+        """The residuals of every row, ``(batch, rows)``; with ``fitted_only`` (where ``head``
+        is set) those of the fitted rows, ``(batch, head)``."""
         m = self.model
         phi = m._regressors(u, y)
-        mu = memberships(m, phi)
         target = y[:, m.max_lag :]
+        if fitted_only:
+            phi, target = phi[:, : self.head], target[:, : self.head]
+        mu = memberships(m, phi)
         if self.varpro:
-            f = self.fit
-            theta = _solve_consequents(
-                phi[f], mu[f], target[..., 0][f], ridge=self.ridge, bias=m.bias
-            )
+            if fitted_only:  # every row is fitted: the same rows, in the same order, as the mask's
+                theta = _solve_consequents(phi, mu, target[..., 0], ridge=self.ridge, bias=m.bias)
+            else:
+                f = self.fit
+                theta = _solve_consequents(
+                    phi[f], mu[f], target[..., 0][f], ridge=self.ridge, bias=m.bias
+                )
             if m.bias:
                 phi = torch.cat([phi, phi.new_ones(*phi.shape[:-1], 1)], dim=-1)
             y_hat = (mu * (phi @ theta.T)).sum(-1, keepdim=True)
@@ -203,6 +217,9 @@ class Objective:
     hold_rows: slice | Tensor
 
     def fit(self, params: dict[str, Tensor] | None = None) -> Tensor:
+        r = self.residual
+        if isinstance(r, OneStepResidual) and r.head is not None and r.fit is self.fit_rows:
+            return self._call(params, self.fit_args, {"fitted_only": True}).reshape(-1)
         return _take(self._call(params, self.fit_args), self.fit_rows)
 
     def fit_residuals(self, params: dict[str, Tensor] | None = None) -> Tensor:
@@ -223,10 +240,12 @@ class Objective:
             float(mean_square(_take(hold, self.hold_rows))),
         )
 
-    def _call(self, params: dict[str, Tensor] | None, args: tuple) -> Tensor:
+    def _call(
+        self, params: dict[str, Tensor] | None, args: tuple, kwargs: dict | None = None
+    ) -> Tensor:
         if params is None:
-            return self.residual(*args)
-        return functional_call(self.residual, params, args)
+            return self.residual(*args, **(kwargs or {}))
+        return functional_call(self.residual, params, args, kwargs)
 
 
 def _take(r: Tensor, rows: slice | Tensor) -> Tensor:

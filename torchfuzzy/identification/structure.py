@@ -58,8 +58,9 @@ from .settings import Settings
 # steps, finer than the later free-run stage needs to start from.
 ALPHA_STEPS = 10
 
-# The α refinement keeps the runs of its last this many orders (a golden search's points, twice).
-REFINE_KEEP = 2 * (ALPHA_STEPS + 2)
+# The α refinement keeps the runs of its last this many orders: one golden search's points (at
+# 1e6 samples each run holds ~20 MiB; twice as many saved 10 % more of the search's time).
+REFINE_KEEP = ALPHA_STEPS + 2
 
 # Above this many (tail × length) entries a held-out free run is solved by FFT products
 # (O(N log N)) instead of the dense triangular system (O(N²) memory), and the least squares of

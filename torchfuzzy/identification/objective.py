@@ -38,6 +38,7 @@ __all__ = [
     "Objective",
     "OneStepResidual",
     "Packer",
+    "memberships",
     "nonlinear_names",
 ]
 
@@ -68,23 +69,58 @@ class OneStepResidual(nn.Module):
         self.ridge = ridge
         self.varpro = varpro
         self.fit = fit
+        # Long data whose experiments all fit their first n rows: the fitted rows are a slice,
+        # and ``fitted_only`` computes the memberships and ŷ over them alone (LM's Jacobian does
+        # not need the held-out quarter); ``None`` otherwise, and on short data.
+        n = int(fit[0].sum())
+        prefix = torch.arange(fit.shape[1], device=fit.device) < n
+        long = fit.shape[0] * fit.shape[1] > MEMBERSHIP_CHUNK
+        self.head = n if long and bool((fit == prefix).all()) else None
 
-    def forward(self, u: Tensor, y: Tensor) -> Tensor:
+    def forward(self, u: Tensor, y: Tensor, fitted_only: bool = False) -> Tensor:
+        """The residuals of every row, ``(batch, rows)``; with ``fitted_only`` (where ``head``
+        is set) those of the fitted rows, ``(batch, head)``."""
         m = self.model
         phi = m._regressors(u, y)
-        mu = m.scheduler(m._standardise(phi))
         target = y[:, m.max_lag :]
+        if fitted_only:
+            phi, target = phi[:, : self.head], target[:, : self.head]
+        mu = memberships(m, phi)
         if self.varpro:
-            f = self.fit
-            theta = _solve_consequents(
-                phi[f], mu[f], target[..., 0][f], ridge=self.ridge, bias=m.bias
-            )
+            if fitted_only:  # every row is fitted: the same rows, in the same order, as the mask's
+                theta = _solve_consequents(phi, mu, target[..., 0], ridge=self.ridge, bias=m.bias)
+            else:
+                f = self.fit
+                theta = _solve_consequents(
+                    phi[f], mu[f], target[..., 0][f], ridge=self.ridge, bias=m.bias
+                )
             if m.bias:
                 phi = torch.cat([phi, phi.new_ones(*phi.shape[:-1], 1)], dim=-1)
             y_hat = (mu * (phi @ theta.T)).sum(-1, keepdim=True)
         else:
             y_hat = m.consequent(phi, mu)
         return (target - y_hat)[..., 0]
+
+
+# Above this many regression rows (batch × time) the memberships are computed over chunks of
+# this many time steps: the scheduler's (rows, rules, dims) intermediates, times jacfwd's tangents,
+# are what set the prediction stage's peak memory on long data (3 GiB at 5e5 rows). Each row's
+# memberships are its own, so the chunks give the same values; at or below it (every DaISy
+# recording) the scheduler runs on all rows at once, as always.
+MEMBERSHIP_CHUNK = 1 << 15
+
+
+def memberships(model: FractionalTSModel, phi: Tensor) -> Tensor:
+    """The normalised memberships of φ's rows, ``(batch, time, n_rules)``, in chunks of
+    ``MEMBERSHIP_CHUNK`` time steps on long data."""
+    batch, T = phi.shape[:2]
+    if batch * T <= MEMBERSHIP_CHUNK:
+        return model.scheduler(model._standardise(phi))
+    step = max(1, MEMBERSHIP_CHUNK // batch)
+    return torch.cat(
+        [model.scheduler(model._standardise(phi[:, i : i + step])) for i in range(0, T, step)],
+        dim=1,
+    )
 
 
 class FreeRunResidual(nn.Module):
@@ -181,22 +217,35 @@ class Objective:
     hold_rows: slice | Tensor
 
     def fit(self, params: dict[str, Tensor] | None = None) -> Tensor:
+        r = self.residual
+        if isinstance(r, OneStepResidual) and r.head is not None and r.fit is self.fit_rows:
+            return self._call(params, self.fit_args, {"fitted_only": True}).reshape(-1)
         return _take(self._call(params, self.fit_args), self.fit_rows)
 
-    def costs(self, params: dict[str, Tensor] | None = None) -> tuple[float, float]:
-        """``(J on the fitted rows, J on the held-out rows)``, without gradients."""
+    def fit_residuals(self, params: dict[str, Tensor] | None = None) -> Tensor:
+        """The residual module's whole output on the fit arguments, detached (what :meth:`fit`
+        takes its rows from, and what :meth:`costs` can be given)."""
+        return self._call(params, self.fit_args).detach()
+
+    def costs(
+        self, params: dict[str, Tensor] | None = None, fitted: Tensor | None = None
+    ) -> tuple[float, float]:
+        """``(J on the fitted rows, J on the held-out rows)``, without gradients; ``fitted`` is
+        :meth:`fit_residuals` at ``params`` when the caller has it (not evaluated again)."""
         with torch.no_grad():
-            fit = self._call(params, self.fit_args)
+            fit = self._call(params, self.fit_args) if fitted is None else fitted
             hold = fit if self.hold_args is self.fit_args else self._call(params, self.hold_args)
         return (
             float(mean_square(_take(fit, self.fit_rows))),
             float(mean_square(_take(hold, self.hold_rows))),
         )
 
-    def _call(self, params: dict[str, Tensor] | None, args: tuple) -> Tensor:
+    def _call(
+        self, params: dict[str, Tensor] | None, args: tuple, kwargs: dict | None = None
+    ) -> Tensor:
         if params is None:
-            return self.residual(*args)
-        return functional_call(self.residual, params, args)
+            return self.residual(*args, **(kwargs or {}))
+        return functional_call(self.residual, params, args, kwargs)
 
 
 def _take(r: Tensor, rows: slice | Tensor) -> Tensor:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -44,7 +45,9 @@ from ..functional import (
     _alpha_tensor,
     _causal_conv_fft,
     _gl_difference,
+    _next_fast_len,
     _series_inverse,
+    _weights,
     gl_weights,
 )
 from ..regressors import _k0, lag_regressor
@@ -54,6 +57,10 @@ from .settings import Settings
 # Golden-section steps of the α refinement: the bracket shrinks to 0.618^10 ≈ 1 % of two grid
 # steps, finer than the later free-run stage needs to start from.
 ALPHA_STEPS = 10
+
+# The α refinement keeps the runs of its last this many orders: one golden search's points (at
+# 1e6 samples each run holds ~20 MiB; twice as many saved 10 % more of the search's time).
+REFINE_KEEP = ALPHA_STEPS + 2
 
 # Above this many (tail × length) entries a held-out free run is solved by FFT products
 # (O(N log N)) instead of the dense triangular system (O(N²) memory), and the least squares of
@@ -112,6 +119,9 @@ class LinearFreeRun:
             once for the output lags 1..na and the input lags 0..lags-1 of every input, and a
             candidate inside that span takes its least squares from it (``None``: each
             candidate solves its own).
+        spectra: a cache of the signals' spectra shared by the runs of several α over the same
+            ``u``, ``y`` and ``t0``: on the FFT path Δ^α then transforms only the weights
+            (:func:`_difference`, the same values as ``_gl_difference``).
     """
 
     def __init__(
@@ -125,19 +135,24 @@ class LinearFreeRun:
         ridge: float = 1e-8,
         divergence_factor: float = 100.0,
         span: tuple[int, int] | None = None,
+        spectra: dict[int, Tensor] | None = None,
     ) -> None:
         B, T = y.shape[:2]
         self.starts = (t0,) * B if isinstance(t0, int) else tuple(t0)
         self.groups = split_groups(self.starts, (T,) * B if lengths is None else lengths)
-        if all((n - t0) * n > DENSE_MAX for _, t0, n in self.groups):
+        fft_only = all((n - t0) * n > DENSE_MAX for _, t0, n in self.groups)
+        if fft_only:
             # FFT path only: nothing after the scored tails is read, so Δ^α stops there.
             T = max(min(n, t0 + TAIL_MAX) for _, t0, n in self.groups)
             u, y = u[:, :T], y[:, :T]
         self.u, self.y, self.ridge = u, y, ridge
         a = _alpha_tensor(alpha, dtype=y.dtype, device=y.device)
-        d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
+        if fft_only and spectra is not None:
+            d, self.w = _difference(torch.cat([y, u], dim=-1), a, spectra)
+        else:
+            d = _gl_difference(torch.cat([y, u], dim=-1), a, dim=1)
+            self.w = gl_weights(a, T)
         self.dy, self.du = d[..., :1], d[..., 1:]
-        self.w = gl_weights(a, T)
         head = torch.cat([y[idx, :t0].reshape(-1) for idx, t0, _ in self.groups])
         lo, hi = all_min(head.amin()), all_max(head.amax())  # over every process's recordings
         self.first_start = all_int(min(self.starts), "min", like=y)
@@ -270,6 +285,20 @@ class LinearFreeRun:
         return _causal_conv_fft(forcing, h)
 
 
+def _difference(x: Tensor, alpha: Tensor, spectra: dict[int, Tensor]) -> tuple[Tensor, Tensor]:
+    """``(Δ^α x along time, the GL weights)``: ``_gl_difference``'s FFT product, operation for
+    operation, with x's spectrum taken from ``spectra`` (computed on first use). The α
+    refinement evaluates ~130 orders on the same signals: two of its five transforms of the
+    whole recording are then done once."""
+    T = x.shape[1]
+    w = _weights(alpha, T)
+    nfft = _next_fast_len(2 * T - 1)
+    if nfft not in spectra:
+        spectra[nfft] = torch.fft.rfft(x.movedim(1, -1), n=nfft)
+    d = torch.fft.irfft(spectra[nfft] * torch.fft.rfft(w, n=nfft), n=nfft)[..., :T]
+    return d.movedim(-1, 1), w
+
+
 def _feedback(theta: Tensor, w: Tensor, na: int, n: int) -> Tensor:
     """g(d) = Σ_i θ_i w_{d-i}, d = 0 … n-1: ŷ(k) depends on ŷ(k-d) through Δ^α ŷ(k-i)."""
     g = theta.new_zeros(n)
@@ -329,8 +358,10 @@ def search_structure(
     # Every candidate of the grid lies in this span of lags (the QR factor's columns).
     lags = max(b + k for b in (nb or (max_order,)) for k in (nk or (max_delay,)))
     span = (max(na_grid), lags)
+    spectra: dict[int, Tensor] = {}  # of u and y, for every α's run
     runs = {
-        a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, span=span) for a in alphas
+        a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, span=span, spectra=spectra)
+        for a in alphas
     }
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
@@ -356,8 +387,9 @@ def search_structure(
                 tops.append(c)
             if len(tops) == refine:
                 break
+        refined = _RefineRuns(u, y, t0, lengths, ridge, spectra)
         for c in tops:
-            tried.extend(_refine_alpha(u, y, t0, lengths, c, sorted(alphas), ridge, tick))
+            tried.extend(_refine_alpha(c, sorted(alphas), refined, tick))
     return _parsimonious(tried), tried
 
 
@@ -374,14 +406,44 @@ def _parsimonious(tried: list[Candidate]) -> Candidate:
     return min(near, key=lambda c: (c.na + sum(c.nb), c.rmse))
 
 
+class _RefineRuns:
+    """The one-rule runs of the α refinement by α, each built once while it is among the last
+    ``REFINE_KEEP`` (FFT path only). The structures refined start mostly from the same grid
+    bracket and take the same golden-section steps, so most of their orders are another's: each
+    such order then costs its least squares and tail run, not a transform of the recording."""
+
+    def __init__(
+        self,
+        u: Tensor,
+        y: Tensor,
+        t0: int | Sequence[int],
+        lengths: Sequence[int] | None,
+        ridge: float,
+        spectra: dict[int, Tensor],
+    ) -> None:
+        self.args, self.lengths, self.ridge, self.spectra = (u, y), lengths, ridge, spectra
+        self.t0 = t0
+        self.runs: OrderedDict[float, LinearFreeRun] = OrderedDict()
+
+    def __call__(self, alpha: float) -> LinearFreeRun:
+        run = self.runs.get(alpha)
+        if run is not None:
+            self.runs.move_to_end(alpha)
+            return run
+        run = LinearFreeRun(
+            *self.args, alpha, self.t0, lengths=self.lengths, ridge=self.ridge, spectra=self.spectra
+        )
+        if all(lag is None for lag in run.lags):  # a dense run's lag matrices are large
+            self.runs[alpha] = run
+            if len(self.runs) > REFINE_KEEP:
+                self.runs.popitem(last=False)
+        return run
+
+
 def _refine_alpha(
-    u: Tensor,
-    y: Tensor,
-    t0: int | Sequence[int],
-    lengths: Sequence[int] | None,
     start: Candidate,
     grid: list[float],
-    ridge: float,
+    runs: _RefineRuns,
     tick: Callable[[], None] | None = None,
 ) -> list[Candidate]:
     """Golden-section search of α between the grid neighbours of ``start``'s α."""
@@ -391,15 +453,7 @@ def _refine_alpha(
     out: list[Candidate] = []
 
     def cost(a: float) -> float:
-        c = Candidate(
-            start.na,
-            start.nb,
-            start.nk,
-            a,
-            LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge).rmse(
-                start.na, start.nb, start.nk
-            ),
-        )
+        c = Candidate(start.na, start.nb, start.nk, a, runs(a).rmse(start.na, start.nb, start.nk))
         out.append(c)
         if tick is not None:
             tick()

@@ -220,6 +220,36 @@ def test_bench_cli_tiny(tmp_path):
     assert "torchfuzzy --help" in (out / "results.txt").read_text()
 
 
+def test_bench_cli_against_a_baseline(tmp_path):
+    """--baseline times each run twice, from the other checkout and from this one, and refuses
+    a folder that is not a checkout."""
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "bench"
+    bench = load_script("bench_cli")
+    results = bench.main(["--help-runs", "2", "--demo-runs", "0", "--baseline", str(root),
+                          "--out", str(out)])
+    for times in results.values():
+        assert len(times["baseline"]) == len(times["this"]) == 2
+        assert all(t > 0 for t in times["baseline"] + times["this"])
+    assert "ratio" in (out / "results.txt").read_text()
+    with pytest.raises(SystemExit):
+        bench.main(["--baseline", str(tmp_path), "--out", str(out)])
+
+
+def test_bench_cli_imports_the_baselines_package(tmp_path):
+    """A baseline run imports torchfuzzy from the baseline checkout, even when the bench
+    itself is started from inside this checkout (python -m would otherwise take the working
+    directory's package)."""
+    fake = tmp_path / "old" / "torchfuzzy"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("")
+    (fake / "__main__.py").write_text("raise SystemExit(7)\n")
+    bench = load_script("bench_cli")
+    with pytest.raises(RuntimeError, match="exited 7"):
+        bench.wall_time(["-m", "torchfuzzy", "--help"], fake.parent)
+    assert bench.wall_time(["-m", "torchfuzzy", "--help"], Path(__file__).resolve().parents[1]) > 0
+
+
 def test_bench_scale_tiny(tmp_path, capsys):
     out = tmp_path / "bench"
     args = ["--lengths", "300", "--timeout", "600", "--out", str(out)]

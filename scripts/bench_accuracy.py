@@ -515,7 +515,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "fuzzy_fit": fuzzy_fit, "fuzzy_beats_best_peer": beats}
 
 
-def environment(argv: Sequence[str]) -> dict[str, Any]:
+def environment(argv: Sequence[str], script: str = "scripts/bench_accuracy.py") -> dict[str, Any]:
     versions: dict[str, str | None] = {"torchfuzzy": torchfuzzy.__version__}
     for dist in ("torch", "numpy", "sysidentpy", "nfoursid", "pandas"):
         try:
@@ -530,7 +530,7 @@ def environment(argv: Sequence[str]) -> dict[str, Any]:
         commit = ""
     return {
         "torchfuzzy_path": str(root), "torchfuzzy_commit": commit or None,
-        "command": shlex.join(["python", "scripts/bench_accuracy.py", *argv]),
+        "command": shlex.join(["python", script, *argv]),
         "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "machine": platform.machine(), "platform": platform.platform(),
         "processor": platform.processor(), "cpu_count": os.cpu_count(),

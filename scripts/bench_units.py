@@ -63,7 +63,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
         cases = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in args.only)]
         if not cases:
             raise SystemExit(f"--only {' '.join(args.only)} matches no recording")
-    meta = ba.environment(argv)
+    meta = ba.environment(argv, "scripts/bench_units.py")
     t_start = time.perf_counter()
     results = []
     for case in cases:

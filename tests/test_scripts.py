@@ -331,6 +331,7 @@ def test_bench_units_quick(tmp_path, robot_arm_path):
     assert strict_json.load(out / "metrics.json")["results"] == json.loads(
         json.dumps(doc["results"])
     )
+    assert doc["meta"]["command"].startswith("python scripts/bench_units.py --data")
     rows = {r["method"]: r for r in doc["results"]}
     assert set(rows) == {"fuzzy (default, offset auto)", "fuzzy offset=mean", "arx"}
     mean = rows["fuzzy offset=mean"]

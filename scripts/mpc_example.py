@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> dict:
         "rmse_before": before, "rmse_after": after, "cost_first": costs[0],
         "cost_last": costs[-1], "max_abs_grad_first": grad0, "horizon": horizon,
         "iters": iters, "fit_seconds": fit_seconds, "design_seconds": design_seconds,
-        "alpha": float(model.alpha), "n_rules": model.n_rules, "device": args.device,
+        "alpha": model.alpha.item(), "n_rules": model.n_rules, "device": args.device,
     }
     write_json_atomic(args.out / "result.json", result)
     print(f"fitted α̂ = {result['alpha']:.3f}, {model.n_rules} rules in {fit_seconds:.1f} s")

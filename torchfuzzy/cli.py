@@ -754,7 +754,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         "warmup": warmup,
         "n_evaluated": n - warmup,
         "n_predicted": n - max(warmup, model.max_lag),
-        "alpha": float(model.alpha),
+        "alpha": model.alpha.item(),
         "n_rules": int(model.n_rules),
         "max_lag": model.max_lag,
         **_metrics(model, u_t, y_t, warmup),

@@ -392,7 +392,7 @@ def plot_alpha(
             previous stage.
         title: figure title.
         true_alpha: optional known α (the academic example's 0.6), drawn as a horizontal line.
-        kept_alpha: the fitted model's α (``float(model.alpha)``); default: the record with
+        kept_alpha: the fitted model's α (``model.alpha.item()``); default: the record with
             the lowest held-out J in the last stage, or the last record without held-out J.
         profile: rows of :func:`~torchfuzzy.identification.alpha_profile` (``"alpha"``,
             ``"holdout"`` one-step J, ``"free_run"`` MSE, ``None`` where it diverged): drawn

@@ -140,7 +140,7 @@ def test_identify_with_auto_structure_fits_the_known_system():
     model, history = identify(u, y, max_order=4, max_delay=2, progress=False)
     assert model.na >= 2 and model.nb[0] >= 2
     assert history.structure["best"]["na"] == model.na
-    assert abs(float(model.alpha) - 0.7) < 0.01
+    assert abs(model.alpha.item() - 0.7) < 0.01
     assert model.n_rules == 1  # a linear system: more rules do not pay on the held-out free run
 
 

@@ -284,3 +284,25 @@ def test_the_alpha_refinement_reuses_the_runs_of_orders_it_met_to_the_same_searc
     best_again, tried_again = search_structure(u, y, 300, **kw)
     assert tried == tried_again and best == best_again
     assert reused < len(built)  # some orders were met again
+
+
+@pytest.mark.parametrize("na", [1, 3])
+def test_the_dense_runs_feedback_matrix_is_one_gather(na):
+    """g(0) = 0, so gathering g at max(i - j, 0) gives, bit for bit, the strictly lower
+    Toeplitz matrix that masking i - j <= 0 gives; the dense run is then the same solve."""
+    from torchfuzzy.functional import gl_weights
+    from torchfuzzy.identification.structure import _dense_run, _feedback
+
+    g_ = torch.Generator().manual_seed(na)
+    T, t0 = 60, 35
+    w = gl_weights(0.7, T + 1, dtype=torch.float64)
+    g = _feedback(torch.randn(na + 2, generator=g_, dtype=torch.float64), w, na, T + 1)
+    assert g[0].item() == 0.0
+    ij = torch.arange(t0, T)[:, None] - torch.arange(T)[None, :]
+    masked = torch.where(ij > 0, g[ij.clamp(0, g.shape[0] - 1)], g.new_zeros(()))
+    assert torch.equal(g[ij.clamp(min=0)], masked)
+    c, past = torch.randn(2, T - t0, generator=g_, dtype=torch.float64), torch.randn(
+        2, t0, generator=g_, dtype=torch.float64)
+    L = torch.eye(T - t0, dtype=torch.float64) - masked[:, t0:]
+    expected = torch.linalg.solve_triangular(L, (c + past @ masked[:, :t0].T).T, upper=False).T
+    assert torch.equal(_dense_run(g, ij.clamp(min=0), c, past), expected)

@@ -158,11 +158,12 @@ class LinearFreeRun:
         self.first_start = all_int(min(self.starts), "min", like=y)
         self.centre = 0.5 * (lo + hi)
         self.bound = divergence_factor * torch.clamp(0.5 * (hi - lo), min=1e-300)
-        # (i - j) for each group's tail × its samples, and its valid part (strict past); a long
-        # group's free run is FFT products instead (no (tail × length) matrix)
+        # max(i - j, 0) for each group's tail × its samples: the strict past's lags, 0 elsewhere,
+        # where the feedback g(0) is 0, so one gather per candidate builds the Toeplitz matrix;
+        # a long group's free run is FFT products instead (no (tail × length) matrix)
         idx = torch.arange(T, device=y.device)
         self.lags = [
-            idx[t0:n, None] - idx[None, :n] if (n - t0) * n <= DENSE_MAX else None
+            (idx[t0:n, None] - idx[None, :n]).clamp_(min=0) if (n - t0) * n <= DENSE_MAX else None
             for _, t0, n in self.groups
         ]
         # FFT path: the measured past's share of Δ^α ŷ(k), Σ_{j<t0} w_{k-j} y(j), is the same
@@ -309,8 +310,9 @@ def _feedback(theta: Tensor, w: Tensor, na: int, n: int) -> Tensor:
 
 def _dense_run(g: Tensor, lag: Tensor, c: Tensor, past: Tensor) -> Tensor:
     """The tail's free run as the lower-triangular system it is (what short recordings have
-    always taken): ``lag`` ``(L, n)`` holds i - j."""
-    G = torch.where(lag > 0, g[lag.clamp(0, g.shape[0] - 1)], g.new_zeros(()))  # (L, n)
+    always taken): ``lag`` ``(L, n)`` holds max(i - j, 0), and ``g(0) = 0`` (no feedback
+    without delay), so ``g[lag]`` is the strictly lower Toeplitz matrix of the feedback."""
+    G = g[lag]  # (L, n)
     t0 = past.shape[-1]
     rhs = (c + past @ G[:, :t0].T).T  # (L, B): the input part and the measured past's share
     L = torch.eye(G.shape[0], dtype=g.dtype, device=g.device) - G[:, t0:]

@@ -127,3 +127,27 @@ def test_auto_records_what_it_compared():
     assert compared["none"] < compared["mean"]
     _, history = identify(u, y, offset="mean", **kw)
     assert history.structure["offset"] == "mean" and "offset_rmse" not in history.structure
+
+
+@pytest.mark.parametrize("zero_rmse, kept", [(0.99, "mean"), (0.97, "none")])
+def test_auto_keeps_the_units_zero_only_by_a_margin(monkeypatch, zero_rmse, kept):
+    """A near-tie goes to the training means, whose model is the same in any units; the units'
+    zero has to lower the held-out RMSE by OFFSET_MARGIN (2 %)."""
+    from torchfuzzy import Settings
+    from torchfuzzy.identification import pipeline
+    from torchfuzzy.identification.structure import Structure
+
+    assert pipeline.OFFSET_MARGIN == 0.02
+
+    def search(s, u, y, t0, lengths, basis, tick=None, **kw):
+        centred = abs(float(y.mean())) < 1.0  # around the means, not around the units' zero
+        return Structure(1, (1,), (1,), 0.5, {"best": {"rmse": 1.0 if centred else zero_rmse}})
+
+    monkeypatch.setattr(pipeline, "_search", search)
+    u, y = _heater()
+    _, y0, structure = pipeline._structure_and_offset(
+        Settings(), u[None, :, None], y[None, :, None], None, None, None
+    )
+    assert structure.report["offset"] == kept
+    assert structure.report["offset_rmse"] == {"mean": 1.0, "none": zero_rmse}
+    assert (float(y0[0]) != 0.0) == (kept == "mean")

@@ -288,10 +288,10 @@ def _structure_and_offset(
 
     With ``offset="auto"`` the structure search runs around the training means and around
     zero, and the lower held-out free-run error wins (as an ARX search tries each structure with
-    and without a constant). With ``input_features="auto"`` each basis is then searched at that
-    operating point and kept only if it lowers the held-out error by ``FEATURE_MARGIN``. A
-    resumed fit takes all of it from its checkpoint (the model's own offsets stay zero during a
-    fit)."""
+    and without a constant), zero only by ``OFFSET_MARGIN``. With ``input_features="auto"``
+    each basis is then searched at that operating point and kept only if it lowers the
+    held-out error by ``FEATURE_MARGIN``. A resumed fit takes all of it from its checkpoint
+    (the model's own offsets stay zero during a fit)."""
     if ckpt is not None:
         ms = ckpt["model_settings"]
         u0, y0 = (t.to(u) for t in ckpt["operating_point"])
@@ -307,11 +307,12 @@ def _structure_and_offset(
     options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     first = None if s.input_features in ("none", "auto") else s.input_features
     best, rmse = None, {}
-    for offset in options:
+    for offset in options:  # "mean" first: the units' zero must beat it by OFFSET_MARGIN
         u0, y0 = _operating_point(offset, u, y, real, given)
         structure = _search(s, u - u0, y - y0, t0, lengths, first, tick)
         rmse[offset] = _rmse(structure)
-        if best is None or rmse[offset] < _rmse(best[2]):
+        margin = OFFSET_MARGIN if best is not None and best[3] == "mean" else 0.0
+        if best is None or rmse[offset] < (1.0 - margin) * _rmse(best[2]):
             best = (u0, y0, structure, offset)
     u0, y0, structure, offset = best
     if s.input_features == "auto":
@@ -342,6 +343,10 @@ def _finite(x: float) -> float | None:
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:
 # more columns always fit the training rows better.
 FEATURE_MARGIN = 0.02
+# offset="auto" keeps the units' zero only if it lowers the held-out free-run RMSE of the model
+# around the training means by this fraction: that model is the same in any units, the other one
+# depends on where the units put zero, so a near-tie goes to the former.
+OFFSET_MARGIN = 0.02
 
 
 def _search(

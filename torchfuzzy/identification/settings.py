@@ -266,9 +266,9 @@ class Settings:
         "structure",
         "operating point the model works around: 'mean' (the training means of each input and "
         "of the output), 'none' (the paper's model, which has no DC path for α > 0), or 'auto' "
-        "(whichever gives the lower held-out free-run error in the structure search; the units' "
-        "zero is a candidate because it can be physical, 0 V = off, so only 'mean' makes the "
-        "fit independent of where the units put zero)",
+        "(the training means, or the units' zero where it lowers the held-out free-run error "
+        "of the structure search by 2 %: it can be physical, 0 V = off, so only 'mean' makes "
+        "the fit independent of where the units put zero)",
     )
     input_features: str = _setting(
         "none",

@@ -24,7 +24,7 @@ from .guard import Guard
 from .history import FitHistory
 from .prediction import prediction_stage
 from .recordings import sample_mask, stack_recordings
-from .rules import initialise
+from .rules import _plain, initialise
 from .run import Run, TrainingData
 from .settings import Settings, settings_doc
 from .simulation import simulation_stage
@@ -311,8 +311,7 @@ def _structure_and_offset(
         u0, y0 = _operating_point(offset, u, y, real, given)
         structure = _search(s, u - u0, y - y0, t0, lengths, first, tick)
         rmse[offset] = _rmse(structure)
-        margin = OFFSET_MARGIN if best is not None and best[3] == "mean" else 0.0
-        if best is None or rmse[offset] < (1.0 - margin) * _rmse(best[2]):
+        if best is None or rmse[offset] < (1.0 - OFFSET_MARGIN) * rmse[best[3]]:
             best = (u0, y0, structure, offset)
     u0, y0, structure, offset = best
     if s.input_features == "auto":
@@ -332,12 +331,8 @@ def _structure_and_offset(
     if structure.report is not None:
         structure.report["offset"] = "given" if given is not None else offset
         if len(rmse) > 1:  # what "auto" compared, so that a user sees what the choice rests on
-            structure.report["offset_rmse"] = {k: _finite(v) for k, v in rmse.items()}
+            structure.report["offset_rmse"] = {k: _plain(v) for k, v in rmse.items()}
     return u0, y0, structure
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
 
 
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:

@@ -50,6 +50,40 @@ def test_every_door_works_in_the_users_units():
         )
 
 
+def test_evaluation_code_outside_the_model_works_in_the_users_units():
+    """The CLI's metrics (experiment.evaluate), the α profile and the estimator's score hand the
+    user's data to forward/simulate, which take off the operating point themselves: it must not
+    be taken off twice. (Around 40 °C, the CLI once reported a one-step fit of -4e10 %.)"""
+    from torchfuzzy.experiment import evaluate
+    from torchfuzzy.identification import alpha_profile
+    from torchfuzzy.identification.estimator import FractionalTSRegressor
+
+    plain = _model()
+    u0 = torch.tensor([5.0, -2.0], dtype=F64)
+    shifted = copy.deepcopy(plain).set_operating_point(u0, 40.0)
+    g = torch.Generator().manual_seed(2)
+    u = torch.randn(1, 80, 2, generator=g, dtype=F64)
+    y = torch.randn(1, 80, 1, generator=g, dtype=F64) * 0.1
+    got, _ = evaluate(shifted, u + u0, y + 40.0, 50)
+    want, _ = evaluate(plain, u, y, 50)
+    for part in ("train", "test"):
+        for mode in ("prediction", "simulation"):
+            assert got[part][mode]["fit"] == pytest.approx(want[part][mode]["fit"], rel=1e-9)
+    got = alpha_profile(shifted, u + u0, y + 40.0, [0.3, 0.7])
+    want = alpha_profile(plain, u, y, [0.3, 0.7])
+    for a, b in zip(got, want):
+        assert a["holdout"] == pytest.approx(b["holdout"], rel=1e-9)
+        assert a["free_run"] == pytest.approx(b["free_run"], rel=1e-9)
+    est = FractionalTSRegressor()
+    est.model_ = shifted
+    plain_est = FractionalTSRegressor()
+    plain_est.model_ = plain
+    assert est.score(u + u0, y + 40.0) == pytest.approx(plain_est.score(u, y), rel=1e-9)
+    assert est.score(u + u0, y + 40.0, mode="prediction") == pytest.approx(
+        plain_est.score(u, y, mode="prediction"), rel=1e-9
+    )
+
+
 def test_the_operating_point_is_saved_and_shown(tmp_path):
     m = _model().set_operating_point([5.0, -2.0], 40.0)
     m.save(tmp_path / "m.pt")

@@ -85,7 +85,7 @@ def evaluate(model: FractionalTSModel, u: Tensor, y: Tensor, n_train: int) -> tu
         the signals (``prediction``, ``simulation``, each over the whole time axis with NaN
         where not defined) for plotting.
     """
-    u, y = model._check_io(u, y)
+    u, y = model._validated(u, y)
     k0 = model.max_lag
     T = y.shape[1]
     y_pred = torch.full_like(y, math.nan)

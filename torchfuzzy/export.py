@@ -165,7 +165,7 @@ def export_predictor(
         TypeError, ValueError: example data the model would reject (the message says why).
     """
     _require_fitted(model)
-    u, y = model._check_io(example_u, example_y)
+    u, y = model._validated(example_u, example_y)
     u, y = u.to(model.device), y.to(model.device)
     predictor = OneStepPredictor(model, dynamic=dynamic)
     if not dynamic:
@@ -211,7 +211,7 @@ def export_simulator(
     """
     _require_fitted(model)
     u = as_btc(example_u, "example_u")
-    u_w, y_w = model._check_io(
+    u_w, y_w = model._validated(
         example_u_init, example_y_init, "example_u_init", "example_y_init", min_length=model.max_lag
     )
     if u.shape[-1] != model.n_inputs or u.shape[0] != u_w.shape[0] or u.shape[1] < 1:

@@ -402,6 +402,20 @@ class FractionalTSModel(nn.Module):
         y_name: str = "y",
         min_length: int | None = None,
     ) -> tuple[Tensor, Tensor]:
+        """Checked data in the model's internal coordinates (minus the operating point)."""
+        return self._deviations(*self._validated(u, y, u_name, y_name, min_length))
+
+    def _validated(
+        self,
+        u: object,
+        y: object,
+        u_name: str = "u",
+        y_name: str = "y",
+        min_length: int | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Checked data ``(batch, time, channels)`` of one dtype, still in the user's units: what
+        code outside the model hands on to ``forward`` or ``simulate``, which take off the
+        operating point themselves (``_check_io``'s output would lose it twice)."""
         u_t = as_btc(u, u_name)
         y_t = as_btc(y, y_name)
         if u_t.shape[-1] != self.n_inputs:
@@ -426,7 +440,7 @@ class FractionalTSModel(nn.Module):
                 f"{u_name}/{y_name} have {y_t.shape[1]} samples but at least {need} are needed "
                 f"(max_lag = {self.max_lag} for na={self.na}, nb={self.nb}, nk={self.nk})"
             )
-        return self._deviations(u_t.to(dtype), y_t.to(dtype))
+        return u_t.to(dtype), y_t.to(dtype)
 
     def _deviations(self, u: Tensor, y: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """u and y minus the operating point (the model's internal coordinates)."""

@@ -47,7 +47,9 @@ def alpha_profile(
         One dict ``{"alpha", "fit", "holdout", "free_run"}`` per grid value.
     """
     probe = copy.deepcopy(model)
+    # the probe works in deviations from the operating point, as the model does during a fit
     u, y = probe._check_io(u, y)
+    probe.set_operating_point(0.0, 0.0)
     rows = y.shape[1] - probe.max_lag
     n_fit = round(rows * (1.0 - holdout))
     lo, hi = probe.gl.alpha_bounds

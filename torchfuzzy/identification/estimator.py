@@ -99,7 +99,7 @@ class FractionalTSRegressor:
 
         check_option(mode, ("prediction", "simulation"), "mode")
         model = self._fitted()
-        u_t, y_t = model._check_io(u, y)
+        u_t, y_t = model._validated(u, y)
         k0 = model.max_lag
         if mode == "prediction":
             y_hat = model(u_t, y_t)

@@ -4,11 +4,11 @@ Each DaISy recording is fitted as recorded and after a change of units of its si
 (u × 1e3, y × 1e-3: V → mV, mm → m), an output offset (y + 273.15: °C → K) and offsets on both
 (u + 1000, y + 273.15) — under SPEC §5.3's protocol (``bench_accuracy.run_method``: first half
 trains, second half tests, the test free run from the measured training data). Rows: the
-default ``identify`` (``offset="auto"``, which also tries the units' zero as operating point),
-``identify(offset="mean")`` (the training means), and the ARX peer (with and without a constant,
-numpy lstsq). The test fit % is itself independent of the units of y, so a method whose fit
-does not depend on the units shows the same fit % in every column, and a spread of 0 (to
-rounding) between its best and worst units.
+default ``identify`` (the training means, and a constant term where it helps),
+``identify(offset="auto")`` (which also tries the units' zero as operating point), and the ARX
+peer (with and without a constant, numpy lstsq). The test fit % is itself independent of the
+units of y, so a method whose fit does not depend on the units shows the same fit % in every
+column, and a spread of 0 (to rounding) between its best and worst units.
 
     python scripts/bench_units.py [--data DIR] [--only NAME ...] [--out runs/bench_units] [--quick]
 
@@ -44,8 +44,8 @@ UNITS = {
 }
 # row label -> (bench_accuracy method, identify settings)
 METHODS = {
-    "fuzzy (default, offset auto)": ("fuzzy", {}),
-    "fuzzy offset=mean": ("fuzzy", {"offset": "mean"}),
+    "fuzzy (default)": ("fuzzy", {}),
+    "fuzzy offset=auto": ("fuzzy", {"offset": "auto"}),
     "arx": ("arx", {}),
 }
 

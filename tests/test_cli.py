@@ -548,15 +548,15 @@ def test_one_sample_a_device_a_pipe_and_a_directory_get_one_clear_line(
 
 
 def test_a_fit_through_the_cli_does_not_depend_on_the_units(tmp_path: Path) -> None:
-    """Issue 16, through the CLI: the output in µ-units and the input in mega-units (the
-    structure search, rules and both stages at their defaults, small orders) give the same
-    test fit % and α̂ as the original file."""
+    """Issue 16, through the CLI: the output in µ-units moved by 273.15 and the input in
+    mega-units moved by 1000 (the structure search, rules and both stages at their defaults,
+    small orders) give the same test fit % and α̂ as the original file."""
     u, y, _ = academic_example(200, seed=2)
     fits = []
-    for su, sy in ((1.0, 1.0), (1e6, 1e-6)):
+    for su, sy, cu, cy in ((1.0, 1.0, 0.0, 0.0), (1e6, 1e-6, 1000.0, 273.15)):
         path = tmp_path / f"d{su:g}.csv"
         path.write_text("u,y\n" + "".join(
-            f"{a * su!r},{b * sy!r}\n" for a, b in zip(u.tolist(), y.tolist())))
+            f"{a * su + cu!r},{b * sy + cy!r}\n" for a, b in zip(u.tolist(), y.tolist())))
         out = tmp_path / f"o{su:g}"
         assert run(["fit", path, "--out", out, "--max-order", "2", "--max-delay", "1",
                     "--max-iter", "3", "--sim-max-iter", "3", "--no-plots",
@@ -671,7 +671,8 @@ def test_fit_says_when_the_model_depends_on_the_units_zero(
     data = write_csv(tmp_path / "plant.csv", ["u", "y"], [u.tolist(), y.tolist()])
     fast = ["--max-order", "2", "--max-delay", "1", "--rules", "1", "--max-iter", "3",
             "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
-    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
+    assert run(["fit", data, "--out", tmp_path / "auto", *fast, "--offset", "auto",
+                "--bias", "no"]) == 0
     text = capsys.readouterr().out
     assert "--offset auto kept the units' zero" in text and "--offset mean fits one model" in text
     assert run(["fit", data, "--out", tmp_path / "mean", *fast, "--offset", "mean"]) == 0

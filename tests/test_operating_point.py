@@ -150,16 +150,16 @@ def _through_the_origin(n: int = 400, seed: int = 0) -> tuple[torch.Tensor, torc
 
 def test_auto_records_what_it_compared():
     """offset="auto" keeps both held-out RMSEs in the structure report (the CLI's note rests on
-    them); the units' zero wins where it is the plant's rest, and a fixed offset compares
-    nothing."""
+    them); without a constant term the units' zero wins where it is the plant's rest (with one,
+    the model around the means is as good), and a fixed offset compares nothing."""
     u, y = _through_the_origin()
     kw = dict(max_order=2, max_delay=1, rules=1, max_iter=3, sim_max_iter=2, progress=False)
-    _, history = identify(u, y, **kw)
+    _, history = identify(u, y, offset="auto", bias=False, **kw)
     compared = history.structure["offset_rmse"]
     assert set(compared) == {"mean", "none"}
     assert history.structure["offset"] == "none"
     assert compared["none"] < compared["mean"]
-    _, history = identify(u, y, offset="mean", **kw)
+    _, history = identify(u, y, offset="mean", bias=False, **kw)
     assert history.structure["offset"] == "mean" and "offset_rmse" not in history.structure
 
 
@@ -180,8 +180,96 @@ def test_auto_keeps_the_units_zero_only_by_a_margin(monkeypatch, zero_rmse, kept
     monkeypatch.setattr(pipeline, "_search", search)
     u, y = _heater()
     _, y0, structure = pipeline._structure_and_offset(
-        Settings(), u[None, :, None], y[None, :, None], None, None, None
+        Settings(offset="auto", bias=False), u[None, :, None], y[None, :, None], None, None, None
     )
     assert structure.report["offset"] == kept
     assert structure.report["offset_rmse"] == {"mean": 1.0, "none": zero_rmse}
     assert (float(y0[0]) != 0.0) == (kept == "mean")
+
+
+def _options(monkeypatch, results):
+    """_structure_and_offset with a stub search: ``results[bias]`` is the (tail RMSE, the
+    earlier-tail report) of the option without/with the constant term."""
+    from torchfuzzy import Settings
+    from torchfuzzy.identification import pipeline
+    from torchfuzzy.identification.structure import Structure
+
+    def search(s, u, y, t0, lengths, basis, tick=None, **kw):
+        rmse, earlier = results[s.bias]
+        report = {"best": {"rmse": rmse}, "earlier": earlier}
+        return Structure(1, (1,), (1,), 0.5, report, bias=s.bias)
+
+    monkeypatch.setattr(pipeline, "_search", search)
+    u, y = _heater()
+    return pipeline._structure_and_offset(
+        Settings(), u[None, :, None], y[None, :, None], None, None, None
+    )[2]
+
+
+def _ran(rmse):
+    return {"rmse": rmse, "diverged": False}
+
+
+DIVERGED = {"rmse": None, "diverged": True}
+
+
+@pytest.mark.parametrize(
+    ("with_bias", "kept"),
+    [
+        ((0.99, None), False),  # a near-tie: the simpler model, without the constant
+        ((0.97, None), True),  # 3 % better on the tail, nothing to check it on: kept
+        ((0.97, _ran(0.97)), True),  # 3 % better on both tails
+        ((0.97, _ran(1.0)), False),  # 1.5 % over both tails together: a near-tie
+        ((0.5, _ran(5.0)), False),  # won the tail, much worse one tail earlier
+        ((0.5, DIVERGED), False),  # won the tail, diverges one tail earlier
+    ],
+)
+def test_the_constant_term_is_kept_only_where_it_holds(monkeypatch, with_bias, kept):
+    """Issue 16: bias="auto" (the default) searches without and with a constant term around the
+    training means. The constant is kept only if it lowers the held-out RMSE by OFFSET_MARGIN,
+    on the tail and one tail earlier together (root mean square) where both were scored; an
+    option that diverges one tail earlier loses."""
+    earlier = None if with_bias[1] is None else _ran(1.0)
+    structure = _options(monkeypatch, {False: (1.0, earlier), True: with_bias})
+    assert structure.bias is kept and structure.report["bias"] is kept
+    options = structure.report["options"]
+    assert [o["bias"] for o in options] == [False, True]
+    assert [o["rmse"] for o in options] == [1.0, with_bias[0]]
+
+
+def test_where_every_option_diverges_one_tail_earlier_the_first_is_kept(monkeypatch):
+    """Nothing holds one tail earlier: no option has shown it beats the simplest one."""
+    structure = _options(monkeypatch, {False: (1.0, DIVERGED), True: (0.5, DIVERGED)})
+    assert structure.bias is False
+
+
+def _settling(n: int = 400, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """A slow plant recorded from far below its equilibrium (a heater switched on at the first
+    sample): the training means are not an equilibrium, so the model around them needs a
+    constant term, as the DaISy heating system does."""
+    g = torch.Generator().manual_seed(seed)
+    u = (5.0 + torch.rand(n // 25, generator=g, dtype=F64)).repeat_interleave(25)
+    y = torch.zeros(n, dtype=F64)
+    y[0] = 20.0
+    for k in range(1, n):
+        y[k] = 0.97 * y[k - 1] + 0.2 * u[k - 1] + 0.6  # equilibrium 20 + 6.7 u
+    return u, y + 0.01 * torch.randn(n, generator=g, dtype=F64)
+
+
+def test_identify_finds_the_constant_term_a_settling_recording_needs():
+    """Around the training means of a recording that settles from far off its equilibrium, the
+    model without a constant is biased; the default search keeps the constant and the free
+    run follows new data."""
+    from torchfuzzy import fit_percent
+
+    u, y = _settling(600)
+    kw = dict(max_order=2, max_delay=1, rules=1, max_iter=3, sim_max_iter=2, progress=False)
+    model, history = identify(u[:400], y[:400], **kw)
+    assert model.bias and history.structure["bias"] is True
+    options = {o["bias"]: o["rmse"] for o in history.structure["options"]}
+    assert options[True] < 0.5 * options[False]
+    with torch.no_grad():
+        y_sim = model.simulate(u[400:], y_init=y[:400], u_init=u[:400])[0, :, 0]
+    assert float(fit_percent(y[400:], y_sim)) > 95
+    model, history = identify(u[:400], y[:400], bias=False, **kw)
+    assert not model.bias and "options" not in history.structure

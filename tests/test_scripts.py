@@ -333,9 +333,9 @@ def test_bench_units_quick(tmp_path, robot_arm_path):
     )
     assert doc["meta"]["command"].startswith("python scripts/bench_units.py --data")
     rows = {r["method"]: r for r in doc["results"]}
-    assert set(rows) == {"fuzzy (default, offset auto)", "fuzzy offset=mean", "arx"}
-    mean = rows["fuzzy offset=mean"]
-    fits = [u["fit"] for u in mean["units"].values()]
+    assert set(rows) == {"fuzzy (default)", "fuzzy offset=auto", "arx"}
+    default = rows["fuzzy (default)"]
+    fits = [u["fit"] for u in default["units"].values()]
     assert len(fits) == 4 and all(math.isfinite(f) for f in fits)
-    assert mean["spread"] <= 1e-6 * max(1.0, abs(fits[0])), fits
-    assert "| robot_arm | fuzzy offset=mean |" in (out / "results.md").read_text()
+    assert default["spread"] <= 1e-6 * max(1.0, abs(fits[0])), fits
+    assert "| robot_arm | fuzzy (default) |" in (out / "results.md").read_text()

@@ -425,9 +425,18 @@ def _add_settings(p: argparse.ArgumentParser) -> None:
         flag = "--" + name.replace("_", "-")
         text = text.replace("%", "%%")  # argparse %-formats help strings
         target = groups[group]
-        if isinstance(kind, Flag):
+        if isinstance(kind, Flag) and not kind.auto:
             target.add_argument(
                 flag, action=argparse.BooleanOptionalAction, default=default, help=text
+            )
+        elif isinstance(kind, Flag):  # --bias [auto|yes|no], and --no-bias as for any flag
+            target.add_argument(
+                flag, nargs="?", const=True, type=kind.parse, default=default,
+                metavar=kind.metavar, help=f"{text} (bare: yes)",
+            )
+            target.add_argument(
+                "--no-" + flag[2:], dest=name, action="store_const", const=False,
+                help=f"same as {flag} no",
             )
         elif isinstance(kind, Choice):
             target.add_argument(flag, choices=kind.options, default=default, help=text)

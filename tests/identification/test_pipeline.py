@@ -247,39 +247,46 @@ def test_progress_covers_the_structure_and_rule_searches(capsys):
 
 
 @settings(max_examples=4, deadline=None, derandomize=True)
-@given(log_su=st.integers(-12, 12), log_sy=st.integers(-12, 12))
-def test_the_fit_does_not_depend_on_the_units_of_u_or_y(log_su, log_sy):
-    """Issue 16: scaling u or y by any factor in [1e-12, 1e12] gives the same fit % and α̂ (the
-    output in Pa instead of kPa once dropped the input part of φ as 'dead')."""
+@given(
+    log_su=st.integers(-12, 12),
+    log_sy=st.integers(-12, 12),
+    shift_u=st.sampled_from([0.0, 5.0, -1e3, 1e6]),
+    shift_y=st.sampled_from([0.0, 273.15, -40.0, 101325.0]),
+)
+def test_the_fit_does_not_depend_on_the_units_of_u_or_y(log_su, log_sy, shift_u, shift_y):
+    """Issue 16: under the default settings, scaling u or y by any factor in [1e-12, 1e12] and
+    moving its zero (by up to 1e6 of its own spread: further, float64 has no digits left for
+    the signal) gives the same fit % and α̂. The output in Pa instead of kPa once dropped the
+    input part of φ as 'dead'; the units' zero once chose the operating point."""
     from torchfuzzy import fit_percent
     from torchfuzzy.datasets import fractional_hammerstein
 
     u, y, _ = fractional_hammerstein(300, alpha=0.5, seed=1)
     kw = {"max_order": 2, "max_delay": 1, "max_iter": 5, "sim_max_iter": 5, "progress": False}
 
-    def fit(su, sy):
-        uu, yy = u * su, y * sy
+    def fit(su, sy, cu, cy):
+        uu, yy = (u + cu) * su, (y + cy) * sy
         model, _ = identify(uu[:200], yy[:200], **kw)
         with torch.no_grad():
             ys = model.simulate(uu[200:, None], y_init=yy[:200, None], u_init=uu[:200, None])
         return float(fit_percent(yy[200:], ys[0, :, 0])), float(model.alpha.detach())
 
-    base_fit, base_alpha = fit(1.0, 1.0)
-    got_fit, got_alpha = fit(10.0**log_su, 10.0**log_sy)
+    base_fit, base_alpha = fit(1.0, 1.0, 0.0, 0.0)
+    got_fit, got_alpha = fit(10.0**log_su, 10.0**log_sy, shift_u, shift_y)
     assert got_fit == pytest.approx(base_fit, rel=1e-6)
     assert got_alpha == pytest.approx(base_alpha, rel=1e-6, abs=1e-9)
 
 
-def test_with_the_mean_operating_point_offsets_do_not_change_the_fit():
-    """Issue 16, offsets: around the training means, 101325 + y (Pa) and 5 + u give the same
-    fit % and α̂. (offset='auto' also tries the units' own zero, which is information the user
-    gives — 0 V is the lamp off — so it may rightly choose differently on shifted data.)"""
+def test_offsets_do_not_change_the_default_fit():
+    """Issue 16, offsets: under the defaults (the training means, a constant term where it
+    helps), 101325 + y (Pa) and 5 + u give the same fit % and α̂. (offset='auto' also tries the
+    units' own zero, which is information the user gives — 0 V is the lamp off — so it may
+    rightly choose differently on shifted data.)"""
     from torchfuzzy import fit_percent
     from torchfuzzy.datasets import fractional_hammerstein
 
     u, y, _ = fractional_hammerstein(300, alpha=0.5, seed=1)
-    kw = {"max_order": 2, "max_delay": 1, "max_iter": 5, "sim_max_iter": 5, "progress": False,
-          "offset": "mean"}
+    kw = {"max_order": 2, "max_delay": 1, "max_iter": 5, "sim_max_iter": 5, "progress": False}
     results = []
     for cu, cy in ((0.0, 0.0), (5.0, 101325.0)):
         uu, yy = u + cu, y + cy

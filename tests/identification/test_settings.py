@@ -7,6 +7,7 @@ import inspect
 from dataclasses import fields
 
 import pytest
+import torch
 
 from torchfuzzy import FractionalTSRegressor, Settings, identify
 from torchfuzzy.cli import build_parser
@@ -40,6 +41,10 @@ def test_every_setting_reaches_identify_the_cli_and_the_estimator():
         (["--rules", "4"], {"rules": 4}),
         (["--alpha-bounds", "0.1,1.2"], {"alpha_bounds": (0.1, 1.2)}),
         (["--no-learn-alpha", "--bias"], {"learn_alpha": False, "bias": True}),
+        (["--bias", "no"], {"bias": False}),
+        (["--no-bias"], {"bias": False}),
+        (["--bias", "auto"], {"bias": "auto"}),
+        ([], {"bias": "auto", "offset": "mean"}),
         (["--sim-window", "64"], {"sim_window": 64}),
         (["--sim-window", "none"], {"sim_window": None}),
         (["--antecedent", "0,2"], {"antecedent": (0, 2)}),
@@ -55,7 +60,8 @@ def test_cli_flags_parse_into_valid_settings(flags, expected):
 
 @pytest.mark.parametrize(
     "flags", [["--na", "-1"], ["--rules", "0"], ["--holdout", "1"], ["--solver", "sgd"],
-              ["--alpha-bounds", "1.0"], ["--sim-window", "1"], ["--nb", "2,x"]]
+              ["--alpha-bounds", "1.0"], ["--sim-window", "1"], ["--nb", "2,x"],
+              ["--bias", "maybe"]]
 )
 def test_cli_rejects_bad_setting_values(flags, capsys):
     with pytest.raises(SystemExit) as err:
@@ -71,8 +77,23 @@ def test_validation_is_pure_and_normalises_its_own_copy():
     assert nb == [2, 3] and bounds == [0.1, 1.2]  # the caller's values are untouched
     assert s.nb == (2, 3) and s.alpha_bounds == (0.1, 1.2) and s.antecedent == (0, 1)
     assert isinstance(s.alpha0, float)
-    resolved = s.resolve(n_rows=30, n_regressors=5)
+    resolved = s.resolve(n_rows=30, n_regressors=5, bias=False)
     assert resolved.max_rules == 6 and s.max_rules == 20
+
+
+def test_a_grown_rule_count_keeps_ten_rows_per_consequent_parameter():
+    """rules="auto" grows the count only while every consequent parameter has ROWS_PER_PARAMETER
+    (10) fitted rows: on the DaISy heating system 5 rules of 19 parameters on 300 rows fitted
+    the held-out tail 350 times better than one rule and failed the test part (-470 %)."""
+    from torchfuzzy.identification.settings import ROWS_PER_PARAMETER
+
+    assert ROWS_PER_PARAMETER == 10
+    resolved = Settings().resolve(n_rows=300, n_regressors=18, bias=True)
+    assert resolved.grown_rules == 1 and resolved.max_rules == 15
+    assert Settings().resolve(n_rows=750, n_regressors=7, bias=False).grown_rules == 10
+    # "auto" counts the constant term it may add
+    assert Settings().resolve(n_rows=140, n_regressors=6).grown_rules == 2
+    assert Settings(rules=3).resolve(n_rows=300, n_regressors=5).grown_rules == 20
 
 
 def test_round_trip_through_a_plain_dict():
@@ -102,4 +123,21 @@ def test_bad_settings_say_what_is_wrong(kwargs, err, match):
 
 def test_resolve_refuses_more_rules_than_rows():
     with pytest.raises(ValueError, match=r"rules=10 needs 50 consequent parameters"):
-        Settings(rules=10).resolve(n_rows=40, n_regressors=5)
+        Settings(rules=10).resolve(n_rows=40, n_regressors=5, bias=False)
+
+
+def test_rule_growth_stops_at_the_count_the_rows_support():
+    """A held-out score that keeps falling with the count still stops at ``grown_rules``."""
+    from torchfuzzy.identification.rules import _grow_from_one
+    from torchfuzzy.identification.settings import Resolved
+
+    g = torch.Generator().manual_seed(0)
+    Z = torch.randn(200, 2, generator=g, dtype=torch.float64)
+    calls = []
+
+    def score(centers, widths):
+        calls.append(centers.shape[0])
+        return 1.0 / centers.shape[0]
+
+    *_, search = _grow_from_one(Z, score, Settings(), Resolved(max_rules=20, grown_rules=3))
+    assert calls == [1, 2, 3] and [s["n_clusters"] for s in search] == [1, 2, 3]

@@ -137,7 +137,10 @@ def test_fixed_settings_skip_the_search_and_auto_reports_it():
 
 def test_identify_with_auto_structure_fits_the_known_system():
     u, y = fractional_arx(400, 0.7, (-0.4, 0.1), (0.5, 0.25))
-    model, history = identify(u, y, max_order=4, max_delay=2, progress=False)
+    # The system starts at rest at zero: offset="auto" finds that its units' zero is exact (the
+    # default, around the training means, carries the decaying Δ^α of the means' offset).
+    model, history = identify(u, y, max_order=4, max_delay=2, offset="auto", progress=False)
+    assert history.structure["offset"] == "none"
     assert model.na >= 2 and model.nb[0] >= 2
     assert history.structure["best"]["na"] == model.na
     assert abs(model.alpha.item() - 0.7) < 0.01
@@ -147,7 +150,8 @@ def test_identify_with_auto_structure_fits_the_known_system():
 def test_every_candidate_diverging_is_one_clear_error():
     u, y = _growing(80)
     with pytest.raises(ValueError, match=r"every one of the .* candidate structures diverges"):
-        identify(u, y, na=1, nb=1, nk=1, alpha_bounds=(0.0, 0.05), progress=False)
+        identify(u, y, na=1, nb=1, nk=1, alpha_bounds=(0.0, 0.05), offset="none", bias=False,
+                 progress=False)
 
 
 def _integer_arx_at_a_level(n: int = 400, level: float = 100.0, noise: float = 0.0):
@@ -306,3 +310,29 @@ def test_the_dense_runs_feedback_matrix_is_one_gather(na):
     L = torch.eye(T - t0, dtype=torch.float64) - masked[:, t0:]
     expected = torch.linalg.solve_triangular(L, (c + past @ masked[:, :t0].T).T, upper=False).T
     assert torch.equal(_dense_run(g, ij.clamp(min=0), c, past), expected)
+
+
+def test_with_a_constant_term_the_search_fits_an_affine_plant():
+    """bias=True adds a constant to every candidate's least squares and to its free run: an
+    ARX with a constant, recorded away from its equilibrium, is then run without error over
+    the held-out tail (and one tail earlier); without the constant it is not."""
+    from torchfuzzy.identification.structure import Candidate, earlier_rmse
+
+    g = torch.Generator().manual_seed(3)
+    n = 400
+    u = torch.randn(1, n, 1, generator=g, dtype=torch.float64)
+    y = torch.zeros(1, n, 1, dtype=torch.float64)
+    for k in range(1, n):
+        y[0, k, 0] = 0.9 * y[0, k - 1, 0] + 0.5 * u[0, k - 1, 0] + 0.4  # equilibrium 4 at u = 0
+    u, y = u - u.mean(), y - y.mean()
+    with_c = LinearFreeRun(u, y, 1e-6, 300, bias=True).rmse(1, (1,), (1,))
+    without = LinearFreeRun(u, y, 1e-6, 300).rmse(1, (1,), (1,))
+    assert with_c < 1e-4 < 0.1 < without
+    best, _ = search_structure(
+        u, y, 300, na=None, nb=None, nk=None, alphas=[1e-6, 0.3], max_order=2, max_delay=1,
+        bias=True,
+    )
+    assert best.rmse < 1e-4  # (several structures hold the plant exactly)
+    c = Candidate(1, (1,), (1,), 1e-6, best.rmse)
+    assert earlier_rmse(u, y, 300, None, c, ridge=1e-8, bias=True) < 1e-4
+    assert earlier_rmse(u[:, :20], y[:, :20], 12, None, c, ridge=1e-8, bias=True) is None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import inspect
+import itertools
 import math
 import os
 import sys
@@ -26,7 +27,7 @@ from .prediction import prediction_stage
 from .recordings import sample_mask, stack_recordings
 from .rules import _plain, initialise
 from .run import Run, TrainingData
-from .settings import Settings, settings_doc
+from .settings import AUTO, Settings, settings_doc
 from .simulation import simulation_stage
 from .structure import Structure, choose_structure
 
@@ -155,7 +156,7 @@ def identify(
             for i, n in enumerate(lengths or (u_t.shape[1],) * u_t.shape[0])
         ]
         data = TrainingData(u_t, y_t, n_fit, model.max_lag, lengths)
-        resolved = s.resolve(all_int(int(data.fit.sum())), model.n_regressors)
+        resolved = s.resolve(all_int(int(data.fit.sum())), model.n_regressors, model.bias)
         torch.manual_seed(s.seed)
         if ckpt is None:
             with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
@@ -226,7 +227,7 @@ def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSMode
         # A resumed α may sit on a saturated sigmoid's bound; the state is loaded over it.
         alpha=min(max(structure.alpha0, lo + 1e-9 * (hi - lo)), hi - 1e-9 * (hi - lo)),
         alpha_bounds=s.alpha_bounds,
-        bias=s.bias,
+        bias=structure.bias,
         antecedent=s.antecedent,
         per_dimension_width=s.per_dimension_width,
         learn_centers=s.learn_centers,
@@ -284,11 +285,13 @@ def _structure_and_offset(
     ckpt: dict | None,
     tick: Callable[[], None] | None = None,
 ) -> tuple[Tensor, Tensor, Structure]:
-    """The operating point, the input features and the structure.
+    """The operating point, the constant term, the input features and the structure.
 
-    With ``offset="auto"`` the structure search runs around the training means and around
-    zero, and the lower held-out free-run error wins (as an ARX search tries each structure with
-    and without a constant), zero only by ``OFFSET_MARGIN``. With ``input_features="auto"``
+    With ``bias="auto"`` the structure search runs without and with a constant term in the
+    model (as an ARX search tries each structure with and without one), and with
+    ``offset="auto"`` around the training means and around zero: the first of these options
+    (no constant, the training means) is kept unless another lowers the held-out free-run error
+    by ``OFFSET_MARGIN``. With ``input_features="auto"``
     each basis is then searched at that operating point and kept only if it lowers the
     held-out error by ``FEATURE_MARGIN``. A resumed fit takes all of it from its checkpoint
     (the model's own offsets stay zero during a fit)."""
@@ -297,23 +300,34 @@ def _structure_and_offset(
         u0, y0 = (t.to(u) for t in ckpt["operating_point"])
         return u0, y0, Structure(
             ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
-            features=ms.get("input_features"),
+            features=ms.get("input_features"), bias=bool(ms["bias"]),
         )
     if lengths is None:  # one length: one held-out start
         t0, real = _holdout_start(s, u.shape[1]), torch.ones_like(u[..., 0], dtype=torch.bool)
     else:
         t0 = [_holdout_start(s, n) for n in lengths]
         real = sample_mask(lengths, u.shape[1], u.device)
-    options = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
+    offsets = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
+    biases = [False, True] if s.bias == AUTO else [s.bias]
     first = None if s.input_features in ("none", "auto") else s.input_features
-    best, rmse = None, {}
-    for offset in options:  # "mean" first: the units' zero must beat it by OFFSET_MARGIN
+    searched = []
+    for offset, bias in itertools.product(offsets, biases):
         u0, y0 = _operating_point(offset, u, y, real, given)
-        structure = _search(s, u - u0, y - y0, t0, lengths, first, tick)
-        rmse[offset] = _rmse(structure)
-        if best is None or rmse[offset] < (1.0 - OFFSET_MARGIN) * rmse[best[3]]:
-            best = (u0, y0, structure, offset)
-    u0, y0, structure, offset = best
+        sb = dataclasses.replace(s, bias=bias)
+        structure = _search(sb, u - u0, y - y0, t0, lengths, first, tick)
+        searched.append((u0, y0, structure, offset, sb))
+    scores = _option_scores([option[2] for option in searched])
+    compared = [
+        {"offset": o, "bias": sb.bias, "rmse": _rmse(st), "score": score}
+        for (_, _, st, o, sb), score in zip(searched, scores)
+    ]
+    # (the training means, no constant) first: every other option must beat the best so far by
+    # OFFSET_MARGIN, so a near-tie goes to the model that is the same in any units and simplest
+    keep = 0
+    for i, score in enumerate(scores):
+        if score < (1.0 - OFFSET_MARGIN) * scores[keep]:
+            keep = i
+    u0, y0, structure, offset, s = searched[keep]
     if s.input_features == "auto":
         # A fixed structure is not searched, but the bases are still compared on it.
         fixed = structure.report is None
@@ -330,17 +344,27 @@ def _structure_and_offset(
                 structure = candidate
     if structure.report is not None:
         structure.report["offset"] = "given" if given is not None else offset
-        if len(rmse) > 1:  # what "auto" compared, so that a user sees what the choice rests on
-            structure.report["offset_rmse"] = {k: _plain(v) for k, v in rmse.items()}
+        structure.report["bias"] = s.bias
+        # what "auto" compared, so that a user sees what the choice rests on
+        if len(compared) > 1:
+            structure.report["options"] = [
+                {k: _plain(v) if isinstance(v, float) else v for k, v in c.items()}
+                for c in compared
+            ]
+        if len(offsets) > 1:  # each offset's best held-out RMSE (the CLI's note rests on it)
+            structure.report["offset_rmse"] = {
+                o: _plain(min(c["rmse"] for c in compared if c["offset"] == o)) for o in offsets
+            }
     return u0, y0, structure
 
 
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:
 # more columns always fit the training rows better.
 FEATURE_MARGIN = 0.02
-# offset="auto" keeps the units' zero only if it lowers the held-out free-run RMSE of the model
-# around the training means by this fraction: that model is the same in any units, the other one
-# depends on where the units put zero, so a near-tie goes to the former.
+# offset="auto" keeps the units' zero, and bias="auto" the constant term, only if it lowers the
+# held-out free-run RMSE of the model around the training means without one by this fraction:
+# that model is the same in any units, the units' zero depends on where they put it, and a
+# constant is one more parameter, so a near-tie goes to the former.
 OFFSET_MARGIN = 0.02
 
 
@@ -372,6 +396,28 @@ def _search(
     if structure.report is not None:
         structure.report["input_features"] = basis or "none"
     return structure
+
+
+def _option_scores(structures: list[Structure]) -> list[float]:
+    """What the operating-point and constant-term options are compared on: each winner's
+    held-out RMSE on the tail and one tail earlier (rolling origin), as their root mean square.
+    One tail is about 100 samples on a short recording: an option can win it by a knife-edge α
+    whose long memory trims a near-unstable model's level to it, and fail elsewhere. An option
+    that diverges one tail earlier loses; where every option does, none has shown it is better
+    than the first (the simplest), which is kept. Where the rows before the earlier tail are too
+    few to fit an option, the tail's RMSE alone decides."""
+    tails = [_rmse(st) for st in structures]
+    earlier = [(st.report or {}).get("earlier") for st in structures]
+    if len(structures) < 2 or any(e is None for e in earlier):
+        return tails
+    if all(e["diverged"] for e in earlier):
+        # nothing holds one tail earlier: no option has shown it is better than the first
+        return [tails[0]] + [math.inf] * (len(tails) - 1)
+    # an option that diverges one tail earlier loses to one that does not
+    return [
+        math.inf if e["diverged"] else math.sqrt(0.5 * (t * t + e["rmse"] ** 2))
+        for t, e in zip(tails, earlier)
+    ]
 
 
 def _rmse(structure: Structure) -> float:

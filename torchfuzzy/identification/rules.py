@@ -171,7 +171,7 @@ def _grow_from_one(
     best_score = score(*best)
     search = [{"n_clusters": 1, "score": _plain(best_score)}]
     misses = 0
-    for c in range(2, min(resolved.max_rules, all_int(Z.shape[0], like=Z)) + 1):
+    for c in range(2, min(resolved.grown_rules, all_int(Z.shape[0], like=Z)) + 1):
         centers, widths = _fixed_count(Z, c, s.alpha_w)
         value = score(centers, widths)
         search.append({"n_clusters": c, "score": _plain(value)})

@@ -63,6 +63,9 @@ class _Kind:
 
 
 AUTO = "auto"
+# A rule count grown on the held-out free run is kept to at least this many fitted rows per
+# consequent parameter: more rules can fit a short held-out tail and still fail beyond it.
+ROWS_PER_PARAMETER = 10
 
 
 @dataclass(frozen=True)
@@ -130,10 +133,26 @@ class Real(_Kind):
 
 @dataclass(frozen=True)
 class Flag(_Kind):
-    def check(self, name: str, value: Any) -> bool:
+    auto: bool = False
+
+    @property
+    def metavar(self) -> str:  # type: ignore[override]
+        return "auto|yes|no" if self.auto else None
+
+    def check(self, name: str, value: Any) -> Any:
+        if self.auto and value == AUTO:
+            return value
         if not isinstance(value, bool):
-            raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+            expected = "'auto', True or False" if self.auto else "True or False"
+            raise TypeError(f"{name} must be {expected}, got {type(value).__name__} {value!r}")
         return value
+
+    def parse(self, text: str) -> Any:  # the CLI's form of an "auto" flag (--bias auto|yes|no)
+        words = {AUTO: AUTO, "yes": True, "true": True, "on": True, "no": False,
+                 "false": False, "off": False}
+        if text.lower() not in words:
+            raise argparse.ArgumentTypeError(f"expected auto, yes or no, got {text!r}")
+        return words[text.lower()]
 
 
 @dataclass(frozen=True)
@@ -261,14 +280,15 @@ class Settings:
         "input delay: 'auto' (0..max_delay), one value, or one per input; 0 is feed-through",
     )
     offset: str = _setting(
-        AUTO,
+        "mean",
         Choice(OFFSETS),
         "structure",
         "operating point the model works around: 'mean' (the training means of each input and "
-        "of the output), 'none' (the paper's model, which has no DC path for α > 0), or 'auto' "
-        "(the training means, or the units' zero where it lowers the held-out free-run error "
-        "of the structure search by 2 %: it can be physical, 0 V = off, so only 'mean' makes "
-        "the fit independent of where the units put zero)",
+        "of the output: the fit does not depend on where the units put zero), 'none' (the "
+        "paper's model, which has no DC path for α > 0), or 'auto' (the training means, or the "
+        "units' zero where it lowers the held-out free-run error of the structure search by "
+        "2 %: it can be physical, 0 V = off, a recording from rest, and the model then depends "
+        "on it)",
     )
     input_features: str = _setting(
         "none",
@@ -300,7 +320,14 @@ class Settings:
     learn_alpha: bool = _setting(
         True, Flag(), "structure", "estimate α (off: α = alpha0, a known order)"
     )
-    bias: bool = _setting(False, Flag(), "structure", "a constant term in every rule")
+    bias: bool | str = _setting(
+        AUTO,
+        Flag(auto=True),
+        "structure",
+        "a constant term in every rule, a DC path outside Δ^α (its equilibrium need not lie on "
+        "the operating point); 'auto' keeps it only if it lowers the held-out free-run error of "
+        "the structure search by 2 %",
+    )
     antecedent: tuple[int, ...] | None = _setting(
         None, Columns(), "structure", "φ columns that schedule the rules (default: all)"
     )
@@ -420,24 +447,28 @@ class Settings:
         """Plain values (lists for tuples): what checkpoints and ``metrics.json`` hold."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
-    def resolve(self, n_rows: int, n_regressors: int) -> Resolved:
+    def resolve(self, n_rows: int, n_regressors: int, bias: bool | None = None) -> Resolved:
         """Limits that depend on the data: ``n_rows`` fitted regression rows (all experiments),
-        ``n_regressors`` consequent columns per rule (without the bias).
+        ``n_regressors`` consequent columns per rule (without the bias), and whether the model
+        has the bias (default: the setting; ``"auto"`` counts it).
 
         Raises:
             ValueError: a fixed rule count needs more consequent parameters than there are rows.
         """
-        n_theta = n_regressors + int(self.bias)
+        n_theta = n_regressors + int(bool(self.bias if bias is None else bias))
         if self.rules == "auto":
             # Not an error: SKFCM stops earlier in practice; cap it at what the data allow.
-            return Resolved(max_rules=min(self.max_rules, max(1, n_rows // n_theta)))
+            return Resolved(
+                max_rules=min(self.max_rules, max(1, n_rows // n_theta)),
+                grown_rules=min(self.max_rules, max(1, n_rows // (ROWS_PER_PARAMETER * n_theta))),
+            )
         if self.rules * n_theta > n_rows:
             raise ValueError(
                 f"rules={self.rules} needs {self.rules * n_theta} consequent parameters but the "
                 f"training data give only {n_rows} regression rows; use fewer rules, smaller "
                 "orders, or more training data"
             )
-        return Resolved(max_rules=self.max_rules)
+        return Resolved(max_rules=self.max_rules, grown_rules=self.max_rules)
 
 
 @dataclass(frozen=True)
@@ -445,6 +476,7 @@ class Resolved:
     """Settings resolved against the data (never written back into :class:`Settings`)."""
 
     max_rules: int
+    grown_rules: int
 
 
 def setting_fields() -> Iterator[tuple[str, Any, _Kind, str, str]]:

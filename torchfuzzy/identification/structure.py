@@ -122,6 +122,8 @@ class LinearFreeRun:
         spectra: a cache of the signals' spectra shared by the runs of several α over the same
             ``u``, ``y`` and ``t0``: on the FFT path Δ^α then transforms only the weights
             (:func:`_difference`, the same values as ``_gl_difference``).
+        bias: a constant term in the model (fitted with θ, last entry): a DC path that does not
+            pass through Δ^α, so the equilibrium need not lie on the operating point.
     """
 
     def __init__(
@@ -136,8 +138,10 @@ class LinearFreeRun:
         divergence_factor: float = 100.0,
         span: tuple[int, int] | None = None,
         spectra: dict[int, Tensor] | None = None,
+        bias: bool = False,
     ) -> None:
         B, T = y.shape[:2]
+        self.bias = bias
         self.starts = (t0,) * B if isinstance(t0, int) else tuple(t0)
         self.groups = split_groups(self.starts, (T,) * B if lengths is None else lengths)
         fft_only = all((n - t0) * n > DENSE_MAX for _, t0, n in self.groups)
@@ -191,7 +195,8 @@ class LinearFreeRun:
         phi = lag_regressor(self.dy, self.du, na, (lags,) * m, (0,) * m)
         row = torch.arange(T - k0, device=phi.device)[None, :]
         fit = row < torch.tensor(self.starts, device=phi.device)[:, None] - k0
-        X = torch.cat([phi[fit], self.y[:, k0:][fit]], dim=-1)
+        ones = phi.new_ones(*phi.shape[:-1], int(self.bias))
+        X = torch.cat([phi[fit], ones[fit], self.y[:, k0:][fit]], dim=-1)
         R = torch.linalg.qr(X, mode="r").R
         if world_size() > 1:  # the factor of every process's rows: R of their stacked Rs
             R = torch.linalg.qr(gather_rows(R), mode="r").R
@@ -209,9 +214,10 @@ class LinearFreeRun:
             span_na + j * lags + lag
             for j, (b, k) in enumerate(zip(nb, nk))
             for lag in range(k, k + b)
-        ]
+        ] + ([R.shape[-1] - 2] if self.bias else [])
         k0, first = _k0(na, nb, nk), max(span_na, lags - 1)
         low = lag_regressor(self.dy[:, :first], self.du[:, :first], na, nb, nk)  # rows k0 … first-1
+        low = torch.cat([low, low.new_ones(*low.shape[:-1], int(self.bias))], dim=-1)
         if rank() > 0:  # R is every process's: its rows enter the summed normal equations once
             R = R[:0]
         phi = torch.cat([R[:, cols], low.reshape(-1, len(cols))])
@@ -224,7 +230,7 @@ class LinearFreeRun:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
         y = self.y
         k0 = _k0(na, nb, nk)
-        if self.first_start - k0 < na + sum(nb) + 1:
+        if self.first_start - k0 < na + sum(nb) + int(self.bias) + 1:
             return math.inf
         theta = self._theta(na, nb, nk)
         phi = None
@@ -236,7 +242,7 @@ class LinearFreeRun:
             fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
             ones = phi.new_ones(*phi.shape[:-1], 1)
             theta = _solve_consequents(
-                phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=False
+                phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=self.bias
             )[0]
         errors, diverged = [], False
         for g, ((idx, t0, n), lag) in enumerate(zip(self.groups, self.lags)):
@@ -249,7 +255,7 @@ class LinearFreeRun:
                     y_sim = _dense_run(
                         _feedback(theta, self.w, na, y.shape[1] + 1),
                         lag,
-                        phi[idx, t0 - k0 : n - k0, na:] @ theta[na:],  # the tail's input part
+                        self._forcing(phi[idx, t0 - k0 : n - k0], theta, na),  # the input part
                         y[idx, :t0, 0],
                     )
             if not bool(torch.isfinite(y_sim).all()) or bool(
@@ -261,6 +267,12 @@ class LinearFreeRun:
         # A run that diverges on any process makes the pooled sum infinite on every one.
         value = float(pooled_mse([y.new_full((1,), math.inf)] if diverged else errors).sqrt())
         return value if math.isfinite(value) else math.inf
+
+    def _forcing(self, phi: Tensor, theta: Tensor, na: int) -> Tensor:
+        """The rows' part of ŷ that does not feed back: the input lags' and the constant."""
+        if self.bias:
+            return phi[..., na:] @ theta[na:-1] + theta[-1]
+        return phi[..., na:] @ theta[na:]
 
     def _fft_run(
         self,
@@ -281,7 +293,7 @@ class LinearFreeRun:
         phi = lag_regressor(self.dy[rows, window], self.du[rows, window], na, nb, nk)
         past = self.past[g]
         share = sum(theta[i - 1] * past[:, t0 - i : stop - i] for i in range(1, na + 1))
-        forcing = phi[..., na:] @ theta[na:] + share
+        forcing = self._forcing(phi, theta, na) + share
         h = _series_inverse(torch.cat([theta.new_ones(1), -_feedback(theta, self.w, na, L)[1:]]), L)
         return _causal_conv_fft(forcing, h)
 
@@ -338,6 +350,7 @@ def search_structure(
     ridge: float = 1e-8,
     refine: int = 10,
     tick: Callable[[], None] | None = None,
+    bias: bool = False,
 ) -> tuple[Candidate, list[Candidate]]:
     """The structure with the lowest held-out free-run RMSE; ``None`` entries are searched.
 
@@ -347,7 +360,8 @@ def search_structure(
     neighbours for the ``refine`` best structures. Fixed entries stay as given. Of the
     candidates within ``PARSIMONY`` of the lowest RMSE, the one with the fewest parameters wins.
 
-    ``tick`` is called after every candidate (a progress bar).
+    ``tick`` is called after every candidate (a progress bar); with ``bias`` every candidate
+    has a constant term.
 
     Returns:
         ``(best, tried)``: the winner and every candidate evaluated, in order.
@@ -362,7 +376,9 @@ def search_structure(
     span = (max(na_grid), lags)
     spectra: dict[int, Tensor] = {}  # of u and y, for every α's run
     runs = {
-        a: LinearFreeRun(u, y, a, t0, lengths=lengths, ridge=ridge, span=span, spectra=spectra)
+        a: LinearFreeRun(
+            u, y, a, t0, lengths=lengths, ridge=ridge, span=span, spectra=spectra, bias=bias
+        )
         for a in alphas
     }
 
@@ -389,7 +405,7 @@ def search_structure(
                 tops.append(c)
             if len(tops) == refine:
                 break
-        refined = _RefineRuns(u, y, t0, lengths, ridge, spectra)
+        refined = _RefineRuns(u, y, t0, lengths, ridge, spectra, bias)
         for c in tops:
             tried.extend(_refine_alpha(c, sorted(alphas), refined, tick))
     return _parsimonious(tried), tried
@@ -422,8 +438,10 @@ class _RefineRuns:
         lengths: Sequence[int] | None,
         ridge: float,
         spectra: dict[int, Tensor],
+        bias: bool,
     ) -> None:
         self.args, self.lengths, self.ridge, self.spectra = (u, y), lengths, ridge, spectra
+        self.bias = bias
         self.t0 = t0
         self.runs: OrderedDict[float, LinearFreeRun] = OrderedDict()
 
@@ -433,7 +451,13 @@ class _RefineRuns:
             self.runs.move_to_end(alpha)
             return run
         run = LinearFreeRun(
-            *self.args, alpha, self.t0, lengths=self.lengths, ridge=self.ridge, spectra=self.spectra
+            *self.args,
+            alpha,
+            self.t0,
+            lengths=self.lengths,
+            ridge=self.ridge,
+            spectra=self.spectra,
+            bias=self.bias,
         )
         if all(lag is None for lag in run.lags):  # a dense run's lag matrices are large
             self.runs[alpha] = run
@@ -477,6 +501,41 @@ def _refine_alpha(
     return out
 
 
+def earlier_rmse(
+    u: Tensor,
+    y: Tensor,
+    t0: int | Sequence[int],
+    lengths: Sequence[int] | None,
+    c: Candidate,
+    *,
+    ridge: float,
+    bias: bool,
+) -> float | None:
+    """The candidate's held-out free-run RMSE one tail earlier (rolling origin): fitted on the
+    rows before ``t0 - (n - t0)`` and run over the tail's length up to ``t0``, from the measured
+    past. A structure that won the tail by a knife-edge α (a near-unstable model whose long
+    memory happens to trim its level to that tail) fails here; ``inf`` when it diverges,
+    ``None`` when the rows before that earlier start are too few to fit it."""
+    n = (y.shape[1],) * y.shape[0] if lengths is None else tuple(lengths)
+    stop = (t0,) * y.shape[0] if isinstance(t0, int) else tuple(t0)
+    start = [2 * t - m for t, m in zip(stop, n)]
+    need = _k0(c.na, c.nb, c.nk) + c.na + sum(c.nb) + int(bias) + 1
+    if all_int(min(start) - need, "min", like=y) < 0:
+        return None
+    T = max(stop)
+    run = LinearFreeRun(u[:, :T], y[:, :T], c.alpha, start, lengths=stop, ridge=ridge, bias=bias)
+    value = run.rmse(c.na, c.nb, c.nk)
+    return value if math.isfinite(value) else math.inf
+
+
+def _earlier_report(value: float | None) -> dict | None:
+    """:func:`earlier_rmse` as strict JSON: ``None`` when it could not be scored."""
+    if value is None:
+        return None
+    finite = math.isfinite(value)
+    return {"rmse": value if finite else None, "diverged": not finite}
+
+
 def alpha_grid(bounds: tuple[float, float]) -> list[float]:
     """Ten orders spread over the open interval, the first three close to its lower end.
 
@@ -492,8 +551,8 @@ def alpha_grid(bounds: tuple[float, float]) -> list[float]:
 
 @dataclass(frozen=True)
 class Structure:
-    """Orders, delays (per input), the starting α and the input-feature basis (``None``: the
-    paper's φ) of a fit, with how they were chosen."""
+    """Orders, delays (per input), the starting α, the input-feature basis (``None``: the
+    paper's φ) and whether the rules have a constant term, with how they were chosen."""
 
     na: int
     nb: tuple[int, ...]
@@ -501,6 +560,7 @@ class Structure:
     alpha0: float
     report: dict | None = None
     features: str | None = None
+    bias: bool = False
 
 
 def _check_length(
@@ -542,7 +602,8 @@ def choose_structure(
     """Resolve the ``"auto"`` entries of ``s`` (na, nb, nk, alpha0) on the held-out free run.
 
     Args:
-        s: the :class:`~torchfuzzy.identification.settings.Settings`.
+        s: the :class:`~torchfuzzy.identification.settings.Settings` (``bias="auto"`` is
+            resolved by ``identify``, which calls this with and without; here it is False).
         u, y: training signals, centred on the operating point.
         t0: first sample of the held-out tail, or one per experiment.
         lengths: each experiment's real samples, for recordings padded at the end to one
@@ -558,6 +619,7 @@ def choose_structure(
     """
     m = u.shape[-1]
     n_inputs = m // repeats
+    bias = s.bias is True
 
     def fixed(v):
         if v == "auto":
@@ -570,11 +632,11 @@ def choose_structure(
     if na is not None and nb is not None and nk is not None and s.alpha0 != "auto":
         alpha0, report = float(s.alpha0), None
         if score_fixed:
-            run = LinearFreeRun(u, y, alpha0, t0, lengths=lengths, ridge=s.ridge)
+            run = LinearFreeRun(u, y, alpha0, t0, lengths=lengths, ridge=s.ridge, bias=bias)
             rmse = run.rmse(na, nb, nk)
             given = Candidate(na, nb[::repeats], nk[::repeats], alpha0, rmse).to_dict()
             report = {"best": given, "candidates": 1, "holdout_start": _starts(t0), "fixed": True}
-        return Structure(na, nb[::repeats], nk[::repeats], alpha0, report)
+        return Structure(na, nb[::repeats], nk[::repeats], alpha0, report, bias=bias)
     alphas = alpha_grid(s.alpha_bounds) if s.alpha0 == "auto" else [float(s.alpha0)]
     if isinstance(t0, int):
         _check_length(y.shape[1], t0, na or 1, nb or (1,) * m, nk or (1,) * m)
@@ -594,6 +656,7 @@ def choose_structure(
         max_delay=s.max_delay,
         ridge=s.ridge,
         tick=tick,
+        bias=bias,
     )
     if not math.isfinite(best.rmse):
         raise ValueError(
@@ -611,9 +674,14 @@ def choose_structure(
     )
     report = {
         "best": best.to_dict(),
+        "earlier": _earlier_report(
+            earlier_rmse(u, y, t0, lengths, best, ridge=s.ridge, bias=bias)
+        ),
         "candidates": len(tried),
         "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
         "alpha_at_grid_end": at_bound,
         "holdout_start": _starts(t0),
     }
-    return Structure(best.na, best.nb[::repeats], best.nk[::repeats], best.alpha, report)
+    return Structure(
+        best.na, best.nb[::repeats], best.nk[::repeats], best.alpha, report, bias=bias
+    )

@@ -9,7 +9,7 @@ from dataclasses import fields
 import pytest
 import torch
 
-from torchfuzzy import FractionalTSRegressor, Settings, identify
+from torchfuzzy import FractionalTSModel, FractionalTSRegressor, Settings, identify
 from torchfuzzy.cli import build_parser
 from torchfuzzy.identification.settings import setting_fields
 
@@ -141,3 +141,39 @@ def test_rule_growth_stops_at_the_count_the_rows_support():
 
     *_, search = _grow_from_one(Z, score, Settings(), Resolved(max_rules=20, grown_rules=3))
     assert calls == [1, 2, 3] and [s["n_clusters"] for s in search] == [1, 2, 3]
+
+
+def test_one_tail_earlier_splits_each_recording_at_its_held_out_start():
+    from torchfuzzy.identification.run import TrainingData
+
+    u, y = torch.zeros(2, 100, 1), torch.zeros(2, 100, 1)
+    data = TrainingData(u, y, [60, 50], 2, lengths=[100, 80])  # tails of 38 and 28 rows
+    early = data.earlier()
+    assert early.lengths == (62, 52) and early.n_fit == (22, 22)
+    assert early.held.sum(1).tolist() == [38, 28] == data.held.sum(1).tolist()
+    assert early.u.shape[1] == 62
+    assert TrainingData(u, y, 40, 2).earlier() is None  # 40 fitted rows, 58 held out
+
+
+def test_the_rule_growth_scores_the_tail_and_one_tail_earlier(monkeypatch):
+    """rule_score="free_run": each count's score is the mean of its held-out free-run MSE on
+    the tail and one tail earlier, so a rule base has to hold on both."""
+    from torchfuzzy.identification import rules
+    from torchfuzzy.identification.run import TrainingData
+    from torchfuzzy.identification.settings import Resolved
+
+    def scorer(model, data, ridge, stable_rules=True):
+        early = data.y.shape[1] < 100
+        # more rules fit the tail better and one tail earlier worse
+        return lambda c, w: (3.0 + c.shape[0]) if early else 4.0 / c.shape[0]
+
+    monkeypatch.setattr(rules, "free_run_scorer", scorer)
+    g = torch.Generator().manual_seed(0)
+    u = torch.randn(1, 100, 1, generator=g, dtype=torch.float64)
+    y = torch.randn(1, 100, 1, generator=g, dtype=torch.float64)
+    model = FractionalTSModel(1, 1, 1, 1, alpha=0.5).double()
+    data = TrainingData(u, y, 70, model.max_lag)
+    model.fit_standardization(data.u, data.y, rows=data.real)
+    centers, _, search, _ = rules.choose_rules(model, data, Settings(), Resolved(20, 5))
+    assert [r["score"] for r in search] == [4.0, 3.5, (4.0 / 3 + 6.0) / 2, 4.0]
+    assert centers.shape[0] == 2  # then two counts in a row without 2 % less: growth ends

@@ -3,7 +3,9 @@
 With ``rules="auto"`` SKFCM grows the rule count on the fitted rows and scores each count by a
 scorer from ``SCORERS`` on the held-out rows (``rule_score``): ``"free_run"`` (the default) also
 weighs SKFCM's rule base against the one-rule model and keeps it only if it lowers the held-out
-free-run error by ``GROWTH_MARGIN``, so the count can end at 1; ``"one_step"`` is the paper's
+free-run error by ``GROWTH_MARGIN``, so the count can end at 1 — the mean of the errors on the
+held-out tail and one tail earlier (θ solved on the rows before each), where the data allow:
+a rule base fitted to one short tail can fail beyond it; ``"one_step"`` is the paper's
 criterion. A fixed count goes straight through satisfactory-FCM candidates → K-means → FCM; one
 rule is the fractional ARX (one centre at the mean, unit width, so every membership is 1).
 """
@@ -106,6 +108,16 @@ def free_run_scorer(
 
 SCORERS: dict[str, Scorer] = {"one_step": one_step_scorer, "free_run": free_run_scorer}
 
+
+def _both_tails(tail: ScoreFn, earlier: ScoreFn) -> ScoreFn:
+    """The mean of a rule base's held-out free-run MSE on the tail and one tail earlier (each
+    with θ solved on the rows before it): a rule base must hold on both."""
+
+    def score(centers: Tensor, widths: Tensor) -> float:
+        return 0.5 * (tail(centers, widths) + earlier(centers, widths))
+
+    return score
+
 # A larger rule base must lower the held-out cost of the best smaller one by this fraction, and
 # growth stops after this many rule counts in a row that do not.
 GROWTH_MARGIN = 0.02
@@ -137,6 +149,9 @@ def choose_rules(
 
     if s.rule_score == "free_run":
         score = free_run_scorer(model, data, s.ridge, s.stable_rules)
+        earlier = data.earlier()
+        if earlier is not None:
+            score = _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules))
         return (*_grow_from_one(Z_head, score, s, resolved, tick), None)
     score = SCORERS[s.rule_score](model, data, s.ridge)
     sk = SKFCM(delta=s.delta, alpha_w=s.alpha_w, max_clusters=resolved.max_rules)

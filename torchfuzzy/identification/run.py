@@ -12,6 +12,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ..distributed import all_int
 from ..model import FractionalTSModel
 from .checkpoint import save_checkpoint
 from .history import FitHistory
@@ -64,6 +65,17 @@ class TrainingData:
     def starts(self) -> tuple[int, ...]:
         """Each experiment's first held-out sample."""
         return tuple(self.max_lag + n for n in self.n_fit)
+
+    def earlier(self) -> TrainingData | None:
+        """The same split one tail earlier (rolling origin): each experiment cut at its held-out
+        start, its last rows as long as its tail held out and the rows before them fitted;
+        ``None`` where some experiment then keeps fewer fitted rows than it holds out."""
+        held = [m - self.max_lag - n for n, m in zip(self.n_fit, self.lengths)]
+        n_fit = [n - h for n, h in zip(self.n_fit, held)]
+        if all_int(min(n_fit), "min", like=self.y) < 1:  # alike on every process
+            return None
+        T = max(self.starts)
+        return TrainingData(self.u[:, :T], self.y[:, :T], n_fit, self.max_lag, self.starts)
 
     def held_out_free_run(self, simulate: Callable[[Tensor, Tensor, Tensor], Tensor]) -> Tensor:
         """MSE of each experiment's held-out tail run free after its measured past, pooled

@@ -628,13 +628,15 @@ def format_summary(result: dict) -> str:
 
 
 # The paper's settings: α0 = 0.5, the rule count chosen by SKFCM on the one-step error, no
-# operating point. The academic example (section 4.1, SPEC §5.1) has φ = [Δy(k-1..3), Δu(k-1..3)].
+# operating point and no constant term. The academic example (section 4.1, SPEC §5.1) has
+# φ = [Δy(k-1..3), Δu(k-1..3)].
 PAPER_SETTINGS: dict[str, Any] = {
     "nk": 1,
     "rules": "auto",
     "alpha0": 0.5,
     "rule_score": "one_step",
     "offset": "none",
+    "bias": False,
     "guard": False,
 }
 ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, **PAPER_SETTINGS}

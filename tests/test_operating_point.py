@@ -217,18 +217,15 @@ DIVERGED = {"rmse": None, "diverged": True}
     ("with_bias", "kept"),
     [
         ((0.99, None), False),  # a near-tie: the simpler model, without the constant
-        ((0.97, None), True),  # 3 % better on the tail, nothing to check it on: kept
-        ((0.97, _ran(0.97)), True),  # 3 % better on both tails
-        ((0.97, _ran(1.0)), False),  # 1.5 % over both tails together: a near-tie
-        ((0.5, _ran(5.0)), False),  # won the tail, much worse one tail earlier
-        ((0.5, DIVERGED), False),  # won the tail, diverges one tail earlier
+        ((0.97, None), True),  # 3 % better on the held-out tail: kept
+        ((0.97, _ran(5.0)), True),  # its winner also runs one tail earlier
+        ((0.5, DIVERGED), False),  # every candidate of its search diverges one tail earlier
     ],
 )
 def test_the_constant_term_is_kept_only_where_it_holds(monkeypatch, with_bias, kept):
     """Issue 16: bias="auto" (the default) searches without and with a constant term around the
-    training means. The constant is kept only if it lowers the held-out RMSE by OFFSET_MARGIN,
-    on the tail and one tail earlier together (root mean square) where both were scored; an
-    option that diverges one tail earlier loses."""
+    training means. The constant is kept only if it lowers the held-out RMSE by OFFSET_MARGIN;
+    an option whose every candidate diverges one tail earlier loses."""
     earlier = None if with_bias[1] is None else _ran(1.0)
     structure = _options(monkeypatch, {False: (1.0, earlier), True: with_bias})
     assert structure.bias is kept and structure.report["bias"] is kept

@@ -315,9 +315,7 @@ def test_the_dense_runs_feedback_matrix_is_one_gather(na):
 def test_with_a_constant_term_the_search_fits_an_affine_plant():
     """bias=True adds a constant to every candidate's least squares and to its free run: an
     ARX with a constant, recorded away from its equilibrium, is then run without error over
-    the held-out tail (and one tail earlier); without the constant it is not."""
-    from torchfuzzy.identification.structure import Candidate, earlier_rmse
-
+    the held-out tail and one tail earlier; without the constant it is not."""
     g = torch.Generator().manual_seed(3)
     n = 400
     u = torch.randn(1, n, 1, generator=g, dtype=torch.float64)
@@ -333,6 +331,33 @@ def test_with_a_constant_term_the_search_fits_an_affine_plant():
         bias=True,
     )
     assert best.rmse < 1e-4  # (several structures hold the plant exactly)
-    c = Candidate(1, (1,), (1,), 1e-6, best.rmse)
-    assert earlier_rmse(u, y, 300, None, c, ridge=1e-8, bias=True) < 1e-4
-    assert earlier_rmse(u[:, :20], y[:, :20], 12, None, c, ridge=1e-8, bias=True) is None
+    assert best.earlier < 1e-4 and best.to_dict()["earlier_rmse"] == best.earlier
+
+
+def _scripted_runs(monkeypatch, tail: dict[int, float], earlier: dict[int, float]) -> None:
+    """LinearFreeRun.rmse by na: ``tail`` on the held-out tail (t0 = 300), ``earlier`` one tail
+    earlier (t0 = 200, the recording cut at 300)."""
+
+    def rmse(self, na, nb, nk):
+        return (tail if self.first_start == 300 else earlier)[na]
+
+    monkeypatch.setattr(LinearFreeRun, "rmse", rmse)
+
+
+def test_a_candidate_that_diverges_one_tail_earlier_is_out(monkeypatch):
+    """Fitted on the rows before one tail earlier, na = 2 diverges over that tail: however well
+    it runs over the held-out tail, it is not chosen (a knife-edge order, on the brink of
+    instability, wins one tail by trimming its level to it)."""
+    u, y = torch.zeros(1, 400, 1, dtype=torch.float64), torch.randn(1, 400, 1, dtype=torch.float64)
+    kw = dict(na=None, nb=(1,), nk=(1,), alphas=[0.5], max_order=2, refine=0)
+    _scripted_runs(monkeypatch, {1: 1.0, 2: 0.5}, {1: 1.0, 2: math.inf})
+    best, tried = search_structure(u, y, 300, **kw)
+    assert best.na == 1 and [c.rmse for c in tried] == [1.0, math.inf]
+    assert [c.tail for c in tried] == [1.0, 0.5]
+    # where every candidate diverges one tail earlier, the tail alone decides
+    _scripted_runs(monkeypatch, {1: 1.0, 2: 0.5}, {1: math.inf, 2: math.inf})
+    best, _ = search_structure(u, y, 300, **kw)
+    assert best.na == 2 and best.rmse == 0.5
+    # a recording shorter than two tails has no earlier tail
+    best, tried = search_structure(u[:, :250], y[:, :250], 200, **kw)
+    assert all(c.earlier is None for c in tried)

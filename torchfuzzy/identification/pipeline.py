@@ -400,24 +400,18 @@ def _search(
 
 def _option_scores(structures: list[Structure]) -> list[float]:
     """What the operating-point and constant-term options are compared on: each winner's
-    held-out RMSE on the tail and one tail earlier (rolling origin), as their root mean square.
-    One tail is about 100 samples on a short recording: an option can win it by a knife-edge α
-    whose long memory trims a near-unstable model's level to it, and fail elsewhere. An option
-    that diverges one tail earlier loses; where every option does, none has shown it is better
-    than the first (the simplest), which is kept. Where the rows before the earlier tail are too
-    few to fit an option, the tail's RMSE alone decides."""
-    tails = [_rmse(st) for st in structures]
+    held-out free-run RMSE. An option whose every candidate diverged one tail earlier (rolling
+    origin: fitted on the rows before it; its search then fell back to the tail alone) loses to
+    one that did not; where every option's did, none has shown it is better than the first
+    (the simplest), which is kept. Where the recordings are too short for an earlier tail, the
+    tails alone decide."""
+    scores = [_rmse(st) for st in structures]
     earlier = [(st.report or {}).get("earlier") for st in structures]
     if len(structures) < 2 or any(e is None for e in earlier):
-        return tails
+        return scores
     if all(e["diverged"] for e in earlier):
-        # nothing holds one tail earlier: no option has shown it is better than the first
-        return [tails[0]] + [math.inf] * (len(tails) - 1)
-    # an option that diverges one tail earlier loses to one that does not
-    return [
-        math.inf if e["diverged"] else math.sqrt(0.5 * (t * t + e["rmse"] ** 2))
-        for t, e in zip(tails, earlier)
-    ]
+        return [scores[0]] + [math.inf] * (len(scores) - 1)
+    return [math.inf if e["diverged"] else v for v, e in zip(scores, earlier)]
 
 
 def _rmse(structure: Structure) -> float:

@@ -85,22 +85,32 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Candidate:
-    """A structure and its held-out free-run RMSE (``inf`` when it diverges)."""
+    """A structure, its score (the held-out free-run RMSE; ``inf`` when it diverges there or
+    one tail earlier), and where both tails were run, each one's RMSE."""
 
     na: int
     nb: tuple[int, ...]
     nk: tuple[int, ...]
     alpha: float
     rmse: float
+    tail: float | None = None
+    earlier: float | None = None
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "na": self.na,
             "nb": list(self.nb),
             "nk": list(self.nk),
             "alpha": self.alpha,
-            "rmse": None if not math.isfinite(self.rmse) else self.rmse,
+            "rmse": _finite(self.rmse),
         }
+        if self.earlier is not None:  # also run one tail earlier: its RMSE there
+            out["earlier_rmse"] = _finite(self.earlier)
+        return out
+
+
+def _finite(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None
 
 
 class LinearFreeRun:
@@ -375,20 +385,25 @@ def search_structure(
     lags = max(b + k for b in (nb or (max_order,)) for k in (nk or (max_delay,)))
     span = (max(na_grid), lags)
     spectra: dict[int, Tensor] = {}  # of u and y, for every α's run
-    runs = {
-        a: LinearFreeRun(
-            u, y, a, t0, lengths=lengths, ridge=ridge, span=span, spectra=spectra, bias=bias
-        )
-        for a in alphas
-    }
+    folds = [_Fold(u, y, t0, lengths, ridge, span, spectra, bias)]
+    split = _earlier_split(y, t0, lengths)
+    if split is not None:  # one tail earlier: the recordings cut at their held-out starts
+        T, start, stop = split
+        folds.append(_Fold(u[:, :T], y[:, :T], start, stop, ridge, span, {}, bias))
+    scores = _Scores(len(folds) > 1)
+
+    def candidate(na_: int, nb_: tuple[int, ...], nk_: tuple[int, ...], a: float) -> Candidate:
+        values = [fold(a).rmse(na_, nb_, nk_) for fold in folds]
+        if tick is not None:
+            tick()
+        return scores.candidate(na_, nb_, nk_, float(a), values)
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
         for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):
-            tried.append(Candidate(na_, nb_, nk_, float(a), runs[a].rmse(na_, nb_, nk_)))
-            if tick is not None:
-                tick()
+            tried.append(candidate(na_, nb_, nk_, a))
 
     evaluate(itertools.product(na_grid, nb_grid, nk_first))
+    tried[:] = scores.settle(tried)
     best = min(tried, key=lambda c: c.rmse)
     if nk is None:
         delays = [d for d in _per_input(range(0, max_delay + 1), m) if d != best.nk]
@@ -405,10 +420,78 @@ def search_structure(
                 tops.append(c)
             if len(tops) == refine:
                 break
-        refined = _RefineRuns(u, y, t0, lengths, ridge, spectra, bias)
+        for fold in folds:
+            fold.refining()
         for c in tops:
-            tried.extend(_refine_alpha(c, sorted(alphas), refined, tick))
+            tried.extend(_refine_alpha(c, sorted(alphas), candidate))
     return _parsimonious(tried), tried
+
+
+class _Fold:
+    """The one-rule runs of one held-out split by α: the grid's, built up front (their QR span
+    and shared spectra), then, while refining, :class:`_RefineRuns`'s."""
+
+    def __init__(self, u, y, t0, lengths, ridge, span, spectra, bias) -> None:
+        self.args = (u, y, t0, lengths, ridge, spectra, bias)
+        self.grid: dict[float, LinearFreeRun] = {}
+        self.span = span
+        self.refine: _RefineRuns | None = None
+
+    def __call__(self, alpha: float) -> LinearFreeRun:
+        if self.refine is not None and alpha not in self.grid:
+            return self.refine(alpha)
+        run = self.grid.get(alpha)
+        if run is None:
+            u, y, t0, lengths, ridge, spectra, bias = self.args
+            run = LinearFreeRun(
+                u, y, alpha, t0, lengths=lengths, ridge=ridge, span=self.span,
+                spectra=spectra, bias=bias,
+            )
+            self.grid[alpha] = run
+        return run
+
+    def refining(self) -> None:
+        self.refine = _RefineRuns(*self.args)
+
+
+class _Scores:
+    """A candidate's score: its held-out free-run RMSE on the tail, ``inf`` where, fitted on
+    the rows before one tail earlier, it diverges over that earlier tail — a model that
+    diverges on its own training data is no plant model, and the α refinement otherwise finds
+    knife-edge orders that win the tail on the brink of instability (flutter: na = 4, nb = 8,
+    α = 0.047, −77.9 % on the test part). Where every candidate of the order grid diverges
+    there (or the recordings are too short for an earlier tail), the tail alone decides."""
+
+    def __init__(self, two: bool) -> None:
+        self.two = two
+
+    def candidate(self, na, nb, nk, alpha: float, values: list[float]) -> Candidate:
+        tail = values[0]
+        if not self.two:
+            return Candidate(na, nb, nk, alpha, tail)
+        early = values[1]
+        return Candidate(na, nb, nk, alpha, tail if math.isfinite(early) else math.inf, tail, early)
+
+    def settle(self, tried: list[Candidate]) -> list[Candidate]:
+        """The grid's candidates, scored on the tail alone if none held one tail earlier."""
+        if not self.two or any(math.isfinite(c.rmse) for c in tried):
+            return tried
+        self.two = False
+        return [Candidate(c.na, c.nb, c.nk, c.alpha, c.tail, tail=c.tail) for c in tried]
+
+
+def _earlier_split(
+    y: Tensor, t0: int | Sequence[int], lengths: Sequence[int] | None
+) -> tuple[int, int | list[int], list[int]] | None:
+    """``(T, starts, stops)`` of the split one tail earlier (rolling origin): each recording
+    cut at its held-out start ``t``, its last ``n - t`` samples held out; ``None`` where a
+    recording has fewer samples before that than its tail (on every process alike)."""
+    n = (y.shape[1],) * y.shape[0] if lengths is None else tuple(lengths)
+    stop = [t0] * y.shape[0] if isinstance(t0, int) else list(t0)
+    start = [2 * t - m for t, m in zip(stop, n)]
+    if all_int(min(start), "min", like=y) < 1:
+        return None
+    return max(stop), (start[0] if isinstance(t0, int) else start), stop
 
 
 # Candidates whose held-out RMSE is within this fraction of the best count as equally good; the
@@ -469,8 +552,7 @@ class _RefineRuns:
 def _refine_alpha(
     start: Candidate,
     grid: list[float],
-    runs: _RefineRuns,
-    tick: Callable[[], None] | None = None,
+    candidate: Callable[[int, tuple[int, ...], tuple[int, ...], float], Candidate],
 ) -> list[Candidate]:
     """Golden-section search of α between the grid neighbours of ``start``'s α."""
     i = grid.index(start.alpha)
@@ -479,10 +561,8 @@ def _refine_alpha(
     out: list[Candidate] = []
 
     def cost(a: float) -> float:
-        c = Candidate(start.na, start.nb, start.nk, a, runs(a).rmse(start.na, start.nb, start.nk))
+        c = candidate(start.na, start.nb, start.nk, a)
         out.append(c)
-        if tick is not None:
-            tick()
         return c.rmse
 
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
@@ -501,39 +581,13 @@ def _refine_alpha(
     return out
 
 
-def earlier_rmse(
-    u: Tensor,
-    y: Tensor,
-    t0: int | Sequence[int],
-    lengths: Sequence[int] | None,
-    c: Candidate,
-    *,
-    ridge: float,
-    bias: bool,
-) -> float | None:
-    """The candidate's held-out free-run RMSE one tail earlier (rolling origin): fitted on the
-    rows before ``t0 - (n - t0)`` and run over the tail's length up to ``t0``, from the measured
-    past. A structure that won the tail by a knife-edge α (a near-unstable model whose long
-    memory happens to trim its level to that tail) fails here; ``inf`` when it diverges,
-    ``None`` when the rows before that earlier start are too few to fit it."""
-    n = (y.shape[1],) * y.shape[0] if lengths is None else tuple(lengths)
-    stop = (t0,) * y.shape[0] if isinstance(t0, int) else tuple(t0)
-    start = [2 * t - m for t, m in zip(stop, n)]
-    need = _k0(c.na, c.nb, c.nk) + c.na + sum(c.nb) + int(bias) + 1
-    if all_int(min(start) - need, "min", like=y) < 0:
-        return None
-    T = max(stop)
-    run = LinearFreeRun(u[:, :T], y[:, :T], c.alpha, start, lengths=stop, ridge=ridge, bias=bias)
-    value = run.rmse(c.na, c.nb, c.nk)
-    return value if math.isfinite(value) else math.inf
-
-
-def _earlier_report(value: float | None) -> dict | None:
-    """:func:`earlier_rmse` as strict JSON: ``None`` when it could not be scored."""
-    if value is None:
-        return None
-    finite = math.isfinite(value)
-    return {"rmse": value if finite else None, "diverged": not finite}
+def _earlier_report(best: Candidate, tried: list[Candidate]) -> dict | None:
+    """What one tail earlier gave the winner, as strict JSON: ``None`` where there was no such
+    split (too short), ``diverged`` where no candidate held there (the tail alone decided)."""
+    if all(c.earlier is None for c in tried):
+        scored = any(c.tail is not None for c in tried)
+        return {"rmse": None, "diverged": True} if scored else None
+    return {"rmse": _finite(best.earlier), "diverged": not math.isfinite(best.earlier)}
 
 
 def alpha_grid(bounds: tuple[float, float]) -> list[float]:
@@ -674,9 +728,7 @@ def choose_structure(
     )
     report = {
         "best": best.to_dict(),
-        "earlier": _earlier_report(
-            earlier_rmse(u, y, t0, lengths, best, ridge=s.ridge, bias=bias)
-        ),
+        "earlier": _earlier_report(best, tried),
         "candidates": len(tried),
         "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
         "alpha_at_grid_end": at_bound,

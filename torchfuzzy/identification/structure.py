@@ -24,7 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -385,46 +385,40 @@ def search_structure(
     lags = max(b + k for b in (nb or (max_order,)) for k in (nk or (max_delay,)))
     span = (max(na_grid), lags)
     spectra: dict[int, Tensor] = {}  # of u and y, for every α's run
-    folds = [_Fold(u, y, t0, lengths, ridge, span, spectra, bias)]
-    split = _earlier_split(y, t0, lengths)
-    if split is not None:  # one tail earlier: the recordings cut at their held-out starts
-        T, start, stop = split
-        folds.append(_Fold(u[:, :T], y[:, :T], start, stop, ridge, span, {}, bias))
-    scores = _Scores(len(folds) > 1)
+    tail = _Fold(u, y, t0, lengths, ridge, span, spectra, bias)
+    veto = _Veto(_earlier_split(u, y, t0, lengths), ridge, bias)
 
     def candidate(na_: int, nb_: tuple[int, ...], nk_: tuple[int, ...], a: float) -> Candidate:
-        values = [fold(a).rmse(na_, nb_, nk_) for fold in folds]
+        c = Candidate(na_, nb_, nk_, float(a), tail(a).rmse(na_, nb_, nk_))
         if tick is not None:
             tick()
-        return scores.candidate(na_, nb_, nk_, float(a), values)
+        return c
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
         for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):
             tried.append(candidate(na_, nb_, nk_, a))
 
     evaluate(itertools.product(na_grid, nb_grid, nk_first))
-    tried[:] = scores.settle(tried)
-    best = min(tried, key=lambda c: c.rmse)
+    best = veto.best(tried, settle=True)
     if nk is None:
         delays = [d for d in _per_input(range(0, max_delay + 1), m) if d != best.nk]
         evaluate((best.na, best.nb, d) for d in delays)
-        best = min(tried, key=lambda c: c.rmse)
+        best = veto.best(tried)
     if len(alphas) > 1 and refine and math.isfinite(best.rmse):
         # The grid is coarse: refine α for the few best structures before choosing one, so
         # that a structure is not preferred only because its α fell nearer a grid point.
         tops: list[Candidate] = []
-        for c in sorted(tried, key=lambda c: c.rmse):
-            if math.isfinite(c.rmse) and all(
-                (c.na, c.nb, c.nk) != (t.na, t.nb, t.nk) for t in tops
-            ):
+        for c in veto.ranked(tried):
+            if all((c.na, c.nb, c.nk) != (t.na, t.nb, t.nk) for t in tops):
                 tops.append(c)
             if len(tops) == refine:
                 break
-        for fold in folds:
-            fold.refining()
+        tail.refining()
         for c in tops:
             tried.extend(_refine_alpha(c, sorted(alphas), candidate))
-    return _parsimonious(tried), tried
+    if math.isfinite(best.rmse):
+        best = _parsimonious(list(itertools.takewhile(_near(best), veto.ranked(tried))))
+    return veto.report(best), veto.report_all(tried)
 
 
 class _Fold:
@@ -454,36 +448,60 @@ class _Fold:
         self.refine = _RefineRuns(*self.args)
 
 
-class _Scores:
-    """A candidate's score: its held-out free-run RMSE on the tail, ``inf`` where, fitted on
-    the rows before one tail earlier, it diverges over that earlier tail — a model that
-    diverges on its own training data is no plant model, and the α refinement otherwise finds
-    knife-edge orders that win the tail on the brink of instability (flutter: na = 4, nb = 8,
-    α = 0.047, −77.9 % on the test part). Where every candidate of the order grid diverges
-    there (or the recordings are too short for an earlier tail), the tail alone decides."""
+class _Veto:
+    """A candidate is out where, fitted on the rows before one tail earlier, it diverges over
+    that earlier tail: a model that diverges on its own training data is no plant model, and
+    the α refinement otherwise finds knife-edge orders that win the tail on the brink of
+    instability (flutter: na = 4, nb = 8, α = 0.047, −77.9 % on the test part). Only the
+    candidates that could win are run there, best tail first, so the search costs a few runs
+    more, not twice as many. Where no candidate of the order grid holds there (or the recordings
+    are too short for an earlier tail), the tail alone decides."""
 
-    def __init__(self, two: bool) -> None:
-        self.two = two
+    def __init__(self, split: tuple | None, ridge: float, bias: bool) -> None:
+        self.runs = None
+        if split is not None:
+            u, y, start, stop = split
+            self.runs = _RefineRuns(u, y, start, stop, ridge, {}, bias, keep_dense=True)
+        self.earlier: dict[tuple, float] = {}
+        self.settled = False  # the grid was scored on the tail alone: nothing held earlier
 
-    def candidate(self, na, nb, nk, alpha: float, values: list[float]) -> Candidate:
-        tail = values[0]
-        if not self.two:
-            return Candidate(na, nb, nk, alpha, tail)
-        early = values[1]
-        return Candidate(na, nb, nk, alpha, tail if math.isfinite(early) else math.inf, tail, early)
+    def held(self, c: Candidate) -> bool:
+        """Whether ``c`` runs one tail earlier without diverging (run on first ask)."""
+        if self.runs is None or self.settled:
+            return True
+        key = (c.na, c.nb, c.nk, c.alpha)
+        if key not in self.earlier:
+            self.earlier[key] = self.runs(c.alpha).rmse(c.na, c.nb, c.nk)
+        return math.isfinite(self.earlier[key])
 
-    def settle(self, tried: list[Candidate]) -> list[Candidate]:
-        """The grid's candidates, scored on the tail alone if none held one tail earlier."""
-        if not self.two or any(math.isfinite(c.rmse) for c in tried):
-            return tried
-        self.two = False
-        return [Candidate(c.na, c.nb, c.nk, c.alpha, c.tail, tail=c.tail) for c in tried]
+    def ranked(self, tried: list[Candidate]) -> Iterator[Candidate]:
+        """The finite candidates that hold one tail earlier, lowest tail RMSE first (lazily)."""
+        ordered = sorted(tried, key=lambda c: c.rmse)
+        return (c for c in ordered if math.isfinite(c.rmse) and self.held(c))
+
+    def best(self, tried: list[Candidate], settle: bool = False) -> Candidate:
+        first = next(self.ranked(tried), None)
+        if first is None and settle and self.runs is not None:
+            self.settled = True  # no grid candidate holds one tail earlier: the tail decides
+            first = next(self.ranked(tried), None)
+        return first if first is not None else min(tried, key=lambda c: c.rmse)
+
+    def report(self, c: Candidate) -> Candidate:
+        """``c`` with its RMSE one tail earlier where it was run, ``inf`` as score if out."""
+        early = self.earlier.get((c.na, c.nb, c.nk, c.alpha))
+        if early is None or self.settled:
+            return c
+        score = c.rmse if math.isfinite(early) else math.inf
+        return Candidate(c.na, c.nb, c.nk, c.alpha, score, c.rmse, early)
+
+    def report_all(self, tried: list[Candidate]) -> list[Candidate]:
+        return [self.report(c) for c in tried]
 
 
 def _earlier_split(
-    y: Tensor, t0: int | Sequence[int], lengths: Sequence[int] | None
-) -> tuple[int, int | list[int], list[int]] | None:
-    """``(T, starts, stops)`` of the split one tail earlier (rolling origin): each recording
+    u: Tensor, y: Tensor, t0: int | Sequence[int], lengths: Sequence[int] | None
+) -> tuple[Tensor, Tensor, int | list[int], list[int]] | None:
+    """``(u, y, starts, stops)`` of the split one tail earlier (rolling origin): each recording
     cut at its held-out start ``t``, its last ``n - t`` samples held out; ``None`` where a
     recording has fewer samples before that than its tail (on every process alike)."""
     n = (y.shape[1],) * y.shape[0] if lengths is None else tuple(lengths)
@@ -491,7 +509,8 @@ def _earlier_split(
     start = [2 * t - m for t, m in zip(stop, n)]
     if all_int(min(start), "min", like=y) < 1:
         return None
-    return max(stop), (start[0] if isinstance(t0, int) else start), stop
+    T = max(stop)
+    return u[:, :T], y[:, :T], (start[0] if isinstance(t0, int) else start), stop
 
 
 # Candidates whose held-out RMSE is within this fraction of the best count as equally good; the
@@ -503,8 +522,12 @@ def _parsimonious(tried: list[Candidate]) -> Candidate:
     best = min(tried, key=lambda c: c.rmse)
     if not math.isfinite(best.rmse):
         return best
-    near = [c for c in tried if c.rmse <= best.rmse * (1.0 + PARSIMONY)]
-    return min(near, key=lambda c: (c.na + sum(c.nb), c.rmse))
+    return min(filter(_near(best), tried), key=lambda c: (c.na + sum(c.nb), c.rmse))
+
+
+def _near(best: Candidate) -> Callable[[Candidate], bool]:
+    """Whether a candidate is within ``PARSIMONY`` of ``best``'s RMSE."""
+    return lambda c: c.rmse <= best.rmse * (1.0 + PARSIMONY)
 
 
 class _RefineRuns:
@@ -522,9 +545,10 @@ class _RefineRuns:
         ridge: float,
         spectra: dict[int, Tensor],
         bias: bool,
+        keep_dense: bool = False,
     ) -> None:
         self.args, self.lengths, self.ridge, self.spectra = (u, y), lengths, ridge, spectra
-        self.bias = bias
+        self.bias, self.keep_dense = bias, keep_dense
         self.t0 = t0
         self.runs: OrderedDict[float, LinearFreeRun] = OrderedDict()
 
@@ -542,7 +566,9 @@ class _RefineRuns:
             spectra=self.spectra,
             bias=self.bias,
         )
-        if all(lag is None for lag in run.lags):  # a dense run's lag matrices are large
+        # (a dense run's lag matrices are large: kept only for the few orders of the earlier
+        # tail's checks, each asked again for every structure at that order)
+        if self.keep_dense or all(lag is None for lag in run.lags):
             self.runs[alpha] = run
             if len(self.runs) > REFINE_KEEP:
                 self.runs.popitem(last=False)
@@ -581,12 +607,13 @@ def _refine_alpha(
     return out
 
 
-def _earlier_report(best: Candidate, tried: list[Candidate]) -> dict | None:
+def _earlier_report(best: Candidate, tried: list[Candidate], split: bool) -> dict | None:
     """What one tail earlier gave the winner, as strict JSON: ``None`` where there was no such
     split (too short), ``diverged`` where no candidate held there (the tail alone decided)."""
-    if all(c.earlier is None for c in tried):
-        scored = any(c.tail is not None for c in tried)
-        return {"rmse": None, "diverged": True} if scored else None
+    if not split:
+        return None
+    if best.earlier is None:
+        return {"rmse": None, "diverged": True}
     return {"rmse": _finite(best.earlier), "diverged": not math.isfinite(best.earlier)}
 
 
@@ -728,7 +755,9 @@ def choose_structure(
     )
     report = {
         "best": best.to_dict(),
-        "earlier": _earlier_report(best, tried),
+        "earlier": _earlier_report(
+            best, tried, _earlier_split(u, y, t0, lengths) is not None
+        ),
         "candidates": len(tried),
         "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
         "alpha_at_grid_end": at_bound,

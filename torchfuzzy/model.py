@@ -29,6 +29,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -394,16 +395,10 @@ class FractionalTSModel(nn.Module):
         return self.scheduler, self.consequent
 
     # -- data at the door -----------------------------------------------------------------------
-    def _check_io(
-        self,
-        u: object,
-        y: object,
-        u_name: str = "u",
-        y_name: str = "y",
-        min_length: int | None = None,
-    ) -> tuple[Tensor, Tensor]:
-        """Checked data in the model's internal coordinates (minus the operating point)."""
-        return self._deviations(*self._validated(u, y, u_name, y_name, min_length))
+    def _check_io(self, u: object, y: object, *names: str, **kw: Any) -> tuple[Tensor, Tensor]:
+        """:meth:`_validated` data in the model's internal coordinates (minus the operating
+        point)."""
+        return self._deviations(*self._validated(u, y, *names, **kw))
 
     def _validated(
         self,

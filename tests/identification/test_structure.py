@@ -334,12 +334,13 @@ def test_with_a_constant_term_the_search_fits_an_affine_plant():
     assert best.earlier < 1e-4 and best.to_dict()["earlier_rmse"] == best.earlier
 
 
-def _scripted_runs(monkeypatch, tail: dict[int, float], earlier: dict[int, float]) -> None:
-    """LinearFreeRun.rmse by na: ``tail`` on the held-out tail (t0 = 300), ``earlier`` one tail
-    earlier (t0 = 200, the recording cut at 300)."""
+def _scripted_runs(monkeypatch, tail: dict[int, float], earlier: dict[int, float],
+                   tail_start: int = 300) -> None:
+    """LinearFreeRun.rmse by na: ``tail`` on the held-out tail (from ``tail_start``),
+    ``earlier`` one tail earlier (any other start: the recording cut at ``tail_start``)."""
 
     def rmse(self, na, nb, nk):
-        return (tail if self.first_start == 300 else earlier)[na]
+        return (tail if self.first_start == tail_start else earlier)[na]
 
     monkeypatch.setattr(LinearFreeRun, "rmse", rmse)
 
@@ -356,8 +357,10 @@ def test_a_candidate_that_diverges_one_tail_earlier_is_out(monkeypatch):
     assert [c.tail for c in tried] == [1.0, 0.5]
     # where every candidate diverges one tail earlier, the tail alone decides
     _scripted_runs(monkeypatch, {1: 1.0, 2: 0.5}, {1: math.inf, 2: math.inf})
-    best, _ = search_structure(u, y, 300, **kw)
-    assert best.na == 2 and best.rmse == 0.5
-    # a recording shorter than two tails has no earlier tail
-    best, tried = search_structure(u[:, :250], y[:, :250], 200, **kw)
-    assert all(c.earlier is None for c in tried)
+    best, tried = search_structure(u, y, 300, **kw)
+    assert best.na == 2 and best.rmse == 0.5 and [c.earlier for c in tried] == [math.inf] * 2
+    # a recording shorter than two tails (130 samples before a tail of 270) has no earlier tail:
+    # nothing is run there, and the tail decides
+    _scripted_runs(monkeypatch, {1: 1.0, 2: 0.5}, {1: 1.0, 2: math.inf}, tail_start=130)
+    best, tried = search_structure(u, y, 130, **kw)
+    assert best.na == 2 and all(c.earlier is None for c in tried)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .._io import finite_json
 from ..consequent import _solve_consequents
 from ..distributed import (
     all_any,
@@ -102,15 +103,11 @@ class Candidate:
             "nb": list(self.nb),
             "nk": list(self.nk),
             "alpha": self.alpha,
-            "rmse": _finite(self.rmse),
+            "rmse": finite_json(self.rmse),
         }
         if self.earlier is not None:  # also run one tail earlier: its RMSE there
-            out["earlier_rmse"] = _finite(self.earlier)
+            out["earlier_rmse"] = finite_json(self.earlier)
         return out
-
-
-def _finite(value: float | None) -> float | None:
-    return value if value is not None and math.isfinite(value) else None
 
 
 class LinearFreeRun:
@@ -385,11 +382,18 @@ def search_structure(
     lags = max(b + k for b in (nb or (max_order,)) for k in (nk or (max_delay,)))
     span = (max(na_grid), lags)
     spectra: dict[int, Tensor] = {}  # of u and y, for every α's run
-    tail = _Fold(u, y, t0, lengths, ridge, span, spectra, bias)
+    runs = {
+        a: LinearFreeRun(
+            u, y, a, t0, lengths=lengths, ridge=ridge, span=span, spectra=spectra, bias=bias
+        )
+        for a in alphas
+    }
+    refined = _RefineRuns(u, y, t0, lengths, ridge, spectra, bias)  # the α refinement's orders
     veto = _Veto(_earlier_split(u, y, t0, lengths), ridge, bias)
 
     def candidate(na_: int, nb_: tuple[int, ...], nk_: tuple[int, ...], a: float) -> Candidate:
-        c = Candidate(na_, nb_, nk_, float(a), tail(a).rmse(na_, nb_, nk_))
+        run = runs[a] if a in runs else refined(a)
+        c = Candidate(na_, nb_, nk_, float(a), run.rmse(na_, nb_, nk_))
         if tick is not None:
             tick()
         return c
@@ -413,39 +417,11 @@ def search_structure(
                 tops.append(c)
             if len(tops) == refine:
                 break
-        tail.refining()
         for c in tops:
             tried.extend(_refine_alpha(c, sorted(alphas), candidate))
     if math.isfinite(best.rmse):
         best = _parsimonious(list(itertools.takewhile(_near(best), veto.ranked(tried))))
     return veto.report(best), veto.report_all(tried)
-
-
-class _Fold:
-    """The one-rule runs of one held-out split by α: the grid's, built up front (their QR span
-    and shared spectra), then, while refining, :class:`_RefineRuns`'s."""
-
-    def __init__(self, u, y, t0, lengths, ridge, span, spectra, bias) -> None:
-        self.args = (u, y, t0, lengths, ridge, spectra, bias)
-        self.grid: dict[float, LinearFreeRun] = {}
-        self.span = span
-        self.refine: _RefineRuns | None = None
-
-    def __call__(self, alpha: float) -> LinearFreeRun:
-        if self.refine is not None and alpha not in self.grid:
-            return self.refine(alpha)
-        run = self.grid.get(alpha)
-        if run is None:
-            u, y, t0, lengths, ridge, spectra, bias = self.args
-            run = LinearFreeRun(
-                u, y, alpha, t0, lengths=lengths, ridge=ridge, span=self.span,
-                spectra=spectra, bias=bias,
-            )
-            self.grid[alpha] = run
-        return run
-
-    def refining(self) -> None:
-        self.refine = _RefineRuns(*self.args)
 
 
 class _Veto:
@@ -487,11 +463,12 @@ class _Veto:
         return first if first is not None else min(tried, key=lambda c: c.rmse)
 
     def report(self, c: Candidate) -> Candidate:
-        """``c`` with its RMSE one tail earlier where it was run, ``inf`` as score if out."""
+        """``c`` with its RMSE one tail earlier where it was run, ``inf`` as score if out (the
+        tail's where nothing held there)."""
         early = self.earlier.get((c.na, c.nb, c.nk, c.alpha))
-        if early is None or self.settled:
+        if early is None:
             return c
-        score = c.rmse if math.isfinite(early) else math.inf
+        score = c.rmse if self.settled or math.isfinite(early) else math.inf
         return Candidate(c.na, c.nb, c.nk, c.alpha, score, c.rmse, early)
 
     def report_all(self, tried: list[Candidate]) -> list[Candidate]:
@@ -607,14 +584,14 @@ def _refine_alpha(
     return out
 
 
-def _earlier_report(best: Candidate, tried: list[Candidate], split: bool) -> dict | None:
+def _earlier_report(best: Candidate, tried: list[Candidate]) -> dict | None:
     """What one tail earlier gave the winner, as strict JSON: ``None`` where there was no such
-    split (too short), ``diverged`` where no candidate held there (the tail alone decided)."""
-    if not split:
+    split (too short: no candidate was run there), ``diverged`` where no candidate held there
+    (the tail alone decided; the winner may not have been run there itself)."""
+    if all(c.earlier is None for c in tried):
         return None
-    if best.earlier is None:
-        return {"rmse": None, "diverged": True}
-    return {"rmse": _finite(best.earlier), "diverged": not math.isfinite(best.earlier)}
+    held = best.earlier is not None and math.isfinite(best.earlier)
+    return {"rmse": best.earlier if held else None, "diverged": not held}
 
 
 def alpha_grid(bounds: tuple[float, float]) -> list[float]:
@@ -755,9 +732,7 @@ def choose_structure(
     )
     report = {
         "best": best.to_dict(),
-        "earlier": _earlier_report(
-            best, tried, _earlier_split(u, y, t0, lengths) is not None
-        ),
+        "earlier": _earlier_report(best, tried),
         "candidates": len(tried),
         "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
         "alpha_at_grid_end": at_bound,

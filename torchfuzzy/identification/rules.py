@@ -118,6 +118,7 @@ def _both_tails(tail: ScoreFn, earlier: ScoreFn) -> ScoreFn:
 
     return score
 
+
 # A larger rule base must lower the held-out cost of the best smaller one by this fraction, and
 # growth stops after this many rule counts in a row that do not.
 GROWTH_MARGIN = 0.02

@@ -136,7 +136,7 @@ class Flag(_Kind):
     auto: bool = False
 
     @property
-    def metavar(self) -> str:  # type: ignore[override]
+    def metavar(self) -> str | None:  # type: ignore[override]
         return "auto|yes|no" if self.auto else None
 
     def check(self, name: str, value: Any) -> Any:

@@ -327,6 +327,35 @@ def test_importing_plots_does_not_import_pyplot() -> None:
     assert out.stdout.strip() == "False"
 
 
+def test_log_axes_are_labelled_in_plain_text_without_mathtext() -> None:
+    """The J axes label 10⁻² and 2×10⁻² on the ticks matplotlib labels, and a process that draws
+    them never builds mathtext's parser (a quarter of a second of a cold ``torchfuzzy demo``)."""
+    code = """
+import sys
+import matplotlib.mathtext
+from torchfuzzy.plots import plot_alpha
+built = []
+init = matplotlib.mathtext.MathTextParser.parse
+matplotlib.mathtext.MathTextParser.parse = lambda *a, **k: built.append(a[1]) or init(*a, **k)
+history = [{"iteration": i, "alpha": 0.5, "cost": c, "holdout": 1.2 * c}
+           for i, c in enumerate((0.07, 0.05, 0.03, 0.02))]
+profile = [{"alpha": a, "holdout": 1e-3 * a, "free_run": 1e-1 * a} for a in (0.2, 0.5, 0.9)]
+fig = plot_alpha(history, profile=profile)
+fig.canvas.draw()
+cost, prof = fig.axes[2], fig.axes[1]
+major = [t.get_text() for t in cost.get_yticklabels() if t.get_text()]
+minor = [t.get_text() for t in cost.yaxis.get_minorticklabels() if t.get_text()]
+wide = [t.get_text() for t in prof.get_yticklabels() if t.get_text()]
+print(built, major, minor, wide, sep="|")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    built, major, minor, wide = out.stdout.strip().split("|")
+    assert built == "[]"
+    assert eval(major) == ["10⁻²", "10⁻¹"]
+    assert eval(minor) == ["2×10⁻²", "3×10⁻²", "4×10⁻²", "6×10⁻²"]
+    assert eval(wide) == ["10⁻⁴", "10⁻³", "10⁻²", "10⁻¹", "10⁰"]
+
+
 def test_alpha_figure_shows_both_profiles_side_by_side():
     """Issue 11: the one-step and free-run α profiles on one axis, each minimum marked, with the
     kept and the true α; a diverged free run is a gap, not a crash."""

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import LogFormatter, MaxNLocator
 from torch import Tensor
 
 from ._io import atomic_write
@@ -33,6 +33,32 @@ __all__ = ["plot_alpha", "plot_fit", "plot_io", "plot_memberships", "save_figure
 ArrayLike = Tensor | np.ndarray
 
 _HISTORY_KEYS = ("iteration", "alpha", "cost")
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+class _PowerFormatter(LogFormatter):
+    """Log-axis labels in plain text (10⁻², 2×10⁻²) on the ticks matplotlib would label.
+
+    Its default writes them in mathtext, whose parser a process builds on first use: about a
+    quarter of a second of a cold ``torchfuzzy demo``, for four tick labels.
+    """
+
+    def __call__(self, x: float, pos: int | None = None) -> str:
+        if x <= 0 or not super().__call__(x, pos):
+            return ""
+        exponent = math.floor(math.log10(x) + 1e-9)
+        coefficient = round(x / 10.0**exponent)
+        power = f"10{str(exponent).translate(_SUPERSCRIPT)}"
+        return power if coefficient == 1 else f"{coefficient}×{power}"
+
+
+def _log_scale(axis: Any) -> None:
+    """A logarithmic y axis labelled by :class:`_PowerFormatter`."""
+    axis.set_yscale("log")
+    axis.yaxis.set_major_formatter(_PowerFormatter())
+    axis.yaxis.set_minor_formatter(_PowerFormatter(labelOnlyBase=False))
 
 
 def _new_figure(n_rows: int, *, width: float = 8.0, row_height: float = 2.4) -> Figure:
@@ -447,7 +473,7 @@ def plot_alpha(
         )
         series.append(h.holdout)
     if all(_positive(v) for v in series):
-        ax_cost.set_yscale("log")
+        _log_scale(ax_cost)
     ax_cost.set_ylabel("J (mean squared error)")
 
     previous = None
@@ -512,7 +538,7 @@ def _plot_profiles(
         ax.axvline(float(true_alpha), color="C0", linestyle=":", label=f"true α = {true_alpha:g}")
     values = [r.get(k) for r in profile for k in ("holdout", "free_run")]
     if all(v is not None and v > 0 for v in values):
-        ax.set_yscale("log")
+        _log_scale(ax)
     ax.set_xlabel("α (rules fixed, θ re-solved by least squares at each α)")
     ax.set_ylabel("cost (mean squared error)")
     ax.set_title("α profiles: ▼ marks each minimum", fontsize="medium")

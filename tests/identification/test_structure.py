@@ -56,7 +56,7 @@ def test_a_long_tail_runs_by_fft_to_the_dense_solve(monkeypatch, na, nb, nk):
     dense = LinearFreeRun(u, y, 0.5, 250).rmse(na, (nb,), (nk,))
     monkeypatch.setattr(structure, "DENSE_MAX", 0)
     run = LinearFreeRun(u, y, 0.5, 250)
-    assert run.lags == [None]
+    assert run.dense == [False]
     assert run.rmse(na, (nb,), (nk,)) == pytest.approx(dense, rel=1e-10)
 
 
@@ -77,7 +77,7 @@ def test_the_fft_path_and_its_qr_factor_give_the_dense_numbers(monkeypatch, span
     dense = [LinearFreeRun(*args, lengths=(400, 330)).rmse(*c) for c in candidates]
     monkeypatch.setattr(structure, "DENSE_MAX", 0)
     run = LinearFreeRun(*args, lengths=(400, 330), span=span)
-    assert run.lags == [None, None] and (run.factor is None) == (span is None)
+    assert run.dense == [False, False] and (run.factor is None) == (span is None)
     assert run._theta(4, (2,), (1,)) is None  # na = 4 is outside the span: solved on its own
     fast = [run.rmse(*c) for c in candidates]
     assert fast == pytest.approx(dense, rel=1e-10)
@@ -290,26 +290,26 @@ def test_the_alpha_refinement_reuses_the_runs_of_orders_it_met_to_the_same_searc
     assert reused < len(built)  # some orders were met again
 
 
-@pytest.mark.parametrize("na", [1, 3])
-def test_the_dense_runs_feedback_matrix_is_one_gather(na):
-    """g(0) = 0, so gathering g at max(i - j, 0) gives, bit for bit, the strictly lower
-    Toeplitz matrix that masking i - j <= 0 gives; the dense run is then the same solve."""
+@pytest.mark.parametrize(("na", "rows"), [(1, 1), (3, 2)])
+def test_the_dense_run_solves_the_tails_recursion(na, rows):
+    """The dense run's windows of g are the Toeplitz matrices of the feedback: its answer is the
+    tail's recursion ŷ(k) = c(k) + Σ_{d>=1} g(d) ŷ(k-d), run step by step over the measured past
+    and the tail, to rounding."""
     from torchfuzzy.functional import gl_weights
     from torchfuzzy.identification.structure import _dense_run, _feedback
 
     g_ = torch.Generator().manual_seed(na)
     T, t0 = 60, 35
     w = gl_weights(0.7, T + 1, dtype=torch.float64)
-    g = _feedback(torch.randn(na + 2, generator=g_, dtype=torch.float64), w, na, T + 1)
+    g = _feedback(0.3 * torch.randn(na + 2, generator=g_, dtype=torch.float64), w, na, T + 1)
     assert g[0].item() == 0.0
-    ij = torch.arange(t0, T)[:, None] - torch.arange(T)[None, :]
-    masked = torch.where(ij > 0, g[ij.clamp(0, g.shape[0] - 1)], g.new_zeros(()))
-    assert torch.equal(g[ij.clamp(min=0)], masked)
-    c, past = torch.randn(2, T - t0, generator=g_, dtype=torch.float64), torch.randn(
-        2, t0, generator=g_, dtype=torch.float64)
-    L = torch.eye(T - t0, dtype=torch.float64) - masked[:, t0:]
-    expected = torch.linalg.solve_triangular(L, (c + past @ masked[:, :t0].T).T, upper=False).T
-    assert torch.equal(_dense_run(g, ij.clamp(min=0), c, past), expected)
+    c = torch.randn(rows, T - t0, generator=g_, dtype=torch.float64)
+    past = torch.randn(rows, t0, generator=g_, dtype=torch.float64)
+    y = torch.cat([past, torch.zeros_like(c)], dim=-1)
+    for k in range(t0, T):  # the recursion, one step at a time
+        y[:, k] = c[:, k - t0] + (y[:, :k] * g[1 : k + 1].flip(0)).sum(-1)
+    assert torch.allclose(_dense_run(g, c, past), y[:, t0:], rtol=1e-12, atol=1e-12)
+    assert _dense_run(g, c[:, :0], past).shape == (rows, 0)
 
 
 def test_with_a_constant_term_the_search_fits_an_affine_plant():

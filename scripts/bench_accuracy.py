@@ -25,6 +25,10 @@ first 75 %, free-run the last 25 % from the measured past, keep the lowest RMSE,
 whole training part); the test free run starts at the split with the measured training data as
 history and is scored by fit % and RMSE over every test sample; it has diverged when ŷ is
 non-finite or |ŷ - c| > 100 r, c and r the centre and half-width of the training output range.
+For the known systems (the academic example and the suite) every row is also scored against the
+noise-free output (``fit_noise_free``), and each case gives its noise ceiling: the fit % of the
+noise-free output itself against the measured test part, which no model can be expected to beat
+(with output noise of 1 % of the variance it is about 90 %).
 The peers (the ``bench`` extra) are skipped, with a row that says so, when not installed.
 Everything runs on one thread (see THREADS).
 
@@ -101,6 +105,7 @@ class Case(NamedTuple):
     u: np.ndarray  # (time, n_inputs)
     y: np.ndarray  # (time,)
     info: dict[str, Any]
+    y0: np.ndarray | None = None  # the noise-free output, where the system is known
 
 
 # ---------------------------------------------------------------------------------------------
@@ -130,10 +135,11 @@ def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
     cases = []
     for square in ("inside", "outside"):  # Δ^α[u²] (SPEC §5.1) and (Δ^α u)² (issue 11)
         for seed in ACADEMIC_SEEDS:
-            u, y, _ = torchfuzzy.academic_example(1000, seed=seed, square=square)
+            u, y, y0 = torchfuzzy.academic_example(1000, seed=seed, square=square)
             name = f"academic_s{seed}" if square == "inside" else f"academic_outside_s{seed}"
             cases.append(Case(name, "academic", u.numpy()[:, None], y.numpy(),
-                              {"true_alpha": 0.6, "seed": seed, "n": 1000, "square": square}))
+                              {"true_alpha": 0.6, "seed": seed, "n": 1000, "square": square},
+                              y0.numpy()))
     suite = [
         ("hammerstein_tanh_a0.3_steps", torchfuzzy.fractional_hammerstein,
          {"alpha": 0.3, "nonlinearity": "tanh", "excitation": "steps"}),
@@ -144,10 +150,11 @@ def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
     ]
     for seed in seeds:
         for name, make, kwargs in suite:
-            u, y, _ = make(n, **kwargs, noise=0.01, seed=seed)
+            u, y, y0 = make(n, **kwargs, noise=0.01, seed=seed)
             info = {"generator": make.__name__, **kwargs, "noise": 0.01, "seed": seed, "n": n,
                     "true_alpha": kwargs["alpha"]}
-            cases.append(Case(f"{name}_s{seed}", "synthetic", u.numpy()[:, None], y.numpy(), info))
+            cases.append(Case(f"{name}_s{seed}", "synthetic", u.numpy()[:, None], y.numpy(), info,
+                              y0.numpy()))
     return cases
 
 
@@ -445,7 +452,18 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
     else:
         fit, rmse = scores(y_te, y_hat)
         row.update(status="ok", diverged=False, fit=fit, rmse=rmse)
+        if case.y0 is not None:  # a known system: also against its noise-free output
+            row["fit_noise_free"], row["rmse_noise_free"] = scores(case.y0[n_train:], y_hat)
     return row
+
+
+def noise_ceiling(case: Case) -> float | None:
+    """The test fit % of the noise-free output itself against the measured one: what the true
+    system scores, and so the most any model can be expected to (``None`` for a recording)."""
+    if case.y0 is None:
+        return None
+    n_train = split_half(len(case.y))
+    return scores(case.y[n_train:], case.y0[n_train:])[0]
 
 
 def _installed(package: str) -> bool:
@@ -465,8 +483,9 @@ def _num(x: Any, fmt: str) -> str:
 
 
 def markdown(cases: list[dict[str, Any]]) -> str:
-    lines = ["| case | method | test fit % | test RMSE | diverged | α̂ | rules | fit s | choice |",
-             "|---|---|---:|---:|---|---:|---:|---:|---|"]
+    lines = ["| case | method | test fit % | test RMSE | fit % vs y0 | diverged | α̂ | rules | "
+             "fit s | choice |",
+             "|---|---|---:|---:|---:|---|---:|---:|---:|---|"]
     for case in cases:
         for row in case["methods"]:
             status = row["status"]
@@ -474,16 +493,20 @@ def markdown(cases: list[dict[str, Any]]) -> str:
             note = row.get("reason") if status in ("error", "skipped") else _choice(row)
             lines.append(
                 f"| {case['name']} | {row['method']} | {_num(row.get('fit'), '.1f')} | "
-                f"{_num(row.get('rmse'), '.4g')} | {div} | {_num(row.get('alpha'), '.3f')} | "
+                f"{_num(row.get('rmse'), '.4g')} | {_num(row.get('fit_noise_free'), '.1f')} | "
+                f"{div} | {_num(row.get('alpha'), '.3f')} | "
                 f"{_num(row.get('rules'), 'd')} | {_num(row.get('fit_seconds'), '.2f')} | "
                 f"{note} |")
-    lines += ["", "| case | best peer | its fit % | fuzzy fit % | fuzzy beats it |",
-              "|---|---|---:|---:|---|"]
+    lines += ["", "| case | best peer | its fit % | fuzzy fit % | fuzzy beats it | "
+              "noise ceiling % |", "|---|---|---:|---:|---|---:|"]
     for case in cases:
         s = case["summary"]
         lines.append(f"| {case['name']} | {s['best_peer'] or '—'} | "
                      f"{_num(s['best_peer_fit'], '.1f')} | {_num(s['fuzzy_fit'], '.1f')} | "
-                     f"{s['fuzzy_beats_best_peer']} |")
+                     f"{s['fuzzy_beats_best_peer']} | {_num(s.get('noise_ceiling_fit'), '.1f')} |")
+    lines += ["", "fit % vs y0: the test free run scored against the noise-free output of a known "
+              "system. Noise ceiling: the noise-free output's own fit % against the measured "
+              "one (the true system's score)."]
     return "\n".join(lines)
 
 
@@ -614,9 +637,10 @@ def run(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentPars
                      else row.get("reason", row["status"]))
             print(f"    {method:<12} {shown} ({row.get('fit_seconds') or 0:.1f} s)",
                   file=sys.stderr, flush=True)
+        summary = {**summarise(rows), "noise_ceiling_fit": noise_ceiling(case)}
         results.append({"name": case.name, "kind": case.kind, **case.info, "n": len(case.y),
                         "n_train": n_train, "n_test": len(case.y) - n_train,
-                        "n_inputs": case.u.shape[1], "methods": rows, "summary": summarise(rows)})
+                        "n_inputs": case.u.shape[1], "methods": rows, "summary": summary})
 
     meta["wall_seconds"] = time.perf_counter() - t_start
     protocol = {"split": "first half trains, second half tests (middle row to the test half)",

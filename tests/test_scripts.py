@@ -147,7 +147,17 @@ def test_bench_accuracy_quick_numpy_and_fuzzy(tmp_path, capsys):
     assert meta["versions"]["torch"] and meta["cpu_count"] >= 1
     printed = capsys.readouterr().out
     assert printed.strip() == table.strip()
-    assert f"| {QUICK_CASE} | arx | {arx['fit']:.1f} | {arx['rmse']:.4g} | no |" in printed
+    assert (f"| {QUICK_CASE} | arx | {arx['fit']:.1f} | {arx['rmse']:.4g} | "
+            f"{arx['fit_noise_free']:.1f} | no |") in printed
+    # A known system: each row is also scored against the noise-free output, and the case has
+    # the true system's own score. With output noise of 1 % of the variance that is about 90 %.
+    ceiling = summary["noise_ceiling_fit"]
+    assert 85.0 < ceiling < 95.0
+    assert f"| {summary['fuzzy_fit']:.1f} | {summary['fuzzy_beats_best_peer']} | {ceiling:.1f} |" \
+        in printed or summary["fuzzy_fit"] is None
+    for row in rows.values():
+        if row["status"] == "ok":
+            assert row["fit_noise_free"] <= 100.0 and row["rmse_noise_free"] > 0.0
 
 
 def test_bench_accuracy_peers_skip_when_not_installed(monkeypatch):
@@ -169,6 +179,20 @@ def test_bench_accuracy_quick_peers(tmp_path):
         assert row["status"] in ("ok", "diverged"), row  # an "error" here is a bug in the runner
         assert row["candidates"] == (4 if name.startswith("frols") else 3)
     assert set(rows["n4sid"]["choice"]) == {"block_rows", "order"}
+
+
+def test_bench_accuracy_scores_the_true_system_at_the_noise_ceiling():
+    """The true output scores 100 % against itself and, against the measured one, the noise
+    ceiling; a recording (no known system) has none."""
+    bench = load_script("bench_accuracy")
+    case = bench.synthetic_cases([1], 240)[0]
+    n = bench.split_half(len(case.y))
+    y, y0 = case.y[n:], case.y0[n:]
+    expected = 100.0 * (1.0 - np.linalg.norm(y - y0) / np.linalg.norm(y - y.mean()))
+    assert bench.noise_ceiling(case) == pytest.approx(expected, rel=1e-12)
+    assert bench.scores(case.y0[n:], case.y0[n:])[0] == pytest.approx(100.0)
+    recording = bench.Case("r", "recording", case.u, case.y, {})
+    assert recording.y0 is None and bench.noise_ceiling(recording) is None
 
 
 def test_bench_accuracy_protocol_pieces():

@@ -71,8 +71,11 @@ def test_metrics_json_schema(experiment_dir):
     assert on_disk["name"] == "small" and on_disk["true_alpha"] == 0.6
     assert 0.0 < on_disk["alpha"] < 1.5
     assert on_disk["n_rules"] == 2
-    # θ (2 rules × 4) + centres (2 × 4) + widths (2) + α
-    assert on_disk["n_parameters"] == 8 + 8 + 2 + 1
+    # θ (2 rules × 4) + centres (2 × the antecedent's columns) + widths (2) + α
+    structure = on_disk["structure"]
+    kept = structure["antecedent"]
+    assert kept in [a["names"] for a in structure["antecedent_search"]]
+    assert on_disk["n_parameters"] == 8 + 2 * len(kept) + 2 + 1
     assert on_disk["fit_seconds"] > 0
     assert on_disk["n_train"] == 150 and on_disk["n_test"] == 150
     check_part_metrics(on_disk)

@@ -488,6 +488,9 @@ def _fit_details(model: FractionalTSModel, history: FitHistory, settings: dict) 
             "na": model.na,
             "nb": list(model.nb),
             "nk": list(model.nk),
+            # the φ columns that schedule the rules, and what antecedent="auto" compared
+            "antecedent": [model.regressor_names[i] for i in model.antecedent],
+            "antecedent_search": history.antecedents,
             "operating_point": {
                 "u0": model.u_offset.tolist(),
                 "y0": float(model.y_offset[0]),
@@ -637,6 +640,7 @@ PAPER_SETTINGS: dict[str, Any] = {
     "rule_score": "one_step",
     "offset": "none",
     "bias": False,
+    "antecedent": None,
     "guard": False,
 }
 ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, **PAPER_SETTINGS}

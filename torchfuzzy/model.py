@@ -197,20 +197,7 @@ class FractionalTSModel(nn.Module):
         self._channel_nb = tuple(b for b in self.nb for _ in range(p))
         self._channel_nk = tuple(k for k in self.nk for _ in range(p))
         self.n_regressors = self.na + sum(self._channel_nb)
-        if antecedent is None:
-            antecedent_t = tuple(range(self.n_regressors))
-        else:
-            antecedent_t = tuple(int(i) for i in antecedent)
-            if (
-                not antecedent_t
-                or len(set(antecedent_t)) != len(antecedent_t)
-                or not all(0 <= i < self.n_regressors for i in antecedent_t)
-            ):
-                raise ValueError(
-                    f"antecedent must be distinct indices of φ's {self.n_regressors} columns "
-                    f"(0 … {self.n_regressors - 1}: {self.regressor_names}), got {antecedent!r}"
-                )
-        self.antecedent = antecedent_t
+        self.antecedent = self._antecedent_columns(antecedent)
         self.bias = bool(bias)
         self.per_dimension_width = bool(per_dimension_width)
         self.learn_centers = bool(learn_centers)
@@ -239,6 +226,50 @@ class FractionalTSModel(nn.Module):
     @property
     def n_antecedents(self) -> int:
         return len(self.antecedent)
+
+    @property
+    def channel_columns(self) -> dict[str, tuple[int, ...]]:
+        """φ's column indices by the channel they lag, in φ's order: ``"y"`` (Δ^α y(k-1..na)),
+        then each input, or each input's feature (the labels of :attr:`regressor_names`)."""
+        out, start = {"y": tuple(range(self.na))}, self.na
+        for label, b in zip(self._channel_labels(), self._channel_nb):
+            out[label] = tuple(range(start, start + b))
+            start += b
+        return out
+
+    def set_antecedent(self, antecedent: Sequence[int] | None) -> FractionalTSModel:
+        """Schedule the rules by other φ columns (``None``: all of them).
+
+        The rule base lives in the old antecedent's space, so it is dropped (``set_rules``
+        again), and the standardisation is reset (``fit_standardization`` again).
+
+        Returns:
+            ``self``.
+
+        Raises:
+            ValueError: not distinct indices of φ's columns.
+        """
+        self.antecedent = self._antecedent_columns(antecedent)
+        d = len(self.antecedent)
+        self.z_mean = torch.zeros(d, dtype=self.z_mean.dtype, device=self.z_mean.device)
+        self.z_std = torch.ones(d, dtype=self.z_std.dtype, device=self.z_std.device)
+        self.scheduler, self.consequent = None, None
+        return self
+
+    def _antecedent_columns(self, antecedent: Sequence[int] | None) -> tuple[int, ...]:
+        if antecedent is None:
+            return tuple(range(self.n_regressors))
+        columns = tuple(int(i) for i in antecedent)
+        if (
+            not columns
+            or len(set(columns)) != len(columns)
+            or not all(0 <= i < self.n_regressors for i in columns)
+        ):
+            raise ValueError(
+                f"antecedent must be distinct indices of φ's {self.n_regressors} columns "
+                f"(0 … {self.n_regressors - 1}: {self.regressor_names}), got {antecedent!r}"
+            )
+        return columns
 
     @property
     def regressor_names(self) -> list[str]:

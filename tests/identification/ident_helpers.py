@@ -8,10 +8,10 @@ from torch import nn
 from torchfuzzy import academic_example
 
 # Small, fast settings shared by most fits: 200 training samples, φ of 4 columns, and the
-# paper's pipeline (fixed structure and α0, one-step rule count, no operating point, no guard),
-# so that each test sees the stage it is about.
+# paper's pipeline (fixed structure and α0, one-step rule count, every φ column in the antecedent,
+# no operating point, no guard), so that each test sees the stage it is about.
 SMALL = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rule_score": "one_step", "offset": "none",
-         "guard": False, "progress": False}
+         "antecedent": None, "guard": False, "progress": False}
 
 
 def small_data() -> tuple[torch.Tensor, torch.Tensor]:

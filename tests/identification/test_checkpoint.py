@@ -88,6 +88,10 @@ def test_resume_with_the_default_pipeline_is_bit_identical(data, tmp_path):
         assert_same_state(model, resumed)
         assert trace(resumed_history) == trace(history)
         assert resumed_history.guard == history.guard
+        # the antecedent "auto" chose comes back from the checkpoint
+        assert resumed.antecedent == model.antecedent
+        assert resumed_history.antecedents == history.antecedents
+    assert len(history.antecedents) > 1
 
 
 def test_resume_with_input_features_is_bit_identical(data, tmp_path):

@@ -25,6 +25,9 @@ class FitHistory:
             how many were tried, the held-out free-run profile over α), or ``None``.
         guard: with ``guard=True``, the held-out free-run MSE after each stage, the one-rule
             reference's, the stages whose result was reverted, and which model was kept.
+        antecedents: with ``antecedent="auto"``, each candidate's φ ``columns``, their
+            ``names``, its ``n_rules`` and held-out ``score`` (empty where one rule was all
+            the data allowed, or the antecedent was given).
     """
 
     records: list[dict] = field(default_factory=list)
@@ -35,6 +38,7 @@ class FitHistory:
     fit_seconds: float = 0.0
     structure: dict | None = None
     guard: dict | None = None
+    antecedents: list[dict] = field(default_factory=list)
 
     def alpha_trace(self) -> list[float]:
         """α after each iteration, all stages in order."""

@@ -144,7 +144,11 @@ def identify(
                 s, u_t, y_t, lengths, operating_point, ckpt, tick
             )
         u_t, y_t = u_t - u0, y_t - y0
-        model = _build(s, structure, u_t.shape[-1]).to(device=device, dtype=dtype)
+        # antecedent="auto" is chosen with the rules; a resumed fit takes its checkpoint's
+        antecedent = s.antecedent if s.antecedent != AUTO else None
+        if ckpt is not None:
+            antecedent = ckpt["model_settings"]["antecedent"]
+        model = _build(s, structure, u_t.shape[-1], antecedent).to(device=device, dtype=dtype)
         val = None
         if validation is not None:
             u_v, y_v, rows = _validation(validation, model.max_lag)
@@ -217,7 +221,9 @@ def _run_stages(
     return model
 
 
-def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSModel:
+def _build(
+    s: Settings, structure: Structure, n_inputs: int, antecedent: Sequence[int] | None
+) -> FractionalTSModel:
     lo, hi = s.alpha_bounds
     return FractionalTSModel(
         n_inputs,
@@ -228,7 +234,7 @@ def _build(s: Settings, structure: Structure, n_inputs: int) -> FractionalTSMode
         alpha=min(max(structure.alpha0, lo + 1e-9 * (hi - lo)), hi - 1e-9 * (hi - lo)),
         alpha_bounds=s.alpha_bounds,
         bias=structure.bias,
-        antecedent=s.antecedent,
+        antecedent=antecedent,
         per_dimension_width=s.per_dimension_width,
         learn_centers=s.learn_centers,
         input_features=structure.features,

@@ -27,10 +27,10 @@ from ..model import FractionalTSModel, SimulationDivergedError
 from .guard import local_models_stable
 from .history import FitHistory
 from .run import TrainingData
-from .settings import Resolved, Settings
+from .settings import AUTO, Resolved, Settings
 from .simulation import WindowedResidual, long_held_out
 
-__all__ = ["SCORERS", "choose_rules", "initialise"]
+__all__ = ["SCORERS", "antecedent_candidates", "choose_antecedent", "choose_rules", "initialise"]
 
 # A scorer gets (model, data, ridge) and returns score(centers, widths) -> float, lower is better:
 # the held-out cost of that rule base with θ solved by least squares on the fitted rows.
@@ -131,9 +131,11 @@ def choose_rules(
     s: Settings,
     resolved: Resolved,
     tick: Callable[[], None] | None = None,
+    one_rule: float | None = None,
 ) -> tuple[Tensor, Tensor, list[dict], dict | None]:
     """Centres and widths on the fitted rows; an automatic count is scored on the held-out rows
-    (``tick`` is called after each count grown from one: a progress bar).
+    (``tick`` is called after each count grown from one: a progress bar; ``one_rule`` is the
+    one-rule model's score when the caller has it: it does not depend on the antecedent).
 
     Returns:
         ``(centers, widths, rule_search, collapse)``: SKFCM's history and collapse report for an
@@ -153,7 +155,7 @@ def choose_rules(
         earlier = data.earlier()
         if earlier is not None:
             score = _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules))
-        return (*_grow_from_one(Z_head, score, s, resolved, tick), None)
+        return (*_grow_from_one(Z_head, score, s, resolved, tick, one_rule), None)
     score = SCORERS[s.rule_score](model, data, s.ridge)
     sk = SKFCM(delta=s.delta, alpha_w=s.alpha_w, max_clusters=resolved.max_rules)
     with warnings.catch_warnings():
@@ -179,12 +181,14 @@ def _grow_from_one(
     s: Settings,
     resolved: Resolved,
     tick: Callable[[], None] | None = None,
+    one_rule: float | None = None,
 ) -> tuple[Tensor, Tensor, list[dict]]:
     """The rule count grown from one: c rules (candidates → K-means → FCM) replace the best so
     far only if they lower its held-out score by ``GROWTH_MARGIN``; growth ends after
-    ``GROWTH_PATIENCE`` counts in a row without that, or at ``max_rules``."""
+    ``GROWTH_PATIENCE`` counts in a row without that, or at ``max_rules``. ``one_rule`` is the
+    one rule's score, where it is known already."""
     best = (row_mean(Z)[None], Z.new_ones(1))
-    best_score = score(*best)
+    best_score = score(*best) if one_rule is None else one_rule
     search = [{"n_clusters": 1, "score": _plain(best_score)}]
     misses = 0
     for c in range(2, min(resolved.grown_rules, all_int(Z.shape[0], like=Z)) + 1):
@@ -213,9 +217,102 @@ def initialise(
     resolved: Resolved,
     tick: Callable[[], None] | None = None,
 ) -> FitHistory:
-    """Standardisation statistics, the rule base and θ by global least squares (eq 20)."""
+    """Standardisation statistics, the antecedent (``"auto"``: :func:`choose_antecedent`), the
+    rule base and θ by global least squares (eq 20)."""
+    antecedents: list[dict] = []
+    rules = None
+    if s.antecedent == AUTO:
+        columns, rules, antecedents = choose_antecedent(model, data, s, resolved, tick)
+        model.set_antecedent(columns)
     model.fit_standardization(data.u, data.y, rows=data.real)
-    centers, widths, search, collapse = choose_rules(model, data, s, resolved, tick)
+    if rules is None:
+        rules = choose_rules(model, data, s, resolved, tick)
+    centers, widths, search, collapse = rules
     model.set_rules(centers, widths)
     model.fit_consequents(data.u, data.y, ridge=s.ridge, rows=data.real)
-    return FitHistory(rule_search=search, collapse=collapse)
+    return FitHistory(rule_search=search, collapse=collapse, antecedents=antecedents)
+
+
+def antecedent_candidates(model: FractionalTSModel) -> list[tuple[int, ...]]:
+    """What ``antecedent="auto"`` compares, first the one kept on a near-tie: every φ column
+    (the paper's), Δ^α y(k-1) (a NARX's nonlinearity in the output), the first lag of each
+    input channel (an input's), and these together. With input features only the first two:
+    the inputs' nonlinearity is then in φ already, before Δ^α, and rules scheduled by the inputs
+    as well multiply parameters by the basis size (pH with cubic features: a 2-rule base of 74
+    parameters on 746 rows won both held-out tails by 17 % and failed the test part)."""
+    columns = model.channel_columns
+    output = columns.pop("y")[:1]
+    inputs = tuple(c[0] for c in columns.values() if c)
+    out = [tuple(range(model.n_regressors))]
+    both = (output,) if model.features is not None else (output, inputs, output + inputs)
+    for candidate in both:
+        if candidate and candidate not in out:
+            out.append(candidate)
+    return out
+
+
+def choose_antecedent(
+    model: FractionalTSModel,
+    data: TrainingData,
+    s: Settings,
+    resolved: Resolved,
+    tick: Callable[[], None] | None = None,
+) -> tuple[tuple[int, ...], tuple | None, list[dict]]:
+    """The scheduling variables: each of :func:`antecedent_candidates` gets its own rule base
+    (as ``rules`` asks), scored by the held-out free-run MSE (the tail and one tail earlier,
+    where the data allow); a candidate replaces the best so far only if it lowers that by
+    ``GROWTH_MARGIN``. Where only one rule is possible every candidate is the same model, and
+    all of φ is kept.
+
+    Returns:
+        ``(columns, rules, tried)``: the kept φ columns, their :func:`choose_rules` result
+        (``None`` where nothing was compared) and, per candidate, its ``columns``, their
+        ``names``, ``n_rules`` and ``score``.
+    """
+    candidates = antecedent_candidates(model)
+    if len(candidates) == 1 or s.rules == 1 or (s.rules == AUTO and resolved.max_rules < 2):
+        return candidates[0], None, []
+    names = model.regressor_names
+    grown = s.rules == AUTO and s.rule_score == "free_run"  # its search scores what we compare
+    tried, rule_bases, one_rule = [], [], None
+    for columns in candidates:
+        model.set_antecedent(columns)
+        model.fit_standardization(data.u, data.y, rows=data.real)
+        rules = choose_rules(model, data, s, resolved, tick, one_rule if grown else None)
+        n = int(rules[0].shape[0])
+        if grown:
+            one_rule = next(r["score"] for r in rules[2] if r["n_clusters"] == 1)
+            one_rule = math.inf if one_rule is None else one_rule
+            score = next(r["score"] for r in rules[2] if r["n_clusters"] == n)
+        else:
+            score = _plain(_held_out_score(model, data, s)(*rules[:2]))
+        rule_bases.append(rules)
+        tried.append({
+            "columns": list(columns),
+            "names": [names[i] for i in columns],
+            "n_rules": n,
+            "score": score,
+        })
+    keep = _kept(tried)
+    return candidates[keep], rule_bases[keep], tried
+
+
+def _held_out_score(model: FractionalTSModel, data: TrainingData, s: Settings) -> ScoreFn:
+    """What antecedents are compared by: the free-run scorer on both tails (where they exist)."""
+    score = free_run_scorer(model, data, s.ridge, s.stable_rules)
+    earlier = data.earlier()
+    if earlier is None:
+        return score
+    return _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules))
+
+
+def _kept(tried: list[dict]) -> int:
+    """The first candidate, unless a later one beats the best so far by ``GROWTH_MARGIN``."""
+    keep = 0
+    for i, t in enumerate(tried):
+        best = tried[keep]["score"]
+        if t["score"] is not None and (
+            best is None or t["score"] < best * (1.0 - GROWTH_MARGIN)
+        ):
+            keep = i
+    return keep

@@ -233,20 +233,30 @@ class Bounds(_Kind):
 
 @dataclass(frozen=True)
 class Columns(_Kind):
-    """``None`` (all) or a non-empty sequence of distinct column indices."""
+    """``None`` (all) or a non-empty sequence of distinct column indices; with ``auto``, also
+    ``"auto"``."""
 
-    metavar: str = "I[,I…]"
+    auto: bool = False
 
-    def check(self, name: str, value: Any) -> tuple[int, ...] | None:
-        if value is None:
-            return None
+    @property
+    def metavar(self) -> str:  # type: ignore[override]
+        return "auto|all|I[,I…]" if self.auto else "all|I[,I…]"
+
+    def check(self, name: str, value: Any) -> tuple[int, ...] | str | None:
+        if value is None or (self.auto and value == AUTO):
+            return value
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or not value:
-            raise TypeError(f"{name} must be None or a non-empty sequence of ints, got {value!r}")
+            expected = "'auto', None" if self.auto else "None"
+            raise TypeError(
+                f"{name} must be {expected} or a non-empty sequence of ints, got {value!r}"
+            )
         return tuple(check_int(v, f"{name} entries", 0) for v in value)
 
-    def parse(self, text: str) -> tuple[int, ...] | None:
+    def parse(self, text: str) -> tuple[int, ...] | str | None:
         if text.lower() in ("none", "all"):
             return None
+        if self.auto and text.lower() == AUTO:
+            return AUTO
         return self._parsed(text, lambda t: tuple(int(c) for c in t.split(",")), "I[,I…]")
 
 
@@ -328,8 +338,13 @@ class Settings:
         "the operating point); 'auto' keeps it only if it lowers the held-out free-run error of "
         "the structure search by 2 %",
     )
-    antecedent: tuple[int, ...] | None = _setting(
-        None, Columns(), "structure", "φ columns that schedule the rules (default: all)"
+    antecedent: tuple[int, ...] | str | None = _setting(
+        AUTO,
+        Columns(auto=True),
+        "structure",
+        "φ columns that schedule the rules ('all' or None: every column, the paper's); 'auto' "
+        "also tries Δ^α y(k-1), the first lag of each input, and both, and keeps one only if "
+        "its rule base lowers the held-out free-run error by 2 %",
     )
     per_dimension_width: bool = _setting(
         False, Flag(), "structure", "one width per rule and antecedent dimension"

@@ -384,6 +384,8 @@ def run_fuzzy(
                                                           "nk": model.nk}}
     if model.features is not None:
         row["choice"]["features"] = model.features.basis
+    if model.n_antecedents < model.n_regressors:  # antecedent="auto" kept other than all of φ
+        row["choice"]["antecedent"] = ",".join(model.regressor_names[i] for i in model.antecedent)
     try:
         with torch.no_grad():
             y_hat = model.simulate(torch.from_numpy(u_test), y_init=y_tr, u_init=u_tr)

@@ -195,6 +195,20 @@ def test_bench_accuracy_scores_the_true_system_at_the_noise_ceiling():
     assert recording.y0 is None and bench.noise_ceiling(recording) is None
 
 
+def test_bench_accuracy_names_the_antecedent_it_kept():
+    """A fuzzy row says which φ columns schedule its rules when "auto" kept other than all of
+    φ (a NARX nonlinear in Δ^α y(k-1)), and nothing when it kept all of them."""
+    from torchfuzzy import fractional_narx
+
+    bench = load_script("bench_accuracy")
+    u, y, _ = fractional_narx(1000, alpha=0.5, seed=1)
+    u, y = u[:, None].numpy(), y.numpy()
+    row = bench.run_fuzzy(u[:500], y[:500], u[500:], na=2, nb=2, nk=1)
+    assert row["choice"]["antecedent"].startswith("Δy(k-1)")
+    row = bench.run_fuzzy(u[:500], y[:500], u[500:], na=2, nb=2, nk=1, antecedent=None)
+    assert "antecedent" not in row["choice"]
+
+
 def test_bench_accuracy_protocol_pieces():
     bench = load_script("bench_accuracy")
     assert bench.split_half(801) == 400 and bench.split_half(1024) == 512  # middle row to test

@@ -73,6 +73,8 @@ class RuleBase:
         a_names, b_names: column labels (``a_l1``, …; ``b_l1``, … or ``b1_l1``, … with several
             inputs).
         u0, y0: the operating point: the rules act on u - u0 and y - y0 (all zero: none).
+        antecedent: the names of the φ columns the centres live in (those of
+            :attr:`FractionalTSModel.regressor_names`).
     """
 
     centers: Tensor
@@ -85,6 +87,7 @@ class RuleBase:
     b_names: tuple[str, ...]
     u0: tuple[float, ...] = ()
     y0: float = 0.0
+    antecedent: tuple[str, ...] = ()
 
     @property
     def n_rules(self) -> int:
@@ -105,6 +108,8 @@ class RuleBase:
         if any(self.u0) or self.y0:
             u0 = ", ".join(f"{v:.{digits}g}" for v in self.u0)
             lines[1:1] = [f"Operating point: u0 = ({u0}), y0 = {self.y0:.{digits}g}"]
+        if self.antecedent:
+            lines[-1:-1] = [f"Rules scheduled by: {', '.join(self.antecedent)}"]
         lines.append("| Rule | " + " | ".join(names) + " |")
         lines.append("|---|" + "---:|" * len(names))
         for i, row in enumerate(values.tolist(), start=1):
@@ -726,6 +731,7 @@ class FractionalTSModel(nn.Module):
             b_names=b_names,
             u0=tuple(float(v) for v in self.u_offset),
             y0=float(self.y_offset[0]),
+            antecedent=tuple(self.regressor_names[i] for i in self.antecedent),
         )
 
     # -- persistence ----------------------------------------------------------------------------

@@ -45,6 +45,10 @@ def test_set_antecedent_drops_the_rule_base_and_keeps_dtype_and_device():
     built = FractionalTSModel(1, na=2, nb=2, antecedent=(0,)).double()
     built.set_rules(torch.zeros(2, 1, dtype=torch.float64))
     built.load_state_dict(m.state_dict())
+    # the rule table says what the centres schedule
+    m.consequent.load_solution(torch.zeros(2, 4, dtype=torch.float64))
+    assert m.rules().antecedent == ("Δy(k-1)",)
+    assert "Rules scheduled by: Δy(k-1)\n" in m.rules().to_markdown()
     assert m.set_antecedent(None).antecedent == (0, 1, 2, 3)
     for bad in ((), (0, 0), (4,), (-1,)):
         with pytest.raises(ValueError, match="distinct indices of φ's 4 columns"):

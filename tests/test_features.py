@@ -43,6 +43,27 @@ def test_partition_features_split_the_input_and_peak_at_their_centres():
     assert f.names(["u1", "u2"])[:2] == ["u1·μ1", "u1·μ2"]
 
 
+def test_the_partition_is_held_at_its_edge_and_the_polynomial_extrapolates_as_itself():
+    """Beyond the range it was fitted on, each partition feature keeps its value at the nearest
+    edge (its sets say nothing past the outer ones); the polynomial, a global form, stays
+    u, u²/r, u³/r² everywhere."""
+    g = torch.Generator().manual_seed(2)
+    u = torch.rand(1, 200, 2, generator=g, dtype=F64) * torch.tensor([3.0, 0.5], dtype=F64) - 1.0
+    part = InputFeatures(2, "partition", sets=3).fit(u)
+    low, high = part.low.to(F64), part.high.to(F64)
+    outside = torch.stack([low - 2.0, high + 3.0, low - 1e-3, high + 50.0])[None]  # (1, 4, 2)
+    edges = torch.stack([low, high, low, high])[None]
+    torch.testing.assert_close(part(outside), part(edges), rtol=0, atol=0)
+    inside = low + (high - low) * torch.rand(1, 50, 2, generator=g, dtype=F64)
+    unclipped = (inside[..., None] * part._memberships(inside)).reshape(1, 50, 6)
+    torch.testing.assert_close(part(inside), unclipped, rtol=0, atol=0)
+    poly = InputFeatures(2, "poly", degree=3).fit(u)
+    r = torch.maximum(low.abs(), high.abs())
+    for x in (inside, outside):
+        expected = torch.stack([x, x**2 / r, x**3 / r**2], dim=-1).reshape(1, x.shape[1], 6)
+        torch.testing.assert_close(poly(x), expected, rtol=1e-14, atol=1e-14)
+
+
 @pytest.mark.parametrize("basis", BASES)
 def test_gradcheck_wrt_the_input(basis):
     g = torch.Generator().manual_seed(1)

@@ -17,7 +17,14 @@ training data:
   point like every deviation.
 
 The training range is stored in buffers (:meth:`InputFeatures.fit`), so ``simulate``, save/load
-and export carry the basis with the model.
+and export carry the basis with the model. Beyond that range the partition is held at its edge
+value (u is clipped to the range first): its sets interpolate gains between levels the data
+visited, and say nothing past the outer ones, where the edge gain would extrapolate a
+saturation linearly (a known-truth saturating Hammerstein whose test input reached −4.0 against
+a training minimum of −2.0 scored 5.7 % so and 75.0 % held at the edge:
+``scripts/bench_accuracy.py``'s ``hammerstein_sat_a0.8_noise_s1``). The polynomial is a global
+form and extrapolates as itself: a true u² keeps growing beyond the range (held at the edge, the
+academic example's seed 1 fell from 57.1 % to 51.7 %).
 
 Shape:
     u ``(batch, time, n_inputs)`` → ``(batch, time, n_features)``, the features of input 1
@@ -132,7 +139,8 @@ class InputFeatures(nn.Module):
             s = u / r
             powers = [u * s ** (p - 1) for p in range(1, self.degree + 1)]
             out = torch.stack(powers, dim=-1)  # (batch, time, n_inputs, degree)
-        else:
+        else:  # held at the edge beyond the training range (module docstring)
+            u = torch.minimum(torch.maximum(u, self.low.to(u.dtype)), self.high.to(u.dtype))
             out = u[..., None] * self._memberships(u)
         return out.reshape(*u.shape[:-1], self.n_features)
 

@@ -329,7 +329,7 @@ def test_importing_plots_does_not_import_pyplot() -> None:
 
 def test_log_axes_are_labelled_in_plain_text_without_mathtext() -> None:
     """The J axes label 10⁻² and 2×10⁻² on the ticks matplotlib labels, and a process that draws
-    them never builds mathtext's parser (a quarter of a second of a cold ``torchfuzzy demo``)."""
+    them never builds mathtext's parser (a cost a cold ``torchfuzzy demo`` paid for them alone)."""
     code = """
 import sys
 import matplotlib.mathtext

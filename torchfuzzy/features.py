@@ -21,7 +21,7 @@ and export carry the basis with the model. Beyond that range the partition is he
 value (u is clipped to the range first): its sets interpolate gains between levels the data
 visited, and say nothing past the outer ones, where the edge gain would extrapolate a
 saturation linearly (a known-truth saturating Hammerstein whose test input reached −4.0 against
-a training minimum of −2.0 scored 5.7 % so and 75.0 % held at the edge:
+a training minimum of −2.0 scored 5.7 % with the edge gain and 75.0 % held at the edge:
 ``scripts/bench_accuracy.py``'s ``hammerstein_sat_a0.8_noise_s1``). The polynomial is a global
 form and extrapolates as itself: a true u² keeps growing beyond the range (held at the edge, the
 academic example's seed 1 fell from 57.1 % to 51.7 %).

@@ -41,8 +41,8 @@ _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 class _PowerFormatter(LogFormatter):
     """Log-axis labels in plain text (10⁻², 2×10⁻²) on the ticks matplotlib would label.
 
-    Its default writes them in mathtext, whose parser a process builds on first use: about a
-    quarter of a second of a cold ``torchfuzzy demo``, for four tick labels.
+    Its default writes them in mathtext, whose parser a process builds on first use; in a cold
+    ``torchfuzzy demo`` these tick labels were its only use.
     """
 
     def __call__(self, x: float, pos: int | None = None) -> str:
@@ -58,7 +58,7 @@ def _log_scale(axis: Any) -> None:
     """A logarithmic y axis labelled by :class:`_PowerFormatter`."""
     axis.set_yscale("log")
     axis.yaxis.set_major_formatter(_PowerFormatter())
-    axis.yaxis.set_minor_formatter(_PowerFormatter(labelOnlyBase=False))
+    axis.yaxis.set_minor_formatter(_PowerFormatter())
 
 
 def _new_figure(n_rows: int, *, width: float = 8.0, row_height: float = 2.4) -> Figure:

@@ -144,17 +144,14 @@ def choose_rules(
     with torch.no_grad():
         Z_all = model._standardise(model._regressors(data.u, data.y))
     Z_head = Z_all[data.fit]
-    if s.rules == 1 or (s.rules == "auto" and resolved.max_rules < 2):
+    if _one_rule_only(s, resolved):
         # One rule: the fractional ARX (also all that the rows support for an automatic count).
         return row_mean(Z_head)[None], Z_head.new_ones(1), [], None
     if s.rules != "auto":
         return (*_fixed_count(Z_head, int(s.rules), s.alpha_w), [], None)
 
     if s.rule_score == "free_run":
-        score = free_run_scorer(model, data, s.ridge, s.stable_rules)
-        earlier = data.earlier()
-        if earlier is not None:
-            score = _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules))
+        score = _held_out_score(model, data, s)
         return (*_grow_from_one(Z_head, score, s, resolved, tick, one_rule), None)
     score = SCORERS[s.rule_score](model, data, s.ridge)
     sk = SKFCM(delta=s.delta, alpha_w=s.alpha_w, max_clusters=resolved.max_rules)
@@ -270,7 +267,7 @@ def choose_antecedent(
         ``names``, ``n_rules`` and ``score``.
     """
     candidates = antecedent_candidates(model)
-    if len(candidates) == 1 or s.rules == 1 or (s.rules == AUTO and resolved.max_rules < 2):
+    if len(candidates) == 1 or _one_rule_only(s, resolved):
         return candidates[0], None, []
     names = model.regressor_names
     grown = s.rules == AUTO and s.rule_score == "free_run"  # its search scores what we compare
@@ -297,8 +294,14 @@ def choose_antecedent(
     return candidates[keep], rule_bases[keep], tried
 
 
+def _one_rule_only(s: Settings, resolved: Resolved) -> bool:
+    """One rule asked for, or all that the rows support for an automatic count."""
+    return s.rules == 1 or (s.rules == AUTO and resolved.max_rules < 2)
+
+
 def _held_out_score(model: FractionalTSModel, data: TrainingData, s: Settings) -> ScoreFn:
-    """What antecedents are compared by: the free-run scorer on both tails (where they exist)."""
+    """The free-run scorer on the tail and one tail earlier (where the data allow): what the
+    rule growth and the antecedents are compared by."""
     score = free_run_scorer(model, data, s.ridge, s.stable_rules)
     earlier = data.earlier()
     if earlier is None:

@@ -169,8 +169,8 @@ class LinearFreeRun:
         self.first_start = all_int(min(self.starts), "min", like=y)
         self.centre = 0.5 * (lo + hi)
         self.bound = divergence_factor * torch.clamp(0.5 * (hi - lo), min=1e-300)
-        # A short group's tail is run as the dense triangular system; a long one's by FFT
-        # products (neither builds a (tail × length) matrix).
+        # A short group's tail is run as the dense triangular system, read from strided windows
+        # of g (no index matrix); a long one's by FFT products (no (tail × length) matrix).
         self.dense = [(n - t0) * n <= DENSE_MAX for _, t0, n in self.groups]
         # FFT path: the measured past's share of Δ^α ŷ(k), Σ_{j<t0} w_{k-j} y(j), is the same
         # for every candidate at this α: Δ^α y(k) less the tail's own part (a short product).

@@ -33,7 +33,15 @@ The peers (the ``bench`` extra) are skipped, with a row that says so, when not i
 Everything runs on one thread (see THREADS).
 
     python scripts/bench_accuracy.py [--data DIR] [--out runs/bench_accuracy] [--only NAME ...]
-        [--methods NAME ...] [--seeds 1 2 3] [--quick]
+        [--methods NAME ...] [--seeds 1 2 3] [--repeat N] [--quick]
+
+Fit times: one run's time on a shared machine drifts by 2x between runs minutes apart. With
+``--repeat N`` every method of a case is run N times, in rounds (each round runs every method
+once, so drift falls on all of them alike); a row's ``fit_seconds`` is then the median of its
+runs (all in ``fit_seconds_runs``), its scores are the first run's, and ``repeats_agree`` says
+whether every run gave the same test output. Each case's summary gives
+``features_time_ratio``: the median fit time with input features over the median without
+(issue 11's "fit time <= 2x").
 
 Writes OUT/results.json (strict JSON) and OUT/results.md (the table printed on stdout).
 """
@@ -58,6 +66,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
 import shlex  # noqa: E402
+import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -459,6 +468,21 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def merge_repeats(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One row from a method's repeated runs of a case: the first run's scores, the median
+    fit time, every run's time, and whether the runs agree (same status and test scores)."""
+    row = dict(runs[0])
+    if len(runs) == 1:
+        return row
+    times = [r.get("fit_seconds") for r in runs]
+    if all(t is not None for t in times):
+        row["fit_seconds"] = statistics.median(times)
+        row["fit_seconds_runs"] = times
+    same = ("status", "fit", "rmse", "alpha", "rules")
+    row["repeats_agree"] = all(all(r.get(k) == runs[0].get(k) for k in same) for r in runs)
+    return row
+
+
 def noise_ceiling(case: Case) -> float | None:
     """The test fit % of the noise-free output itself against the measured one: what the true
     system scores, and so the most any model can be expected to (``None`` for a recording)."""
@@ -500,15 +524,17 @@ def markdown(cases: list[dict[str, Any]]) -> str:
                 f"{_num(row.get('rules'), 'd')} | {_num(row.get('fit_seconds'), '.2f')} | "
                 f"{note} |")
     lines += ["", "| case | best peer | its fit % | fuzzy fit % | fuzzy beats it | "
-              "noise ceiling % |", "|---|---|---:|---:|---|---:|"]
+              "noise ceiling % | features / none fit time |", "|---|---|---:|---:|---|---:|---:|"]
     for case in cases:
         s = case["summary"]
         lines.append(f"| {case['name']} | {s['best_peer'] or '—'} | "
                      f"{_num(s['best_peer_fit'], '.1f')} | {_num(s['fuzzy_fit'], '.1f')} | "
-                     f"{s['fuzzy_beats_best_peer']} | {_num(s.get('noise_ceiling_fit'), '.1f')} |")
+                     f"{s['fuzzy_beats_best_peer']} | {_num(s.get('noise_ceiling_fit'), '.1f')} | "
+                     f"{_num(s.get('features_time_ratio'), '.2f')} |")
     lines += ["", "fit % vs y0: the test free run scored against the noise-free output of a known "
               "system. Noise ceiling: the noise-free output's own fit % against the measured "
-              "one (the true system's score)."]
+              "one (the true system's score). fit s: with --repeat, the median of the runs; "
+              "features / none: the fuzzy_features row's fit time over the fuzzy row's."]
     return "\n".join(lines)
 
 
@@ -535,9 +561,14 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         beats = "no (diverged)"
     else:
         beats = "yes" if fuzzy_fit > best["fit"] else "no"
+    features = next((r for r in rows if r["method"] == "fuzzy_features"), None)
+    ratio = None
+    if fuzzy and features and fuzzy.get("fit_seconds") and features.get("fit_seconds"):
+        ratio = features["fit_seconds"] / fuzzy["fit_seconds"]
     return {"best_peer": best["method"] if best else None,
             "best_peer_fit": best["fit"] if best else None,
-            "fuzzy_fit": fuzzy_fit, "fuzzy_beats_best_peer": beats}
+            "fuzzy_fit": fuzzy_fit, "fuzzy_beats_best_peer": beats,
+            "features_time_ratio": ratio}
 
 
 def environment(argv: Sequence[str], script: str = "scripts/bench_accuracy.py") -> dict[str, Any]:
@@ -596,10 +627,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3],
                         help="seeds of the known-truth suite")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="run every method N times in rounds: fit_seconds is the median")
     parser.add_argument("--quick", action="store_true",
                         help="tiny grids, short synthetic records, tiny fuzzy iteration counts")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error(f"--repeat must be >= 1, got {args.repeat}")
     previous = torch.get_num_threads()
     torch.set_num_threads(THREADS)
     try:
@@ -631,14 +666,17 @@ def run(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentPars
         n_train = split_half(len(case.y))
         print(f"[{i}/{len(cases)}] {case.name}: {n_train} train, {len(case.y) - n_train} test, "
               f"{case.u.shape[1]} input(s)", file=sys.stderr, flush=True)
-        rows = []
-        for method in args.methods:
-            row = run_method(method, case, grid)
-            rows.append(row)
-            shown = (f"fit {row['fit']:.1f} %" if row.get("fit") is not None
-                     else row.get("reason", row["status"]))
-            print(f"    {method:<12} {shown} ({row.get('fit_seconds') or 0:.1f} s)",
-                  file=sys.stderr, flush=True)
+        runs: dict[str, list[dict[str, Any]]] = {method: [] for method in args.methods}
+        for round_ in range(args.repeat):
+            for method in args.methods:
+                row = run_method(method, case, grid)
+                runs[method].append(row)
+                shown = (f"fit {row['fit']:.1f} %" if row.get("fit") is not None
+                         else row.get("reason", row["status"]))
+                which = f" run {round_ + 1}/{args.repeat}" if args.repeat > 1 else ""
+                print(f"    {method:<12} {shown} ({row.get('fit_seconds') or 0:.1f} s){which}",
+                      file=sys.stderr, flush=True)
+        rows = [merge_repeats(runs[method]) for method in args.methods]
         summary = {**summarise(rows), "noise_ceiling_fit": noise_ceiling(case)}
         results.append({"name": case.name, "kind": case.kind, **case.info, "n": len(case.y),
                         "n_train": n_train, "n_test": len(case.y) - n_train,

@@ -160,6 +160,42 @@ def test_bench_accuracy_quick_numpy_and_fuzzy(tmp_path, capsys):
             assert row["fit_noise_free"] <= 100.0 and row["rmse_noise_free"] > 0.0
 
 
+def test_bench_accuracy_repeat_times_every_method_in_rounds(tmp_path):
+    """--repeat 2: each row's fit time is the median of its two runs, the runs agree (identify
+    is deterministic), and the summary gives the features / none ratio of those medians."""
+    bench = load_script("bench_accuracy")
+    out = tmp_path / "accuracy"
+    doc = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--repeat", "2",
+                      "--methods", "fuzzy", "fuzzy_features",
+                      "--data", str(tmp_path / "no_recordings"), "--out", str(out)])
+    (case,) = doc["cases"]
+    rows = {r["method"]: r for r in case["methods"]}
+    for row in rows.values():
+        runs = row["fit_seconds_runs"]
+        assert len(runs) == 2 and all(t > 0 for t in runs)
+        assert row["fit_seconds"] == pytest.approx((runs[0] + runs[1]) / 2)
+        assert row["repeats_agree"] is True
+    ratio = case["summary"]["features_time_ratio"]
+    assert ratio == pytest.approx(rows["fuzzy_features"]["fit_seconds"]
+                                  / rows["fuzzy"]["fit_seconds"])
+    assert f"| {ratio:.2f} |" in (out / "results.md").read_text()
+    with pytest.raises(SystemExit):
+        bench.main(["--repeat", "0"])
+
+
+def test_bench_accuracy_merge_repeats():
+    bench = load_script("bench_accuracy")
+    runs = [{"method": "fuzzy", "status": "ok", "fit": 80.0, "rmse": 0.1, "fit_seconds": s}
+            for s in (3.0, 1.0, 2.0)]
+    row = bench.merge_repeats(runs)
+    assert row["fit_seconds"] == 2.0 and row["fit_seconds_runs"] == [3.0, 1.0, 2.0]
+    assert row["repeats_agree"] is True and row["fit"] == 80.0
+    runs[1] = {**runs[1], "fit": 79.0}
+    assert bench.merge_repeats(runs)["repeats_agree"] is False
+    single = bench.merge_repeats(runs[:1])  # one run: the row as it was
+    assert single == runs[0] and "fit_seconds_runs" not in single
+
+
 def test_bench_accuracy_peers_skip_when_not_installed(monkeypatch):
     bench = load_script("bench_accuracy")
     monkeypatch.setattr(bench, "_installed", lambda package: False)

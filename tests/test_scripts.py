@@ -284,6 +284,24 @@ def test_bench_accuracy_failures_are_rows(monkeypatch):
     assert bench.summarise([arx, fuzzy])["fuzzy_beats_best_peer"] == "n/a"
 
 
+def test_bench_structure_tiny(tmp_path):
+    """Both ways of the search time one recording and choose the same structure."""
+    from torchfuzzy import fractional_narx
+
+    u, y, _ = fractional_narx(240, alpha=0.5, seed=1)
+    data = tmp_path / "daisy"
+    data.mkdir()
+    np.savetxt(data / "narx.txt", np.stack([u.numpy(), y.numpy()], axis=1))
+    out = tmp_path / "bench"
+    results = load_script("bench_structure").main(["--repeats", "1", "--data", str(data),
+                                                   "--out", str(out)])
+    row = results["narx"]
+    assert len(row["factor"]) == len(row["own"]) == 1 and row["ratio"] > 0
+    assert row["same_choice"] is True
+    assert json.loads((out / "results.json").read_text()) == results
+    assert "narx" in (out / "results.txt").read_text()
+
+
 def test_bench_cli_tiny(tmp_path):
     out = tmp_path / "bench"
     results = load_script("bench_cli").main(["--help-runs", "1", "--demo-runs", "0",

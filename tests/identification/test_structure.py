@@ -83,6 +83,27 @@ def test_the_fft_path_and_its_qr_factor_give_the_dense_numbers(monkeypatch, span
     assert fast == pytest.approx(dense, rel=1e-10)
 
 
+@pytest.mark.parametrize("bias", [False, True])
+def test_the_dense_path_takes_its_least_squares_from_the_qr_factor(bias):
+    """A short recording's candidates inside the span solve from the span's QR factor and take
+    their tail rows from its φ, to the numbers of building and solving each one's own; a
+    candidate outside the span still solves its own."""
+    u1, y1 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=1)
+    u2, y2 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=2)
+    u = torch.stack([u1, torch.cat([u2[:330], u2[329:330].expand(70)])])[..., None]
+    y = torch.stack([y1, torch.cat([y2[:330], y2[329:330].expand(70)])])[..., None]
+    args = (u, y, 0.5, (250, 260))
+    candidates = [(2, (2,), (1,)), (3, (1,), (0,)), (1, (3,), (1,)), (3, (4,), (0,)),
+                  (4, (2,), (1,))]
+    own = LinearFreeRun(*args, lengths=(400, 330), bias=bias)
+    run = LinearFreeRun(*args, lengths=(400, 330), span=(3, 4), bias=bias)
+    assert run.dense == [True, True] and run.factor is not None and own.factor is None
+    assert run._theta(2, (2,), (1,)) is not None and run._theta(4, (2,), (1,)) is None
+    assert [run.rmse(*c) for c in candidates] == pytest.approx(
+        [own.rmse(*c) for c in candidates], rel=1e-10
+    )
+
+
 def test_a_long_tail_is_scored_on_its_first_tail_max_samples(monkeypatch):
     """The FFT path scores the first TAIL_MAX samples of a tail, after the whole measured past:
     the same as a recording that ends there."""

@@ -33,7 +33,6 @@ from torch import Tensor
 from .._io import finite_json
 from ..consequent import _solve_consequents
 from ..distributed import (
-    all_any,
     all_int,
     all_max,
     all_min,
@@ -64,9 +63,8 @@ ALPHA_STEPS = 10
 REFINE_KEEP = ALPHA_STEPS + 2
 
 # Above this many (tail × length) entries a held-out free run is solved by FFT products
-# (O(N log N)) instead of the dense triangular system (O(N²) memory), and the least squares of
-# every candidate come from one QR factor per α; below it, the dense path the development
-# recordings have always taken.
+# (O(N log N)) instead of the dense triangular system (O(N²) memory). On either path the least
+# squares of every candidate inside the search's span come from one QR factor per α.
 DENSE_MAX = 1 << 22
 
 # On the FFT path the held-out free run scores at most this many samples of each tail (its
@@ -122,10 +120,11 @@ class LinearFreeRun:
         ridge: relative ridge of the LS solve.
         divergence_factor: a run leaving centre ± factor · half-range of the training output
             counts as diverged (SPEC §5.3).
-        span: ``(na, lags)``: on the FFT path, the QR factor of the fitted rows is computed
-            once for the output lags 1..na and the input lags 0..lags-1 of every input, and a
-            candidate inside that span takes its least squares from it (``None``: each
-            candidate solves its own).
+        span: ``(na, lags)``: the QR factor of the fitted rows is computed once for the
+            output lags 1..na and the input lags 0..lags-1 of every input, and a candidate
+            inside that span takes its least squares from it, and a dense tail its rows from
+            that φ (``None``: each candidate builds and solves its own; the same numbers to
+            rounding, at about twice the cost).
         spectra: a cache of the signals' spectra shared by the runs of several α over the same
             ``u``, ``y`` and ``t0``: on the FFT path Δ^α then transforms only the weights
             (:func:`_difference`, the same values as ``_gl_difference``).
@@ -182,9 +181,7 @@ class LinearFreeRun:
                 past = self.dy[rows, :stop, 0].clone()
                 past[:, t0:] -= tail
                 self.past[g] = past
-        # (whether any process has a long recording: the factor spans every process's rows)
-        long = all_any(bool(self.past), like=y)
-        self.factor = None if span is None or not long else self._factor(*span)
+        self.factor = None if span is None else self._factor(*span)
 
     def _factor(self, na: int, lags: int) -> tuple[int, int, Tensor] | None:
         """``(na, lags, R)``: R of the QR factorisation of [φ | y] over the fitted rows k >= k0
@@ -202,7 +199,19 @@ class LinearFreeRun:
         R = torch.linalg.qr(X, mode="r").R
         if world_size() > 1:  # the factor of every process's rows: R of their stacked Rs
             R = torch.linalg.qr(gather_rows(R), mode="r").R
+        # A dense tail's rows are the span's columns of φ: kept (a short recording's, a few
+        # hundred kB) so that a candidate's forcing is one column gather, not its own φ.
+        self.span_phi = phi if any(self.dense) else None
         return na, lags, R
+
+    def _columns(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> list[int]:
+        """The span's φ columns of a candidate inside it (output lags, then each input's)."""
+        span_na, lags, _ = self.factor
+        return list(range(na)) + [
+            span_na + j * lags + lag
+            for j, (b, k) in enumerate(zip(nb, nk))
+            for lag in range(k, k + b)
+        ]
 
     def _theta(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> Tensor | None:
         """θ from the span's factor, with the few rows below the span's first row added as
@@ -212,11 +221,7 @@ class LinearFreeRun:
         span_na, lags, R = self.factor
         if na > span_na or any(b and k + b > lags for b, k in zip(nb, nk)):
             return None
-        cols = list(range(na)) + [
-            span_na + j * lags + lag
-            for j, (b, k) in enumerate(zip(nb, nk))
-            for lag in range(k, k + b)
-        ] + ([R.shape[-1] - 2] if self.bias else [])
+        cols = self._columns(na, nb, nk) + ([R.shape[-1] - 2] if self.bias else [])
         k0, first = _k0(na, nb, nk), max(span_na, lags - 1)
         low = lag_regressor(self.dy[:, :first], self.du[:, :first], na, nb, nk)  # rows k0 … first-1
         low = torch.cat([low, low.new_ones(*low.shape[:-1], int(self.bias))], dim=-1)
@@ -236,9 +241,8 @@ class LinearFreeRun:
             return math.inf
         theta = self._theta(na, nb, nk)
         phi = None
-        if theta is None or any(self.dense):
-            phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
         if theta is None:
+            phi = lag_regressor(self.dy, self.du, na, nb, nk)  # rows k0 … T-1
             target = y[:, k0:, 0]
             row = torch.arange(phi.shape[1], device=y.device)[None, :]
             fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
@@ -254,9 +258,16 @@ class LinearFreeRun:
                     y_sim = self._fft_run(g, theta, na, nb, nk, idx, t0, stop)
                 else:
                     stop = n
+                    if phi is None:  # θ came from the factor: the tail's rows of the span's φ
+                        first = self.y.shape[1] - self.span_phi.shape[1]
+                        rows = self.span_phi[idx, t0 - first : n - first][
+                            ..., self._columns(na, nb, nk)
+                        ]
+                    else:
+                        rows = phi[idx, t0 - k0 : n - k0]
                     y_sim = _dense_run(
                         _feedback(theta, self.w, na, y.shape[1] + 1),
-                        self._forcing(phi[idx, t0 - k0 : n - k0], theta, na),  # the input part
+                        self._forcing(rows, theta, na),  # the input part
                         y[idx, :t0, 0],
                     )
             if not bool(torch.isfinite(y_sim).all()) or bool(
@@ -314,11 +325,14 @@ def _difference(x: Tensor, alpha: Tensor, spectra: dict[int, Tensor]) -> tuple[T
 
 
 def _feedback(theta: Tensor, w: Tensor, na: int, n: int) -> Tensor:
-    """g(d) = Σ_i θ_i w_{d-i}, d = 0 … n-1: ŷ(k) depends on ŷ(k-d) through Δ^α ŷ(k-i)."""
-    g = theta.new_zeros(n)
-    for i in range(1, min(na, n - 1) + 1):
-        g[i:] = g[i:] + theta[i - 1] * w[: n - i]
-    return g
+    """g(d) = Σ_i θ_i w_{d-i}, d = 0 … n-1: ŷ(k) depends on ŷ(k-d) through Δ^α ŷ(k-i).
+
+    One product with the length-na windows of w behind na zeros (window d holds w_{d-na} …
+    w_{d-1}, zero where negative), not a pass over w per output lag."""
+    if na == 0:
+        return theta.new_zeros(n)
+    padded = torch.cat([w.new_zeros(na), w[: n - 1]])
+    return padded.unfold(0, na, 1)[:n] @ theta[:na].flip(0)
 
 
 def _dense_run(g: Tensor, c: Tensor, past: Tensor) -> Tensor:
@@ -595,6 +609,26 @@ def _earlier_report(best: Candidate, tried: list[Candidate]) -> dict | None:
     return {"rmse": best.earlier if held else None, "diverged": not held}
 
 
+# How many structures the report ranks (each at its best α).
+RANKING_SIZE = 5
+
+
+def _ranking(tried: list[Candidate], repeats: int) -> list[dict]:
+    """The ``RANKING_SIZE`` best distinct structures, each at its best α, lowest held-out RMSE
+    first (a vetoed one, ``inf``, never ranks), with nb and nk per input."""
+    out: list[dict] = []
+    seen: set[tuple] = set()
+    for c in sorted(tried, key=lambda c: c.rmse):
+        key = (c.na, c.nb, c.nk)
+        if not math.isfinite(c.rmse) or key in seen:
+            continue
+        seen.add(key)
+        out.append(Candidate(c.na, c.nb[::repeats], c.nk[::repeats], c.alpha, c.rmse).to_dict())
+        if len(out) == RANKING_SIZE:
+            break
+    return out
+
+
 def alpha_grid(bounds: tuple[float, float]) -> list[float]:
     """Ten orders spread over the open interval, the first three close to its lower end.
 
@@ -735,6 +769,7 @@ def choose_structure(
         "best": best.to_dict(),
         "earlier": _earlier_report(best, tried),
         "candidates": len(tried),
+        "ranking": _ranking(tried, repeats),
         "alpha_profile": [{"alpha": c["alpha"], "rmse": c["rmse"]} for c in profile],
         "alpha_at_grid_end": at_bound,
         "holdout_start": _starts(t0),

@@ -1,0 +1,116 @@
+"""Time of the structure search alone, with its least squares from one QR factor per α (the
+default) against each candidate building and solving its own (what short recordings took
+before), run by run on the same data.
+
+The search is ``identify``'s whole structure phase (``pipeline._structure_and_offset``: the
+search without and with a constant term, and with ``--features`` each input basis too) on the
+first half of every DaISy recording, with the default settings. The two ways alternate, one
+after the other, ``--repeats`` times, so that the machine's drift falls on both alike; the
+table gives each one's median and their ratio, and checks that both chose the same structure
+and α to 1e-9.
+
+    python scripts/bench_structure.py [--repeats 5] [--features] [--data DIR] [--out DIR]
+
+Writes OUT/results.txt (the printed table) and OUT/results.json (every run's time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+import torchfuzzy
+from torchfuzzy.identification import pipeline, structure
+from torchfuzzy.identification.settings import Settings
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_accuracy import DEFAULT_DATA, recording_cases, split_half
+
+
+@contextlib.contextmanager
+def own_least_squares():
+    """Every candidate builds its φ and solves its own least squares (no QR factor)."""
+    factor = structure.LinearFreeRun._factor
+    structure.LinearFreeRun._factor = lambda self, na, lags: None
+    try:
+        yield
+    finally:
+        structure.LinearFreeRun._factor = factor
+
+
+def search(u: torch.Tensor, y: torch.Tensor, features: bool) -> tuple[float, tuple]:
+    """Seconds of one structure phase and what it chose."""
+    s = Settings(input_features="auto" if features else "none")
+    t0 = time.perf_counter()
+    _, _, st = pipeline._structure_and_offset(s, u, y, None, None, None)
+    seconds = time.perf_counter() - t0
+    return seconds, (st.na, st.nb, st.nk, st.alpha0, st.features, st.bias,
+                     st.report["best"]["rmse"])
+
+
+def same(a: tuple, b: tuple) -> bool:
+    return a[:3] == b[:3] and a[4:6] == b[4:6] and math.isclose(a[3], b[3], rel_tol=1e-9) and (
+        math.isclose(a[6], b[6], rel_tol=1e-9))
+
+
+def _cell(times: list[float]) -> str:
+    return f"{statistics.median(times):.2f} s ({min(times):.2f} … {max(times):.2f})"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--features", action="store_true", help="input_features='auto' (4 searches)")
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--out", type=Path, default=Path("runs/bench_structure"))
+    args = p.parse_args(argv)
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
+    if not args.data.is_dir():
+        p.error(f"no recordings: {args.data} is not a folder")
+    torch.set_num_threads(1)
+    results: dict = {}
+    lines = [f"structure search, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, torchfuzzy "
+             f"{torchfuzzy.__version__}, torch {torch.__version__}, {platform.machine()}, "
+             f"1 thread; input_features={'auto' if args.features else 'none'}; median of "
+             f"{args.repeats} (min … max)", "",
+             f"{'recording':<18} {'QR factor':>22} {'own solves':>22} {'ratio':>6}  same"]
+    for case in recording_cases(args.data):
+        n = split_half(len(case.y))
+        u = torch.from_numpy(case.u[:n])[None]
+        y = torch.from_numpy(case.y[:n])[None, :, None]
+        times: dict[str, list[float]] = {"factor": [], "own": []}
+        chosen: dict[str, tuple] = {}
+        search(u, y, args.features)  # warm-up: first calls pay one-off costs
+        for _ in range(args.repeats):
+            seconds, chosen["factor"] = search(u, y, args.features)
+            times["factor"].append(seconds)
+            with own_least_squares():
+                seconds, chosen["own"] = search(u, y, args.features)
+            times["own"].append(seconds)
+        med = {k: statistics.median(v) for k, v in times.items()}
+        agree = same(chosen["factor"], chosen["own"])
+        results[case.name] = {**times, "median": med, "ratio": med["own"] / med["factor"],
+                              "same_choice": agree, "choice": list(map(str, chosen["factor"]))}
+        lines.append(f"{case.name:<18} {_cell(times['factor']):>22} {_cell(times['own']):>22} "
+                     f"{med['own'] / med['factor']:>6.2f}  {'yes' if agree else 'NO'}")
+    table = "\n".join(lines)
+    print(table)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.txt").write_text(table + "\n")
+    (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()

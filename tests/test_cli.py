@@ -679,6 +679,30 @@ def test_fit_says_when_the_model_depends_on_the_units_zero(
     assert "units' zero" not in capsys.readouterr().out
 
 
+def test_fit_says_when_the_rules_took_fewer_lags(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Where the rule base of a smaller structure replaces the linear search's orders, the fit
+    says which, on what score, and how to fix the orders; fixed orders say nothing."""
+    from torchfuzzy import fractional_narx
+
+    u, y, _ = fractional_narx(1000, alpha=0.5, seed=1)
+    data = write_csv(tmp_path / "narx.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    fast = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
+    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
+    text = capsys.readouterr().out
+    metrics = json.loads((tmp_path / "auto" / "metrics.json").read_text())
+    compared = metrics["structure"]["search"]["orders_with_rules"]
+    kept = compared["kept"]
+    assert (kept["na"], kept["nb"]) != (compared["tried"][0]["na"], compared["tried"][0]["nb"])
+    assert (f"note: the rule base fits the held-out free run better with fewer lags: "
+            f"na={kept['na']} nb={kept['nb']}") in text
+    assert "--na/--nb fix the orders" in text
+    assert run(["fit", data, "--out", tmp_path / "fixed", *fast, "--na", "2", "--nb", "2",
+                "--nk", "1"]) == 0
+    assert "fewer lags" not in capsys.readouterr().out
+
+
 def test_the_program_exits_with_mains_code_and_a_frozen_heap(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

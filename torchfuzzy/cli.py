@@ -580,6 +580,19 @@ def _fit(args: argparse.Namespace) -> int:
             "means), so this model depends on where the units put zero (°C and K give different "
             "models); --offset mean fits one model whatever the units"
         )
+    orders = search.get("orders_with_rules")
+    if orders:
+        linear = orders["tried"][0]
+        kept = next(t for t in orders["tried"] if {k: t[k] for k in orders["kept"]} ==
+                    orders["kept"])
+        if kept is not linear:  # the rules replaced the linear search's orders: say on what
+            print(
+                f"note: the rule base fits the held-out free run better with fewer lags: "
+                f"na={kept['na']} nb={kept['nb']} ({kept['n_rules']} rules, held-out score "
+                f"{kept['score']:.4g}) replaced the linear search's na={linear['na']} "
+                f"nb={linear['nb']} ({linear['n_rules']} rules, {linear['score']:.4g}); "
+                "--na/--nb fix the orders"
+            )
     if result["test"]["simulation"].get("diverged"):
         _warn(
             f"the model's free run diverges on the test part (step "

@@ -23,6 +23,7 @@ from ..model import FractionalTSModel
 from .checkpoint import DONE, load_checkpoint, restore
 from .guard import Guard
 from .history import FitHistory
+from .orders import SMALL_ORDER, compare_orders
 from .prediction import prediction_stage
 from .recordings import sample_mask, stack_recordings
 from .rules import _plain, initialise
@@ -148,27 +149,50 @@ def identify(
         antecedent = s.antecedent if s.antecedent != AUTO else None
         if ckpt is not None:
             antecedent = ckpt["model_settings"]["antecedent"]
-        model = _build(s, structure, u_t.shape[-1], antecedent).to(device=device, dtype=dtype)
+
+        def prepare(st: Structure) -> tuple[FractionalTSModel, TrainingData, Any]:
+            """The model of structure ``st``, the split of its rows, its data limits."""
+            model = _build(s, st, u_t.shape[-1], antecedent).to(device=device, dtype=dtype)
+            n_fit = [
+                _n_fit(s, n, model.max_lag, None if lengths is None else first + i)
+                for i, n in enumerate(lengths or (u_t.shape[1],) * u_t.shape[0])
+            ]
+            data = TrainingData(u_t, y_t, n_fit, model.max_lag, lengths)
+            resolved = s.resolve(all_int(int(data.fit.sum())), model.n_regressors, model.bias)
+            return model, data, resolved
+
+        model, data, resolved = prepare(structure)
+        if ckpt is None:
+            with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
+
+                def initialised(st: Structure) -> tuple:
+                    model, data, resolved = prepare(st)
+                    torch.manual_seed(s.seed)  # each structure's rule search from one state
+                    return model, data, resolved, initialise(model, data, s, resolved, tick)
+
+                fitted = initialised(structure)
+                searched = structure.report  # the linear search's, also where it is overruled
+                structure, fitted, orders = compare_orders(
+                    s,
+                    structure,
+                    fitted,
+                    lambda: _smaller_structures(s, u_t, y_t, lengths, structure),
+                    initialised,
+                )
+            model, data, resolved, history = fitted
+            history.structure = searched
+            if orders is not None and searched is not None:
+                history.structure = {**searched, "orders_with_rules": orders}
+            stage, stage_state = next(iter(STAGES)), None
+        else:
+            torch.manual_seed(s.seed)
+            history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
         val = None
         if validation is not None:
             u_v, y_v, rows = _validation(validation, model.max_lag)
             u_v, y_v = u_v.to(device=device, dtype=dtype), y_v.to(device=device, dtype=dtype)
             val = (u_v - u0, y_v - y0)
             val = (*val, None if rows is None else rows.to(device))
-        n_fit = [
-            _n_fit(s, n, model.max_lag, None if lengths is None else first + i)
-            for i, n in enumerate(lengths or (u_t.shape[1],) * u_t.shape[0])
-        ]
-        data = TrainingData(u_t, y_t, n_fit, model.max_lag, lengths)
-        resolved = s.resolve(all_int(int(data.fit.sum())), model.n_regressors, model.bias)
-        torch.manual_seed(s.seed)
-        if ckpt is None:
-            with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
-                history = initialise(model, data, s, resolved, tick)
-            history.structure = structure.report
-            stage, stage_state = next(iter(STAGES)), None
-        else:
-            history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
         history.n_rules = int(model.n_rules)
         run = Run(
             model,
@@ -282,6 +306,17 @@ def _holdout_start(s: Settings, n_samples: int) -> int:
     return min(n_samples - 1, max(1, round(n_samples * (1.0 - s.holdout))))
 
 
+def _held_out_starts(
+    s: Settings, u: Tensor, lengths: tuple[int, ...] | None
+) -> tuple[int | list[int], Tensor]:
+    """``(t0, real)``: the held-out start (one per recording of a list) and the mask of the
+    real samples, ``(batch, time)``."""
+    if lengths is None:  # one length: one held-out start
+        return _holdout_start(s, u.shape[1]), torch.ones_like(u[..., 0], dtype=torch.bool)
+    t0 = [_holdout_start(s, n) for n in lengths]
+    return t0, sample_mask(lengths, u.shape[1], u.device)
+
+
 def _structure_and_offset(
     s: Settings,
     u: Tensor,
@@ -308,11 +343,7 @@ def _structure_and_offset(
             ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
             features=ms.get("input_features"), bias=bool(ms["bias"]),
         )
-    if lengths is None:  # one length: one held-out start
-        t0, real = _holdout_start(s, u.shape[1]), torch.ones_like(u[..., 0], dtype=torch.bool)
-    else:
-        t0 = [_holdout_start(s, n) for n in lengths]
-        real = sample_mask(lengths, u.shape[1], u.device)
+    t0, real = _held_out_starts(s, u, lengths)
     offsets = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     biases = [False, True] if s.bias == AUTO else [s.bias]
     first = None if s.input_features in ("none", "auto") else s.input_features
@@ -372,6 +403,23 @@ FEATURE_MARGIN = 0.02
 # that model is the same in any units, the units' zero depends on where they put it, and a
 # constant is one more parameter, so a near-tie goes to the former.
 OFFSET_MARGIN = 0.02
+
+
+def _smaller_structures(
+    s: Settings, u: Tensor, y: Tensor, lengths: tuple[int, ...] | None, winner: Structure
+) -> list[Structure]:
+    """The structures of orders up to ``SMALL_ORDER`` at the winner's delays, input features
+    and constant term, best first by the same held-out linear search (:mod:`.orders`)."""
+    t0, _ = _held_out_starts(s, u, lengths)
+    small = dataclasses.replace(
+        s, na=AUTO, nb=AUTO, nk=winner.nk, max_order=SMALL_ORDER, bias=winner.bias
+    )
+    searched = _search(small, u, y, t0, lengths, winner.features)
+    return [
+        Structure(c["na"], tuple(c["nb"]), tuple(c["nk"]), c["alpha"],
+                  features=winner.features, bias=winner.bias)
+        for c in searched.report["ranking"]
+    ]
 
 
 def _search(

@@ -1,0 +1,121 @@
+"""Orders for a rule base: the linear search's, or smaller ones where the rules need fewer lags.
+
+The structure search (:mod:`.structure`) scores the one-rule fractional ARX. On a nonlinear
+plant its winner is also the linear model that best mimics the nonlinearity, and a linear
+model does that with more lags: on the fractional NARX of the benchmark (α = 0.5, two output
+lags) it picks na = 8, nb = 7, where its own two-lag structures with rules reach the lower
+held-out free-run error and the true order. Once the rule search finds that several rules
+pay, so the plant is nonlinear, the ``SMALL_CANDIDATES`` structures with orders up to
+``SMALL_ORDER`` that the same linear search ranks best (at the chosen delays, input features
+and constant term) each get their own rule base, grown and scheduled as the winner's was. One
+replaces the winner only if its rule base lowers the held-out free-run error (the rule
+search's own score: the tail and one tail earlier) by ``ORDER_MARGIN``: a near-tie keeps the
+structure the linear search chose.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from ..model import FractionalTSModel
+from .history import FitHistory
+from .rules import GROWTH_MARGIN
+from .settings import AUTO, Settings
+from .structure import Structure
+
+__all__ = ["ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "rule_score"]
+
+# The largest na and nb of the smaller structures, and how many of them get a rule base.
+SMALL_ORDER = 3
+SMALL_CANDIDATES = 2
+# A smaller structure's rule base must lower the winner's held-out score by this fraction (the
+# margin a larger rule base and another antecedent must beat, for the same reason).
+ORDER_MARGIN = GROWTH_MARGIN
+
+# (model, data, resolved, history) of one structure's initialised rule base
+Fitted = tuple[FractionalTSModel, Any, Any, FitHistory]
+
+
+def applies(s: Settings, model: FractionalTSModel) -> bool:
+    """Whether the orders are compared: both searched, the rule count grown on the held-out free
+    run, an antecedent that means the same at any orders (``"auto"`` or all of φ), and a rule
+    base of several rules (a linear plant keeps the linear search's orders)."""
+    return (
+        s.na == AUTO
+        and s.nb == AUTO
+        and s.rules == AUTO
+        and s.rule_score == "free_run"
+        and (s.antecedent == AUTO or s.antecedent is None)
+        and model.n_rules > 1
+    )
+
+
+def rule_score(model: FractionalTSModel, history: FitHistory) -> float:
+    """The held-out score of the rule base ``initialise`` kept: its antecedent's (where several
+    were compared), else its rule count's; ``inf`` where it diverged."""
+    kept = list(model.antecedent)
+    for tried in history.antecedents:
+        if tried["columns"] == kept:
+            return math.inf if tried["score"] is None else tried["score"]
+    for count in history.rule_search:
+        if count["n_clusters"] == model.n_rules:
+            return math.inf if count["score"] is None else count["score"]
+    return math.inf
+
+
+def compare_orders(
+    s: Settings,
+    structure: Structure,
+    fitted: Fitted,
+    ranking: Callable[[], list[Structure]],
+    initialise: Callable[[Structure], Fitted],
+) -> tuple[Structure, Fitted, dict | None]:
+    """The linear winner's rule base against those of the best smaller structures.
+
+    Args:
+        s: the settings.
+        structure: the linear search's winner, whose rule base is ``fitted``.
+        fitted: ``(model, data, resolved, history)`` of that rule base.
+        ranking: the structures with na, nb <= ``SMALL_ORDER`` at the winner's delays, input
+            features and constant term, best first (called only where the orders are compared).
+        initialise: builds and initialises a structure's model (as the winner's was).
+
+    Returns:
+        ``(structure, fitted, report)``: the kept one, and what was compared (``None`` where
+        nothing was).
+    """
+    if not applies(s, fitted[0]):
+        return structure, fitted, None
+    key = (structure.na, structure.nb, structure.nk)
+    try:
+        ranked = ranking()
+    except ValueError:  # every smaller structure diverges on the held-out tail: none to try
+        ranked = []
+    smaller = [c for c in ranked if (c.na, c.nb, c.nk) != key][:SMALL_CANDIDATES]
+    best, best_fitted = structure, fitted
+    best_score = rule_score(fitted[0], fitted[3])
+    tried = [_entry(structure, fitted, best_score)]
+    for candidate in smaller:
+        try:
+            result = initialise(candidate)
+        except ValueError:  # too few rows for its rule base: not a candidate
+            continue
+        score = rule_score(result[0], result[3])
+        tried.append(_entry(candidate, result, score))
+        if score < best_score * (1.0 - ORDER_MARGIN):
+            best, best_fitted, best_score = candidate, result, score
+    report = {"tried": tried, "kept": {"na": best.na, "nb": list(best.nb), "nk": list(best.nk)}}
+    return best, best_fitted, report
+
+
+def _entry(structure: Structure, fitted: Fitted, score: float) -> dict:
+    return {
+        "na": structure.na,
+        "nb": list(structure.nb),
+        "nk": list(structure.nk),
+        "alpha0": structure.alpha0,
+        "n_rules": int(fitted[0].n_rules),
+        "score": score if math.isfinite(score) else None,
+    }

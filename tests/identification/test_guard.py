@@ -39,6 +39,22 @@ def test_local_stability_of_a_fractional_rule():
     assert not local_models_stable(_one_rule(1.5, 1.0 - 1e-9))
 
 
+def test_every_rule_must_be_stable():
+    """Several rules, each tested alone: one unstable rule (α ≈ 0, θ = 1.05) makes the base
+    unstable wherever it stands; two stable ones (a second-order rule with complex poles of
+    radius 0.9 among them) pass."""
+    m = FractionalTSModel(1, na=2, nb=1, nk=1, alpha=1e-6, n_rules=3).double()
+    # y(k) = 2 r cos(φ) y(k-1) - r² y(k-2): r = 0.9, φ = 0.5
+    stable = [[0.5, 0.0, 1.0], [2 * 0.9 * math.cos(0.5), -0.81, 1.0], [0.2, 0.1, 1.0]]
+    m.consequent.load_solution(torch.tensor(stable, dtype=torch.float64))
+    assert local_models_stable(m)
+    for rule in range(3):
+        bad = [list(r) for r in stable]
+        bad[rule] = [1.05, 0.0, 1.0]
+        m.consequent.load_solution(torch.tensor(bad, dtype=torch.float64))
+        assert not local_models_stable(m), rule
+
+
 def test_the_returned_model_is_never_worse_than_the_one_rule_reference():
     """A nonlinear recording: whatever rules the fit ends with, its held-out free-run MSE is at
     most the one-rule fractional ARX's, and the report says which was kept."""

@@ -49,12 +49,14 @@ def local_models_stable(model: FractionalTSModel) -> bool:
     g = w.new_zeros(theta.shape[0], n + 1)
     for i in range(1, na + 1):
         g[:, i:] += theta[:, i - 1 : i] * w[None, : n + 1 - i]
-    lag = torch.arange(n)[:, None] - torch.arange(n)[None, :]
-    eye = torch.eye(n, dtype=torch.float64)
-    e0 = eye[:, :1]
+    e0 = w.new_zeros(n, 1)
+    e0[0] = 1.0
     for g_l in g:  # one rule at a time: an (n, n) system each
-        G = torch.where(lag > 0, g_l[lag.clamp(0, n)], g_l.new_zeros(()))
-        h = torch.linalg.solve_triangular(eye - G, e0, upper=False)[:, 0].abs()
+        # row k: -g(k - j) for j < k (g(0) = 0 on the unit diagonal, which is not read), a
+        # strided window of -g behind n - 1 zeros: nothing of (n × n) entries is gathered
+        lower = torch.cat([g_l.new_zeros(n - 1), -g_l[:n]]).unfold(0, n, 1).flip(-1)
+        h = torch.linalg.solve_triangular(lower, e0, upper=False, unitriangular=True)
+        h = h[:, 0].abs()
         if not bool(torch.isfinite(h).all()) or h[-STABILITY_TAIL:].max() > 0.5 * h.max():
             return False
     return True

@@ -87,6 +87,25 @@ def test_orders_are_compared_only_for_a_nonlinear_rule_base_on_searched_orders()
     assert orders.applies(Settings(antecedent=None), _fitted(2, 1.0)[0])
 
 
+def test_long_recordings_keep_the_linear_orders():
+    """Beyond AUTO_MIN_ROWS fitted rows (windowed held-out runs) each rule base costs tens of
+    seconds: the orders are not compared there."""
+    from torchfuzzy.identification.run import TrainingData
+    from torchfuzzy.identification.simulation import AUTO_MIN_ROWS
+
+    model = _fitted(2, 1.0)[0]
+
+    def data(n_fit):
+        n = n_fit + 100
+        return TrainingData(torch.zeros(1, n, 1), torch.zeros(1, n, 1), n_fit, 2)
+
+    assert orders.applies(Settings(), model, data(AUTO_MIN_ROWS))
+    assert not orders.applies(Settings(), model, data(AUTO_MIN_ROWS + 1))
+    fitted = (model, data(AUTO_MIN_ROWS + 1), None, _fitted(2, 1.0)[3])
+    kept, report, asked = _compare(fitted, [0.1, 0.1])
+    assert kept.na == 8 and report is None and asked == []
+
+
 def test_a_narx_gets_its_own_orders_and_order():
     """The fractional NARX (α = 0.5, two output lags): the linear search picks na = 8, nb = 7 and
     α ≈ 0.6 for it; a rule base on one of the smaller structures that search ranks best wins

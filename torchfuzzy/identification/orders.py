@@ -11,6 +11,12 @@ and constant term) each get their own rule base, grown and scheduled as the winn
 replaces the winner only if its rule base lowers the held-out free-run error (the rule
 search's own score: the tail and one tail earlier) by ``ORDER_MARGIN``: a near-tie keeps the
 structure the linear search chose.
+
+Only while no recording has more than ``simulation.AUTO_MIN_ROWS`` fitted rows (every DaISy
+recording): beyond, the held-out runs are windows and each rule base's growth costs seconds
+more per candidate (``scripts/bench_scale.py`` at 1e5 samples: 88.4 s with the comparison,
+whose candidates lost, 79.9 s without it and 78.7 s before it existed, run back to back), so
+long recordings keep the linear search's orders and the cost issue 12 measured.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from ..model import FractionalTSModel
 from .history import FitHistory
 from .rules import GROWTH_MARGIN
 from .settings import AUTO, Settings
+from .simulation import is_long
 from .structure import Structure
 
 __all__ = ["ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "rule_score"]
@@ -38,12 +45,14 @@ ORDER_MARGIN = GROWTH_MARGIN
 Fitted = tuple[FractionalTSModel, Any, Any, FitHistory]
 
 
-def applies(s: Settings, model: FractionalTSModel) -> bool:
+def applies(s: Settings, model: FractionalTSModel, data: Any = None) -> bool:
     """Whether the orders are compared: both searched, the rule count grown on the held-out free
-    run, an antecedent that means the same at any orders (``"auto"`` or all of φ), and a rule
-    base of several rules (a linear plant keeps the linear search's orders)."""
+    run, an antecedent that means the same at any orders (``"auto"`` or all of φ), a rule base
+    of several rules (a linear plant keeps the linear search's orders), and no recording of
+    ``data`` (a ``TrainingData``) long enough for windowed held-out runs."""
     return (
-        s.na == AUTO
+        (data is None or not is_long(data))
+        and s.na == AUTO
         and s.nb == AUTO
         and s.rules == AUTO
         and s.rule_score == "free_run"
@@ -86,7 +95,7 @@ def compare_orders(
         ``(structure, fitted, report)``: the kept one, and what was compared (``None`` where
         nothing was).
     """
-    if not applies(s, fitted[0]):
+    if not applies(s, fitted[0], fitted[1]):
         return structure, fitted, None
     key = (structure.na, structure.nb, structure.nk)
     try:

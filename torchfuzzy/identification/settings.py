@@ -279,9 +279,9 @@ class Settings:
         Int(0, auto=True),
         "structure",
         "output lags Δ^α y(k-1..k-na); 'auto' searches 1..max_order on the held-out free run "
-        "of the one-rule model and, where several rules pay, also gives the two best smaller "
-        "structures (orders <= 3) a rule base, kept only if it lowers the held-out free-run "
-        "error by 2 %",
+        "of the one-rule model and, where several rules pay (and no recording has more than "
+        "16384 fitted rows), also gives the two best smaller structures (orders <= 3) a rule "
+        "base, kept only if it lowers the held-out free-run error by 2 %",
     )
     nb: int | str | tuple[int, ...] = _setting(
         AUTO, PerInput(0), "structure", "input lags: 'auto', one value, or one per input"

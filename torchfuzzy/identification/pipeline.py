@@ -161,7 +161,6 @@ def identify(
             resolved = s.resolve(all_int(int(data.fit.sum())), model.n_regressors, model.bias)
             return model, data, resolved
 
-        model, data, resolved = prepare(structure)
         if ckpt is None:
             with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
 
@@ -185,6 +184,7 @@ def identify(
                 history.structure = {**searched, "orders_with_rules": orders}
             stage, stage_state = next(iter(STAGES)), None
         else:
+            model, data, resolved = prepare(structure)
             torch.manual_seed(s.seed)
             history, stage, stage_state = restore(model, ckpt, u_t.shape[-1], resume)
         val = None

@@ -124,7 +124,7 @@ class LinearFreeRun:
             output lags 1..na and the input lags 0..lags-1 of every input, and a candidate
             inside that span takes its least squares from it, and a dense tail its rows from
             that φ (``None``: each candidate builds and solves its own; the same numbers to
-            rounding, at about twice the cost).
+            rounding, up to 1.2× the time on the DaISy recordings, scripts/bench_structure.py).
         spectra: a cache of the signals' spectra shared by the runs of several α over the same
             ``u``, ``y`` and ``t0``: on the FFT path Δ^α then transforms only the weights
             (:func:`_difference`, the same values as ``_gl_difference``).
@@ -181,6 +181,7 @@ class LinearFreeRun:
                 past = self.dy[rows, :stop, 0].clone()
                 past[:, t0:] -= tail
                 self.past[g] = past
+        self.span_phi: Tensor | None = None  # the span's φ, where a dense tail reads it
         self.factor = None if span is None else self._factor(*span)
 
     def _factor(self, na: int, lags: int) -> tuple[int, int, Tensor] | None:
@@ -250,6 +251,7 @@ class LinearFreeRun:
             theta = _solve_consequents(
                 phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=self.bias
             )[0]
+        cols = self._columns(na, nb, nk) if phi is None else None
         errors, diverged = [], False
         for g, ((idx, t0, n), dense) in enumerate(zip(self.groups, self.dense)):
             with torch.no_grad():
@@ -260,9 +262,7 @@ class LinearFreeRun:
                     stop = n
                     if phi is None:  # θ came from the factor: the tail's rows of the span's φ
                         first = self.y.shape[1] - self.span_phi.shape[1]
-                        rows = self.span_phi[idx, t0 - first : n - first][
-                            ..., self._columns(na, nb, nk)
-                        ]
+                        rows = self.span_phi[idx, t0 - first : n - first][..., cols]
                     else:
                         rows = phi[idx, t0 - k0 : n - k0]
                     y_sim = _dense_run(

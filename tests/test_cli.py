@@ -703,6 +703,29 @@ def test_fit_says_when_the_rules_took_fewer_lags(
     assert "fewer lags" not in capsys.readouterr().out
 
 
+def test_fit_says_when_the_rules_took_the_other_constant(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Where the rule base with a constant per rule replaces the structure search's choice, the
+    fit says so, on what score, and how to fix it; a fixed constant says nothing."""
+    from tests.identification.ident_helpers import saturating_sensor
+
+    u, y = saturating_sensor(600, seed=1)
+    data = write_csv(tmp_path / "sensor.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    fast = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
+    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
+    text = capsys.readouterr().out
+    metrics = json.loads((tmp_path / "auto" / "metrics.json").read_text())
+    compared = metrics["structure"]["search"]["constant_with_rules"]
+    assert compared["kept"] is True and compared["tried"][0]["bias"] is False
+    kept = compared["tried"][1]
+    assert ("note: the rule base fits the held-out free run better with a constant term per "
+            f"rule ({kept['n_rules']} rules, held-out score {kept['score']:.4g}") in text
+    assert "--bias yes/no fixes it" in text
+    assert run(["fit", data, "--out", tmp_path / "fixed", *fast, "--bias", "no"]) == 0
+    assert "constant term per rule" not in capsys.readouterr().out
+
+
 def test_the_program_exits_with_mains_code_and_a_frozen_heap(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -580,6 +580,16 @@ def _fit(args: argparse.Namespace) -> int:
             "means), so this model depends on where the units put zero (°C and K give different "
             "models); --offset mean fits one model whatever the units"
         )
+    constant = search.get("constant_with_rules")
+    if constant and constant["kept"] != constant["tried"][0]["bias"]:
+        first, kept = constant["tried"][0], constant["tried"][-1]
+        print(
+            f"note: the rule base fits the held-out free run better "
+            f"{'with' if kept['bias'] else 'without'} a constant term per rule "
+            f"({kept['n_rules']} rules, held-out score {_score(kept)}, against "
+            f"{first['n_rules']} rules and {_score(first)} as the structure search chose); "
+            "--bias yes/no fixes it"
+        )
     orders = search.get("orders_with_rules")
     if orders:
         linear = orders["tried"][0]
@@ -589,8 +599,8 @@ def _fit(args: argparse.Namespace) -> int:
             print(
                 f"note: the rule base fits the held-out free run better with fewer lags: "
                 f"na={kept['na']} nb={kept['nb']} ({kept['n_rules']} rules, held-out score "
-                f"{kept['score']:.4g}) replaced the linear search's na={linear['na']} "
-                f"nb={linear['nb']} ({linear['n_rules']} rules, {linear['score']:.4g}); "
+                f"{_score(kept)}) replaced the linear search's na={linear['na']} "
+                f"nb={linear['nb']} ({linear['n_rules']} rules, {_score(linear)}); "
                 "--na/--nb fix the orders"
             )
     if result["test"]["simulation"].get("diverged"):
@@ -601,6 +611,11 @@ def _fit(args: argparse.Namespace) -> int:
     if args.tensorboard:
         _tensorboard_hint(out)
     return 0
+
+
+def _score(tried: dict) -> str:
+    """A compared rule base's held-out score as the notes print it (``None``: it diverged)."""
+    return "diverged" if tried["score"] is None else f"{tried['score']:.4g}"
 
 
 def _join_torchrun(args: argparse.Namespace, device: str) -> bool:

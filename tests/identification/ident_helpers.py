@@ -69,3 +69,15 @@ def interrupt_at(stage: str, iteration: int):
 
 # The reference fit: both stages, LM.
 FULL = {**SMALL, "rules": 2, "max_iter": 6, "sim_max_iter": 4, "rel_tol": 0.0, "patience": 100}
+
+
+def saturating_sensor(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """First-order mixing, then a saturating sensor: x(k) = 0.8 x(k-1) + 0.2 u(k-1),
+    y = tanh(2.5 x) + white noise (std 0.01), u random levels held 20 samples."""
+    g = torch.Generator().manual_seed(seed)
+    levels = torch.rand(n // 20 + 1, generator=g, dtype=torch.float64) * 2 - 1
+    u = levels.repeat_interleave(20)[:n]
+    x = torch.zeros(n, dtype=torch.float64)
+    for k in range(1, n):
+        x[k] = 0.8 * x[k - 1] + 0.2 * u[k - 1]
+    return u, torch.tanh(2.5 * x) + 0.01 * torch.randn(n, generator=g, dtype=torch.float64)

@@ -107,9 +107,11 @@ def test_long_recordings_keep_the_linear_orders():
 
 
 def test_a_narx_gets_its_own_orders_and_order():
-    """The fractional NARX (α = 0.5, two output lags): the linear search picks na = 8, nb = 7 and
-    α ≈ 0.6 for it; a rule base on one of the smaller structures that search ranks best wins
-    the held-out free run, and with it α moves to the true order and the test part improves."""
+    """The fractional NARX (α = 0.5, two output lags): the linear search picks na = 8, nb = 7 for
+    it; a rule base on one of the smaller structures that search ranks best wins the held-out
+    free run, with α at the true order, and the test part is better than at the linear orders
+    with the same constant term (the rules' constant, :mod:`.constant`, already takes α near
+    0.5 at na = 8: without it α̂ is 0.60 there and the test fit 3 points lower)."""
     u, y, _ = fractional_narx(1000, alpha=0.5, seed=1)
     model, history = identify(u[:500], y[:500], progress=False)
     linear = history.structure["best"]
@@ -119,11 +121,11 @@ def test_a_narx_gets_its_own_orders_and_order():
     assert model.na <= orders.SMALL_ORDER and max(model.nb) <= orders.SMALL_ORDER
     assert compared["kept"] == {"na": model.na, "nb": list(model.nb), "nk": list(model.nk)}
     assert abs(float(model.alpha.detach()) - 0.5) < 0.02
-    fixed, _ = identify(u[:500], y[:500], na=8, nb=7, nk=1, progress=False)
+    fixed, _ = identify(u[:500], y[:500], na=8, nb=7, nk=1, bias=model.bias, progress=False)
 
     def test_fit(m):
         with torch.no_grad():
             y_hat = m.simulate(u[500:], y_init=y[:500], u_init=u[:500])
         return float(fit_percent(y[500:], y_hat[0, :, 0]))
 
-    assert test_fit(model) > test_fit(fixed) + 2.0
+    assert test_fit(model) > test_fit(fixed)

@@ -32,7 +32,9 @@ from .settings import AUTO, Settings
 from .simulation import is_long
 from .structure import Structure
 
-__all__ = ["ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "rule_score"]
+__all__ = [
+    "ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "contest", "rule_score"
+]
 
 # The largest na and nb of the smaller structures, and how many of them get a rule base.
 SMALL_ORDER = 3
@@ -103,20 +105,36 @@ def compare_orders(
     except ValueError:  # every smaller structure diverges on the held-out tail: none to try
         ranked = []
     smaller = [c for c in ranked if (c.na, c.nb, c.nk) != key][:SMALL_CANDIDATES]
+    best, best_fitted, tried = contest(structure, fitted, smaller, initialise)
+    report = {"tried": tried, "kept": {"na": best.na, "nb": list(best.nb), "nk": list(best.nk)}}
+    return best, best_fitted, report
+
+
+def contest(
+    structure: Structure,
+    fitted: Fitted,
+    candidates: list[Structure],
+    initialise: Callable[[Structure], Fitted],
+    margin: float = ORDER_MARGIN,
+) -> tuple[Structure, Fitted, list[dict]]:
+    """``structure`` (whose rule base is ``fitted``) against each candidate's own rule base, in
+    turn: a candidate replaces the best so far only if its :func:`rule_score` is lower by
+    ``margin``, so a near-tie keeps the incumbent. A candidate whose rule base cannot be built
+    (too few rows: ``ValueError``) is not one. Returns the kept structure, its rule base and
+    one entry per rule base scored (the incumbent's first)."""
     best, best_fitted = structure, fitted
     best_score = rule_score(fitted[0], fitted[3])
     tried = [_entry(structure, fitted, best_score)]
-    for candidate in smaller:
+    for candidate in candidates:
         try:
             result = initialise(candidate)
-        except ValueError:  # too few rows for its rule base: not a candidate
+        except ValueError:
             continue
         score = rule_score(result[0], result[3])
         tried.append(_entry(candidate, result, score))
-        if score < best_score * (1.0 - ORDER_MARGIN):
+        if score < best_score * (1.0 - margin):
             best, best_fitted, best_score = candidate, result, score
-    report = {"tried": tried, "kept": {"na": best.na, "nb": list(best.nb), "nk": list(best.nk)}}
-    return best, best_fitted, report
+    return best, best_fitted, tried
 
 
 def _entry(structure: Structure, fitted: Fitted, score: float) -> dict:
@@ -125,6 +143,7 @@ def _entry(structure: Structure, fitted: Fitted, score: float) -> dict:
         "nb": list(structure.nb),
         "nk": list(structure.nk),
         "alpha0": structure.alpha0,
+        "bias": structure.bias,
         "n_rules": int(fitted[0].n_rules),
         "score": score if math.isfinite(score) else None,
     }

@@ -21,6 +21,7 @@ from ..distributed import all_int, group_of, rank, row_mean, row_offset, sharded
 from ..features import BASES, InputFeatures
 from ..model import FractionalTSModel
 from .checkpoint import DONE, load_checkpoint, restore
+from .constant import compare_constant
 from .guard import Guard
 from .history import FitHistory
 from .orders import SMALL_ORDER, compare_orders
@@ -171,6 +172,7 @@ def identify(
 
                 fitted = initialised(structure)
                 searched = structure.report  # the linear search's, also where it is overruled
+                structure, fitted, constant = compare_constant(s, structure, fitted, initialised)
                 structure, fitted, orders = compare_orders(
                     s,
                     structure,
@@ -182,6 +184,8 @@ def identify(
             history.structure = searched
             if orders is not None and searched is not None:
                 history.structure = {**searched, "orders_with_rules": orders}
+            if constant is not None:  # also for fixed orders, whose search reports nothing else
+                history.structure = {**(history.structure or {}), "constant_with_rules": constant}
             stage, stage_state = next(iter(STAGES)), None
         else:
             model, data, resolved = prepare(structure)

@@ -339,7 +339,9 @@ class Settings:
         "structure",
         "a constant term in every rule, a DC path outside Δ^α (its equilibrium need not lie on "
         "the operating point); 'auto' keeps it only if it lowers the held-out free-run error of "
-        "the structure search by 2 %",
+        "the structure search by 2 %, then, where several rules pay (and no recording has more "
+        "than 16384 fitted rows), gives the chosen structure's rule base the other choice too, "
+        "kept only if that lowers the held-out free-run error by 2 % (local affine models)",
     )
     antecedent: tuple[int, ...] | str | None = _setting(
         AUTO,

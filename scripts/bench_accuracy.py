@@ -393,6 +393,8 @@ def run_fuzzy(
                                                           "nk": model.nk}}
     if model.features is not None:
         row["choice"]["features"] = model.features.basis
+    if model.bias:  # a constant term in every rule (bias="auto" kept one)
+        row["choice"]["constant"] = True
     if model.n_antecedents < model.n_regressors:  # antecedent="auto" kept other than all of φ
         row["choice"]["antecedent"] = ",".join(model.regressor_names[i] for i in model.antecedent)
     try:

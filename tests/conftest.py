@@ -10,7 +10,8 @@ import torch
 from torchfuzzy import academic_example
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-ROBOT_ARM = PROJECT_ROOT.parent / "shared" / "data" / "daisy" / "robot_arm.txt"
+DAISY = PROJECT_ROOT.parent / "shared" / "data" / "daisy"
+ROBOT_ARM = DAISY / "robot_arm.txt"
 
 DEVICES = [
     "cpu",
@@ -49,3 +50,15 @@ def data_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("data") / "academic160.csv"
     path.write_text("u,y\n" + "".join(f"{a!r},{b!r}\n" for a, b in zip(u.tolist(), y.tolist())))
     return path
+
+
+@pytest.fixture
+def ph_path() -> Path:
+    path = DAISY / "pH.txt"
+    if not path.is_file():
+        pytest.skip(
+            f"the DaISy pH recording is not at {path} (it is not shipped with the project: "
+            "DaISy 96-014, see ../shared/data/daisy/pH.md beside a development checkout)"
+        )
+    return path
+

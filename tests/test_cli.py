@@ -726,6 +726,24 @@ def test_fit_says_when_the_rules_took_the_other_constant(
     assert "constant term per rule" not in capsys.readouterr().out
 
 
+def test_fit_says_when_the_rules_refused_the_input_features(
+    tmp_path: Path, ph_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """On pH the cubic basis wins the one-rule structure search and loses with rules: the fit
+    says so, on what score, and how to keep the basis anyway."""
+    fast = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
+    assert run(["fit", ph_path, "--out", tmp_path / "ph", *fast, "--input-features",
+                "auto"]) == 0
+    text = capsys.readouterr().out
+    metrics = json.loads((tmp_path / "ph" / "metrics.json").read_text())
+    plain, cubic = metrics["structure"]["search"]["features_with_rules"]["tried"]
+    assert ("note: --input-features auto: the poly basis won the structure search of the "
+            "one-rule model, but the rule base without it fits the held-out free run better "
+            f"({plain['n_rules']} rules, held-out score {plain['score']:.4g}, against "
+            f"{cubic['n_rules']} rules and {cubic['score']:.4g} with it); --input-features "
+            "poly keeps it") in text
+
+
 def test_the_program_exits_with_mains_code_and_a_frozen_heap(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

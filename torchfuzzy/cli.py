@@ -580,6 +580,16 @@ def _fit(args: argparse.Namespace) -> int:
             "means), so this model depends on where the units put zero (°C and K give different "
             "models); --offset mean fits one model whatever the units"
         )
+    bases = search.get("features_with_rules")
+    if bases and bases["kept"] == "none":
+        plain, basis = bases["tried"]
+        print(
+            f"note: --input-features auto: the {basis['features']} basis won the structure "
+            "search of the one-rule model, but the rule base without it fits the held-out free "
+            f"run better ({plain['n_rules']} rules, held-out score {_score(plain)}, against "
+            f"{basis['n_rules']} rules and {_score(basis)} with it); --input-features "
+            f"{basis['features']} keeps it"
+        )
     constant = search.get("constant_with_rules")
     if constant and constant["kept"] != constant["tried"][0]["bias"]:
         first, kept = constant["tried"][0], constant["tried"][-1]

@@ -7,7 +7,7 @@ affine, a tangent of the nonlinearity where its rule holds instead of a line thr
 operating point, and that is the Takagi–Sugeno model as it is usually fitted. On the pH
 recording (a titration curve between the flows and the output) the linear search keeps no
 constant, and the same structure's rule base with one lowers the held-out free-run score from
-0.547 to 0.469.
+0.547 to 0.465.
 
 So once the rule search finds that several rules pay, the chosen structure's rule base with the
 other choice of constant is grown and scheduled as the first was (same seed, same stages), and

@@ -33,7 +33,8 @@ from .simulation import is_long
 from .structure import Structure
 
 __all__ = [
-    "ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "contest", "rule_score"
+    "ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "contest", "entry",
+    "rule_score",
 ]
 
 # The largest na and nb of the smaller structures, and how many of them get a rule base.
@@ -124,26 +125,28 @@ def contest(
     one entry per rule base scored (the incumbent's first)."""
     best, best_fitted = structure, fitted
     best_score = rule_score(fitted[0], fitted[3])
-    tried = [_entry(structure, fitted, best_score)]
+    tried = [entry(structure, fitted, best_score)]
     for candidate in candidates:
         try:
             result = initialise(candidate)
         except ValueError:
             continue
         score = rule_score(result[0], result[3])
-        tried.append(_entry(candidate, result, score))
+        tried.append(entry(candidate, result, score))
         if score < best_score * (1.0 - margin):
             best, best_fitted, best_score = candidate, result, score
     return best, best_fitted, tried
 
 
-def _entry(structure: Structure, fitted: Fitted, score: float) -> dict:
+def entry(structure: Structure, fitted: Fitted, score: float) -> dict:
+    """What a report says of one rule base that was scored."""
     return {
         "na": structure.na,
         "nb": list(structure.nb),
         "nk": list(structure.nk),
         "alpha0": structure.alpha0,
         "bias": structure.bias,
+        "features": structure.features or "none",
         "n_rules": int(fitted[0].n_rules),
         "score": score if math.isfinite(score) else None,
     }

@@ -20,6 +20,7 @@ from .._checks import as_io, check_excitation
 from ..distributed import all_int, group_of, rank, row_mean, row_offset, sharded
 from ..features import BASES, InputFeatures
 from ..model import FractionalTSModel
+from .basis import compare_basis
 from .checkpoint import DONE, load_checkpoint, restore
 from .constant import compare_constant
 from .guard import Guard
@@ -142,7 +143,7 @@ def identify(
         show = _show_progress(progress) and lead
         # The whole fit runs in deviations from the operating point; the model gets it at the end.
         with _phase(show, "structure search", "candidates") as tick:
-            u0, y0, structure = _structure_and_offset(
+            u0, y0, structure, plain = _structure_and_offset(
                 s, u_t, y_t, lengths, operating_point, ckpt, tick
             )
         u_t, y_t = u_t - u0, y_t - y0
@@ -170,22 +171,31 @@ def identify(
                     torch.manual_seed(s.seed)  # each structure's rule search from one state
                     return model, data, resolved, initialise(model, data, s, resolved, tick)
 
-                fitted = initialised(structure)
-                searched = structure.report  # the linear search's, also where it is overruled
-                structure, fitted, constant = compare_constant(s, structure, fitted, initialised)
-                structure, fitted, orders = compare_orders(
-                    s,
-                    structure,
-                    fitted,
-                    lambda: _smaller_structures(s, u_t, y_t, lengths, structure),
-                    initialised,
+                def rule_base(st: Structure) -> tuple[Structure, tuple, dict | None]:
+                    """The rule base of ``st``, then the other constant's and the smaller
+                    orders' where they apply: the kept structure, its rule base, and the
+                    structure report with what was compared."""
+                    fitted = initialised(st)
+                    report = st.report  # the linear search's, also where it is overruled
+                    st, fitted, constant = compare_constant(s, st, fitted, initialised)
+                    st, fitted, orders = compare_orders(
+                        s,
+                        st,
+                        fitted,
+                        lambda: _smaller_structures(s, u_t, y_t, lengths, st),
+                        initialised,
+                    )
+                    if orders is not None and report is not None:
+                        report = {**report, "orders_with_rules": orders}
+                    if constant is not None:  # also for fixed orders, which report nothing else
+                        report = {**(report or {}), "constant_with_rules": constant}
+                    return st, fitted, report
+
+                structure, fitted, searched = compare_basis(
+                    s, rule_base(structure), plain, rule_base
                 )
             model, data, resolved, history = fitted
             history.structure = searched
-            if orders is not None and searched is not None:
-                history.structure = {**searched, "orders_with_rules": orders}
-            if constant is not None:  # also for fixed orders, whose search reports nothing else
-                history.structure = {**(history.structure or {}), "constant_with_rules": constant}
             stage, stage_state = next(iter(STAGES)), None
         else:
             model, data, resolved = prepare(structure)
@@ -329,8 +339,10 @@ def _structure_and_offset(
     given: tuple[Any, Any] | None,
     ckpt: dict | None,
     tick: Callable[[], None] | None = None,
-) -> tuple[Tensor, Tensor, Structure]:
-    """The operating point, the constant term, the input features and the structure.
+) -> tuple[Tensor, Tensor, Structure, Structure | None]:
+    """The operating point, the constant term, the input features and the structure, and the
+    structure without input features where ``input_features="auto"`` kept a basis (``None``
+    otherwise), which :mod:`.basis` compares again with rules.
 
     With ``bias="auto"`` the structure search runs without and with a constant term in the
     model (as an ARX search tries each structure with and without one), and with
@@ -346,7 +358,7 @@ def _structure_and_offset(
         return u0, y0, Structure(
             ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
             features=ms.get("input_features"), bias=bool(ms["bias"]),
-        )
+        ), None
     t0, real = _held_out_starts(s, u, lengths)
     offsets = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     biases = [False, True] if s.bias == AUTO else [s.bias]
@@ -369,6 +381,7 @@ def _structure_and_offset(
         if score < (1.0 - OFFSET_MARGIN) * scores[keep]:
             keep = i
     u0, y0, structure, offset, s = searched[keep]
+    plain = None  # the structure without input features, where "auto" kept a basis
     if s.input_features == "auto":
         # A fixed structure is not searched, but the bases are still compared on it.
         fixed = structure.report is None
@@ -382,21 +395,23 @@ def _structure_and_offset(
             except ValueError:  # a basis the data cannot support (a constant input, too few
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
-                structure = candidate
-    if structure.report is not None:
-        structure.report["offset"] = "given" if given is not None else offset
-        structure.report["bias"] = s.bias
+                structure, plain = candidate, plain or structure
+    for report in (st.report for st in (structure, plain) if st is not None):
+        if report is None:
+            continue
+        report["offset"] = "given" if given is not None else offset
+        report["bias"] = s.bias
         # what "auto" compared, so that a user sees what the choice rests on
         if len(compared) > 1:
-            structure.report["options"] = [
+            report["options"] = [
                 {k: _plain(v) if isinstance(v, float) else v for k, v in c.items()}
                 for c in compared
             ]
         if len(offsets) > 1:  # each offset's best held-out RMSE (the CLI's note rests on it)
-            structure.report["offset_rmse"] = {
+            report["offset_rmse"] = {
                 o: _plain(min(c["rmse"] for c in compared if c["offset"] == o)) for o in offsets
             }
-    return u0, y0, structure
+    return u0, y0, structure, plain
 
 
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:

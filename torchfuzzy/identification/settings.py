@@ -310,7 +310,9 @@ class Settings:
         "static basis of each input before Δ^α (fractional Hammerstein): 'none' (the paper's "
         "φ), 'poly' (u, u², …, u^feature_degree), 'partition' (u·μ_i(u), feature_sets Gaussian "
         "sets over the input's range), or 'auto' (a basis is kept only if it lowers the "
-        "held-out free-run error of the structure search by 2 %)",
+        "held-out free-run error of the structure search by 2 %, and, with rules='auto' and no "
+        "recording of more than 16384 fitted rows, its rule base also that of the rule base "
+        "without it)",
     )
     feature_degree: int = _setting(
         3, Int(1), "structure", "highest power of input_features='poly'"

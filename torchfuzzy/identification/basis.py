@@ -1,0 +1,80 @@
+"""Input features for a rule base: a basis the linear search kept must pay with the rules too.
+
+``input_features="auto"`` searches the structure with each basis (:mod:`torchfuzzy.features`)
+and keeps one where the one-rule model's held-out free run is 2 % better than without. That
+compares linear models: a basis can buy a linear model what rules buy the plain φ, and then the
+rule base without it is the better model. On pH the cubic basis won the linear search (one
+rule, held-out score 0.851), and the rule base without it, with a constant per rule, scores
+0.465 on the same held-out rows (test free-run fit −84.7 against 19.6 %).
+
+So where a basis was kept, the structure the search found without one gets its own rule base
+as well (grown, scheduled, with the constant and the orders compared, as the first), and the
+basis stays only if its rule base lowers that held-out score (the rule search's: the tail and
+one tail earlier) by ``BASIS_MARGIN``: a near-tie keeps the paper's φ, the simpler model.
+
+Not for long recordings (``simulation.AUTO_MIN_ROWS``), for the reason :mod:`.orders` gives.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from .orders import ORDER_MARGIN, Fitted, entry, rule_score
+from .settings import AUTO, Settings
+from .simulation import is_long
+from .structure import Structure
+
+__all__ = ["BASIS_MARGIN", "applies", "compare_basis"]
+
+# A basis must lower the held-out score of the rule base without it by this fraction, as
+# smaller orders and the other constant must.
+BASIS_MARGIN = ORDER_MARGIN
+
+# (structure, its rule base, the structure report with what was compared)
+Result = tuple[Structure, Fitted, "dict | None"]
+
+
+def applies(s: Settings, data: Any = None) -> bool:
+    """Whether a kept basis is compared with rules: ``input_features="auto"``, the rule count
+    grown on the held-out free run, and no recording of ``data`` (a ``TrainingData``) long
+    enough for windowed held-out runs."""
+    return (
+        (data is None or not is_long(data))
+        and s.input_features == AUTO
+        and s.rules == AUTO
+        and s.rule_score == "free_run"
+    )
+
+
+def compare_basis(
+    s: Settings,
+    result: Result,
+    plain: Structure | None,
+    rule_base: Callable[[Structure], Result],
+) -> Result:
+    """The rule base of the structure with a basis (``result``) against that of ``plain``, the
+    structure the search found without one (``None``: no basis was kept, nothing to compare).
+
+    Returns:
+        The kept ``(structure, fitted, report)``; where the two were compared, ``report`` has
+        ``features_with_rules``: ``{"tried": [without, with], "kept": basis or "none"}``.
+    """
+    structure, fitted, _ = result
+    if plain is None or not applies(s, fitted[1]):
+        return result
+    try:
+        rival = rule_base(plain)
+    except ValueError:  # too few rows for the plain rule base: the basis stays
+        return result
+    score = rule_score(fitted[0], fitted[3])
+    plain_score = rule_score(rival[1][0], rival[1][3])
+    # a finite score beats a diverged one; two diverged ones keep the simpler model
+    keep = math.isfinite(score) and score < (1.0 - BASIS_MARGIN) * plain_score
+    kept = result if keep else rival
+    compared = {
+        "tried": [entry(rival[0], rival[1], plain_score), entry(structure, fitted, score)],
+        "kept": structure.features if keep else "none",
+    }
+    return kept[0], kept[1], {**(kept[2] or {}), "features_with_rules": compared}

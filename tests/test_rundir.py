@@ -275,6 +275,10 @@ def test_two_concurrent_fits_one_wins_the_other_is_told_who(
     assert f"being written by another torchfuzzy run (pid {pids[winner]} on" in err[0]
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @POSIX
 @pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGTERM, 143, "terminated"),
                                                     (signal.SIGINT, 130, "interrupted")])
@@ -284,7 +288,11 @@ def test_a_signal_ends_a_cli_fit_with_one_line_and_nothing_left(
     # The default settings search structures and rules: long enough to be caught mid-fit.
     out = tmp_path / "sub" / "run"
     cmd = [sys.executable, "-m", "torchfuzzy", "fit", str(data_csv), "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A shell that starts the suite in the background without job control (nohup … &) hands
+    # its children SIGINT ignored, which Python respects: the fit would then run to its end and
+    # exit 0. The child gets the default disposition, as from a terminal.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     lock = out.parent / ".run.lock"
     deadline = time.monotonic() + 120
     while not (lock.exists() and lock.stat().st_size) and proc.poll() is None:

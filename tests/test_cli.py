@@ -679,6 +679,19 @@ def test_fit_says_when_the_model_depends_on_the_units_zero(
     assert "units' zero" not in capsys.readouterr().out
 
 
+# A short fit whose rule search (where the comparisons with rules are made) is the default's.
+RULES_ONLY = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
+
+
+def _fit_notes(data: Path, out: Path, capsys: pytest.CaptureFixture[str],
+               *extra: str) -> tuple[str, dict]:
+    """``torchfuzzy fit`` of ``data`` into ``out``: what it printed, and its structure search
+    report from metrics.json."""
+    assert run(["fit", data, "--out", out, *RULES_ONLY, *extra]) == 0
+    text = capsys.readouterr().out
+    return text, json.loads((out / "metrics.json").read_text())["structure"]["search"]
+
+
 def test_fit_says_when_the_rules_took_fewer_lags(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -688,19 +701,15 @@ def test_fit_says_when_the_rules_took_fewer_lags(
 
     u, y, _ = fractional_narx(1000, alpha=0.5, seed=1)
     data = write_csv(tmp_path / "narx.csv", ["u", "y"], [u.tolist(), y.tolist()])
-    fast = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
-    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
-    text = capsys.readouterr().out
-    metrics = json.loads((tmp_path / "auto" / "metrics.json").read_text())
-    compared = metrics["structure"]["search"]["orders_with_rules"]
+    text, search = _fit_notes(data, tmp_path / "auto", capsys)
+    compared = search["orders_with_rules"]
     kept = compared["kept"]
     assert (kept["na"], kept["nb"]) != (compared["tried"][0]["na"], compared["tried"][0]["nb"])
     assert (f"note: the rule base fits the held-out free run better with fewer lags: "
             f"na={kept['na']} nb={kept['nb']}") in text
     assert "--na/--nb fix the orders" in text
-    assert run(["fit", data, "--out", tmp_path / "fixed", *fast, "--na", "2", "--nb", "2",
-                "--nk", "1"]) == 0
-    assert "fewer lags" not in capsys.readouterr().out
+    text, _ = _fit_notes(data, tmp_path / "fixed", capsys, "--na", "2", "--nb", "2", "--nk", "1")
+    assert "fewer lags" not in text
 
 
 def test_fit_says_when_the_rules_took_the_other_constant(
@@ -712,18 +721,15 @@ def test_fit_says_when_the_rules_took_the_other_constant(
 
     u, y = saturating_sensor(600, seed=1)
     data = write_csv(tmp_path / "sensor.csv", ["u", "y"], [u.tolist(), y.tolist()])
-    fast = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
-    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
-    text = capsys.readouterr().out
-    metrics = json.loads((tmp_path / "auto" / "metrics.json").read_text())
-    compared = metrics["structure"]["search"]["constant_with_rules"]
+    text, search = _fit_notes(data, tmp_path / "auto", capsys)
+    compared = search["constant_with_rules"]
     assert compared["kept"] is True and compared["tried"][0]["bias"] is False
     kept = compared["tried"][1]
     assert ("note: the rule base fits the held-out free run better with a constant term per "
             f"rule ({kept['n_rules']} rules, held-out score {kept['score']:.4g}") in text
     assert "--bias yes/no fixes it" in text
-    assert run(["fit", data, "--out", tmp_path / "fixed", *fast, "--bias", "no"]) == 0
-    assert "constant term per rule" not in capsys.readouterr().out
+    text, _ = _fit_notes(data, tmp_path / "fixed", capsys, "--bias", "no")
+    assert "constant term per rule" not in text
 
 
 def test_fit_says_when_the_rules_refused_the_input_features(
@@ -731,12 +737,8 @@ def test_fit_says_when_the_rules_refused_the_input_features(
 ) -> None:
     """On pH the cubic basis wins the one-rule structure search and loses with rules: the fit
     says so, on what score, and how to keep the basis anyway."""
-    fast = ["--max-iter", "2", "--sim-max-iter", "2", "--no-plots", "--no-baselines"]
-    assert run(["fit", ph_path, "--out", tmp_path / "ph", *fast, "--input-features",
-                "auto"]) == 0
-    text = capsys.readouterr().out
-    metrics = json.loads((tmp_path / "ph" / "metrics.json").read_text())
-    plain, cubic = metrics["structure"]["search"]["features_with_rules"]["tried"]
+    text, search = _fit_notes(ph_path, tmp_path / "ph", capsys, "--input-features", "auto")
+    plain, cubic = search["features_with_rules"]["tried"]
     assert ("note: --input-features auto: the poly basis won the structure search of the "
             "one-rule model, but the rule base without it fits the held-out free run better "
             f"({plain['n_rules']} rules, held-out score {plain['score']:.4g}, against "

@@ -396,9 +396,7 @@ def _structure_and_offset(
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
                 structure, plain = candidate, plain or structure
-    for report in (st.report for st in (structure, plain) if st is not None):
-        if report is None:
-            continue
+    for report in [st.report for st in (structure, plain) if st is not None and st.report]:
         report["offset"] = "given" if given is not None else offset
         report["bias"] = s.bias
         # what "auto" compared, so that a user sees what the choice rests on

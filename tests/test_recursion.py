@@ -12,7 +12,6 @@ import torch
 from torchfuzzy import _recursion, _recursion_steps
 from torchfuzzy import simulate as sim
 from torchfuzzy.model import FractionalTSModel
-from torchfuzzy.optim import residual_jacobian
 
 D = torch.float64
 
@@ -189,9 +188,6 @@ def test_jacfwd_and_the_backward_match_the_loop(B: int) -> None:
     expected = torch.func.jacfwd(loop)(p)
     torch.testing.assert_close(torch.func.jacfwd(kernel)(p), expected, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(torch.func.jacrev(kernel)(p), expected, rtol=1e-10, atol=1e-12)
-    # LM's: the adjoint differentiated in its cotangent, batched (the tangent recursion again)
-    got = residual_jacobian(lambda q: kernel(q).reshape(-1), p)
-    torch.testing.assert_close(got, expected.reshape(-1, 4), rtol=1e-10, atol=1e-12)
     # torch.func.grad runs the adjoint unbatched (for one experiment, its numpy steps).
     torch.testing.assert_close(
         torch.func.grad(lambda q: kernel(q).square().sum())(p),
@@ -269,8 +265,6 @@ def test_a_single_rule_width_has_exactly_zero_derivative() -> None:
 
     J = torch.func.jacfwd(f)(scheduler.raw_widths.detach().clone())
     assert torch.count_nonzero(J) == 0
-    J = residual_jacobian(lambda r: f(r).reshape(-1), scheduler.raw_widths.detach().clone())
-    assert torch.count_nonzero(J) == 0
 
 
 def test_a_second_derivative_is_refused_not_wrong() -> None:
@@ -279,5 +273,5 @@ def test_a_second_derivative_is_refused_not_wrong() -> None:
     (g,) = torch.autograd.grad(
         _kernel(offset, S, y_init, w, 2, 8).square().sum(), w, create_graph=True
     )
-    with pytest.raises(RuntimeError, match="second derivatives of a free run"):
+    with pytest.raises((NotImplementedError, RuntimeError)):
         torch.autograd.grad(g.sum(), w)

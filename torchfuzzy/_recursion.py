@@ -14,16 +14,13 @@ is one vectorised product. The backward is then the reverse-time recursion
 
     ȳ(k) = g(k) + Σ_{m>=k} w_{m-k} d̄(m),     d̄(k-na..k-1) += gain(k) ȳ(k),
 
-and the forward-mode rule (``jacfwd``) the forward-time one
+and the forward-mode rule (``jacfwd``, which LM uses) the forward-time one
 
     ẏ(k) = c(k) + gain(k) · ḋ(k-na..k-1),    ḋ(j) = Σ_i w_i ẏ(j-i) + known(j),
 
 each two or three ops per step, so that a free run with its gradient costs a few forward runs and
-``jacfwd`` costs one run of a batch of tangents. The adjoint is linear in ȳ's seed g, and its
-derivative there is the tangent recursion: LM's Jacobian, from two reverse passes
-(:mod:`torchfuzzy._jacobian`), is also one run of a batch of tangents. Every sum over all
-inputs and parameters (the gradients of ``offset``, ``S``, ``w`` and the warm-up) is one product
-or FFT after the loop.
+``jacfwd`` costs one run of a batch of tangents. Every sum over all inputs and parameters (the
+gradients of ``offset``, ``S``, ``w`` and the warm-up) is one product or FFT after the loop.
 
 Time is cut into blocks of L steps. The far past's part of each difference, Σ_{i>=L} w_i y(k-i),
 only reads samples before the block and is one FFT product per block; the last L samples enter
@@ -48,7 +45,6 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ._jacobian import cotangents_only, second_order_error
 from ._recursion_steps import adjoint_steps, forward_steps, tangent_steps
 from .functional import _next_fast_len
 
@@ -321,8 +317,6 @@ class _Recursion(torch.autograd.Function):
     def backward(ctx, g, *_):  # type: ignore[override]
         S, w, y, z, out = ctx.saved_tensors
         needs = tuple(ctx.needs_input_grad[:4])
-        if cotangents_only():  # differentiated in g alone (a Jacobian): the run is a constant
-            S, w, y = S.detach(), w.detach(), y.detach()
         grads = _Adjoint.apply(g, S, w, y, z, out, ctx.T0, ctx.n_rules, ctx.block, needs)
         return (*grads, None, None, None)
 
@@ -368,8 +362,7 @@ def _unbatched(in_dims: tuple, what: str) -> None:
 
 class _Adjoint(torch.autograd.Function):
     """The adjoint recursion as a Function, so that ``vmap`` over cotangents (``jacrev``) is
-    one run of a batch of them, each its own experiment. It is linear in ``g``: its derivative
-    there is the tangent recursion (a Jacobian from two reverse passes, :mod:`._jacobian`)."""
+    one run of a batch of them, each its own experiment."""
 
     @staticmethod
     def forward(g, S, w, y, z, out, T0, n_rules, block, needs):  # type: ignore[override]
@@ -377,21 +370,7 @@ class _Adjoint(torch.autograd.Function):
 
     @staticmethod
     def setup_context(ctx, inputs, output):  # type: ignore[override]
-        _, S, w, y, z, out, _, n_rules, block, _ = inputs
-        ctx.n_rules, ctx.block = n_rules, block
-        ctx.save_for_backward(S, w, y, z, out)
-
-    @staticmethod
-    def backward(ctx, t_off, t_S, t_init, t_w):  # type: ignore[override]
-        # ⟨Jᵀg, t⟩ = ⟨g, J t⟩: the derivative in g along t is the run's tangent along t.
-        if any(ctx.needs_input_grad[1:4]):  # second derivatives in the parameters
-            raise second_order_error("a free run")
-        S, w, y, z, out = ctx.saved_tensors
-        tangents = (t_off, t_S, t_init, t_w)
-        if all(t is None for t in tangents):
-            return (None,) * 10
-        t_y = _Tangent.apply(S, w, y, z, out, ctx.n_rules, ctx.block, *tangents)
-        return (t_y, *(None,) * 9)
+        pass
 
     @staticmethod
     def vmap(info, in_dims, g, S, w, y, z, out, T0, n_rules, block, needs):  # type: ignore[override]

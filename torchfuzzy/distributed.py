@@ -12,7 +12,7 @@ without a group every function here is the identity.
 
 :func:`all_sum` is differentiable in reverse mode (the cotangents are summed, then each rank's
 gradient is its share: :func:`sum_gradients` adds them), in forward mode (the tangents are summed)
-and under ``vmap``, so that variable projection's least squares inside a Jacobian stays exact.
+and under ``vmap``, so that variable projection's least squares inside ``jacfwd`` stays exact.
 
 The group is the one given to :func:`torchfuzzy.identify` (``process_group=``), or the default
 group where ``torch.distributed`` is initialised (``torchrun``). Ranks must call the same

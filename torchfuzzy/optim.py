@@ -1,9 +1,9 @@
 """Levenberg–Marquardt on a residual function of a flat parameter vector (paper eqs 21–24).
 
-The residual function is pure (tensor in, tensor out), so the Jacobian comes from autograd: the
-derivative of the vector-Jacobian product in its cotangent, one reverse pass for the product and
-one more for all parameters at once (``vmap``), which is cheap because there are few of them: α
-and the widths.
+The residual function is pure (tensor in, tensor out), so the Jacobian comes from forward-mode
+autograd (``torch.func.jacfwd``: one vectorised pass for all parameters, which is cheap because
+there are few of them: α and the widths). Functions that ``vmap`` cannot trace (data-dependent
+control flow, such as a Cholesky-to-lstsq fallback) fall back to reverse mode.
 
 Damping is the standard one (SPEC §4: the paper's Table 1 prints it backwards): λ shrinks after a
 step that lowers J and grows after one that does not, and a step is only accepted when it lowers J
@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ._jacobian import jacobian
 from .distributed import all_any, all_sum, mean_square
 
 __all__ = ["LMResult", "LMState", "levenberg_marquardt", "residual_jacobian"]
@@ -74,9 +73,22 @@ class LMResult:
 
 
 def residual_jacobian(fn: Callable[[Tensor], Tensor], params: Tensor) -> Tensor:
-    """∂r/∂p, ``(n_residuals, n_params)``, from reverse mode alone (:mod:`torchfuzzy._jacobian`:
-    torch's forward mode costs a 1.2 s import and a Python call per mixed operation)."""
-    return jacobian(fn, params)
+    """∂r/∂p, ``(n_residuals, n_params)``: forward mode, reverse mode where vmap cannot trace."""
+    try:
+        with warnings.catch_warnings():
+            # torch.func registers its decompositions through the deprecated torch.jit.script on
+            # first use: torch's own notice, nothing the caller can act on.
+            warnings.filterwarnings(
+                "ignore",
+                message=r".*torch\.jit\.script.* is deprecated",
+                category=DeprecationWarning,
+            )
+            warnings.filterwarnings(
+                "ignore", message=r".*torch\.jit\.script.* is deprecated", category=FutureWarning
+            )
+            return torch.func.jacfwd(fn)(params)
+    except RuntimeError:
+        return torch.autograd.functional.jacobian(fn, params, vectorize=False)
 
 
 def _cost(r: Tensor) -> float:

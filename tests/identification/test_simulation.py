@@ -17,7 +17,6 @@ from torchfuzzy.identification.simulation import (
     window_free_run,
     window_starts,
 )
-from torchfuzzy.optim import residual_jacobian
 from torchfuzzy.simulate import SimulationDivergedError, free_run
 
 from .ident_helpers import SMALL, assert_same_state, small_data
@@ -88,20 +87,6 @@ def test_a_window_has_free_runs_derivatives():
     got, want = jacfwd(windowed)(params), jacfwd(reference)(params)
     for name in names:
         torch.testing.assert_close(got[name], want[name], rtol=1e-9, atol=1e-11)
-    # LM's Jacobian (two reverse passes; α's slope of the measured past from two more)
-    sizes = [params[n].numel() for n in names]
-
-    def flat(fn):
-        def call(p):
-            parts = p.split(sizes)
-            return fn({n: q.reshape(params[n].shape) for n, q in zip(names, parts)}).reshape(-1)
-
-        return call
-
-    p0 = torch.cat([params[n].reshape(-1) for n in names])
-    torch.testing.assert_close(
-        residual_jacobian(flat(windowed), p0), jacfwd(flat(reference))(p0), rtol=1e-9, atol=1e-11
-    )
     # reverse mode (the torch optimisers' solvers) too
     weights = torch.linspace(-1.0, 1.0, len(windows) * width, dtype=torch.float64)
     grads = []

@@ -1,7 +1,7 @@
 """What a stage minimises, and how it decides to stop.
 
 A stage minimises the mean square of a residual module's output over some of its parameters,
-packed into one flat vector (:class:`Packer`) so that Levenberg–Marquardt and its Jacobian see a
+packed into one flat vector (:class:`Packer`) so that Levenberg–Marquardt and ``jacfwd`` see a
 function of a vector. :class:`Objective` pairs the rows it fits with the held-out rows its model
 selection scores; :class:`EarlyStop` keeps the iterate with the best held-out cost.
 
@@ -160,7 +160,7 @@ class FreeRunResidual(nn.Module):
 
 
 class Packer:
-    """A flat vector view of some of a module's parameters (for LM and its Jacobian)."""
+    """A flat vector view of some of a module's parameters (for LM and for jacfwd)."""
 
     def __init__(self, module: nn.Module, names: Sequence[str]) -> None:
         params = dict(module.named_parameters())

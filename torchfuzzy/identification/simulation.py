@@ -23,7 +23,6 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import Tensor, nn
 
-from .._jacobian import derivative
 from ..distributed import all_any, all_int
 from ..functional import _gl_difference
 from ..model import FractionalTSModel
@@ -168,23 +167,21 @@ def window_free_run(
 def _of_alpha(fn: Callable[[Tensor], Tensor], alpha: Tensor) -> Tensor:
     """``fn(alpha)``, differentiable in α through one derivative computed once.
 
-    Under a Jacobian (LM's batched second reverse pass, or ``jacfwd``) every parameter runs
-    through ``fn``'s derivative; Δ^α of a whole recording would then be one FFT, and one buffer
-    of its length, per parameter. Only α moves it, so its
+    Under ``jacfwd`` every parameter's tangent runs through ``fn``; Δ^α of a whole recording
+    would then be one FFT, and one buffer of its length, per tangent. Only α moves it, so its
     derivative is one column, broadcast over the tangents (:class:`_OfAlpha`).
     """
     return _OfAlpha.apply(alpha, fn)[0]
 
 
 class _OfAlpha(torch.autograd.Function):
-    """``(fn(α), ∂fn/∂α)`` for a 0-d α; its derivatives scale the second output (first order:
-    ∂fn/∂α is a constant to them)."""
+    """``(fn(α), ∂fn/∂α)`` for a 0-d α; its derivatives scale the second output."""
 
     generate_vmap_rule = True
 
     @staticmethod
     def forward(alpha, fn):  # type: ignore[override]
-        return derivative(fn, alpha)
+        return torch.func.jvp(fn, (alpha,), (torch.ones_like(alpha),))
 
     @staticmethod
     def setup_context(ctx, inputs, output):  # type: ignore[override]

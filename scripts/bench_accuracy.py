@@ -393,6 +393,8 @@ def run_fuzzy(
                                                           "nk": model.nk}}
     if model.features is not None:
         row["choice"]["features"] = model.features.basis
+        if model.features.basis == "partition":  # feature_sets="auto" chose the count
+            row["choice"]["sets"] = model.features.sets
     if model.bias:  # a constant term in every rule (bias="auto" kept one)
         row["choice"]["constant"] = True
     if model.n_antecedents < model.n_regressors:  # antecedent="auto" kept other than all of φ

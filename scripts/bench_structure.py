@@ -52,7 +52,7 @@ def search(u: torch.Tensor, y: torch.Tensor, features: bool) -> tuple[float, tup
     """Seconds of one structure phase and what it chose."""
     s = Settings(input_features="auto" if features else "none")
     t0 = time.perf_counter()
-    _, _, st, _ = pipeline._structure_and_offset(s, u, y, None, None, None)
+    _, _, st, _, _ = pipeline._structure_and_offset(s, u, y, None, None, None)
     seconds = time.perf_counter() - t0
     return seconds, (st.na, st.nb, st.nk, st.alpha0, st.features, st.bias,
                      st.report["best"]["rmse"])

@@ -173,3 +173,48 @@ def test_auto_features_compare_the_bases_on_a_fixed_structure_too():
     u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="identity", seed=4)
     model, history = identify(u[:400], y[:400], **fixed)
     assert model.features is None and history.structure["input_features"] == "none"
+
+
+def _saturating_hammerstein() -> tuple[torch.Tensor, ...]:
+    return fractional_hammerstein(1000, alpha=0.8, nonlinearity="saturation",
+                                  excitation="filtered_noise", noise=0.01, seed=1)
+
+
+def _test_fit(model: FractionalTSModel, u: torch.Tensor, y: torch.Tensor) -> float:
+    with torch.no_grad():
+        y_sim = model.simulate(u[500:, None], y_init=y[:500, None], u_init=u[:500, None])
+    return float(torchfuzzy.fit_percent(y[500:], y_sim[0, :, 0]))
+
+
+def test_auto_sets_bend_the_gain_where_a_saturation_has_its_kinks():
+    """u clipped to [-0.5, 1] has two kinks inside the input's range: three sets bend the gain
+    once, and feature_sets="auto" keeps more where the training tail's free run says so. The
+    structure is the true one; only the partition differs."""
+    u, y, _ = _saturating_hammerstein()
+    true = {"na": 2, "nb": 2, "nk": 1, "rules": 1, "input_features": "partition",
+            "progress": False}
+    auto, history = identify(u[:500], y[:500], **true)
+    three, _ = identify(u[:500], y[:500], feature_sets=3, **true)
+    assert auto.features.sets in (5, 7) and history.structure["feature_sets"] == auto.features.sets
+    assert three.features.sets == 3
+    assert _test_fit(auto, u, y) > _test_fit(three, u, y) + 5.0  # measured 87.7 against 75.3
+    assert auto.settings()["feature_sets"] == auto.features.sets  # saved with the model
+
+
+def test_auto_sets_skip_a_count_the_data_cannot_support():
+    u, y, _ = _saturating_hammerstein()
+    short = {"na": 1, "nb": 1, "nk": 1, "rules": 1, "input_features": "partition",
+             "progress": False}
+    with pytest.raises(ValueError, match=r"feature_sets=7 is finer than the data allow"):
+        identify(u[:60], y[:60], feature_sets=7, **short)
+    model, _ = identify(u[:60], y[:60], **short)
+    assert model.features.sets in (3, 5)
+
+
+def test_feature_sets_settings():
+    assert Settings().feature_sets == "auto" and Settings(feature_sets=4).feature_sets == 4
+    with pytest.raises(ValueError, match=r"feature_sets must be an int >= 2, got 1"):
+        Settings(feature_sets=1)
+    with pytest.raises(ValueError, match=r"feature_sets must be 'auto' or an integer >= 2"):
+        Settings(feature_sets="many")
+

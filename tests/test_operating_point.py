@@ -179,7 +179,7 @@ def test_auto_keeps_the_units_zero_only_by_a_margin(monkeypatch, zero_rmse, kept
 
     monkeypatch.setattr(pipeline, "_search", search)
     u, y = _heater()
-    _, y0, structure, _ = pipeline._structure_and_offset(
+    _, y0, structure, _, _ = pipeline._structure_and_offset(
         Settings(offset="auto", bias=False), u[None, :, None], y[None, :, None], None, None, None
     )
     assert structure.report["offset"] == kept

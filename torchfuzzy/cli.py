@@ -582,7 +582,7 @@ def _fit(args: argparse.Namespace) -> int:
         )
     bases = search.get("features_with_rules")
     if bases and bases["kept"] == "none":
-        plain, basis = bases["tried"]
+        plain, basis = bases["tried"][:2]  # then the coarser partitions, where any were tried
         print(
             f"note: --input-features auto: the {basis['features']} basis won the structure "
             "search of the one-rule model, but the rule base without it fits the held-out free "

@@ -110,3 +110,38 @@ def test_on_ph_the_rules_refuse_the_cubic_basis_and_take_a_constant(ph_path: Pat
     with torch.no_grad():
         y_hat = model.simulate(u[1000:], y_init=y[:1000], u_init=u[:1000])
     assert math.isfinite(fit := float(fit_percent(y[1000:], y_hat[0, :, 0]))) and fit > 0.0
+
+
+def test_a_refused_finer_partition_falls_back_on_the_coarser_ones_it_replaced():
+    """feature_sets="auto": five sets may win the linear search by what rules would buy three;
+    where the rules refuse the finer partition, the coarser ones get a rule base in turn."""
+
+    def partition(sets: int) -> Structure:
+        return Structure(2, (2,), (1,), 0.5, report={"input_features": "partition"},
+                         features="partition", feature_sets=sets)
+
+    def run(scores: dict) -> tuple:
+        finer = _result(scores[5], "partition")
+        finer = (partition(5), *finer[1:])
+        asked = []
+
+        def rule_base(st):
+            asked.append((st.features, st.feature_sets))
+            got = _result(scores[st.feature_sets], st.features, n_rules=3)
+            return (st, *got[1:])
+
+        kept = basis.compare_basis(Settings(input_features="auto"), finer,
+                                   Structure(3, (2,), (1,), 0.4), rule_base,
+                                   [partition(3)])
+        return finer, kept, asked
+
+    finer, kept, asked = run({None: 1.0, 5: 0.99, 3: 0.5})  # five refused, three kept
+    assert asked == [(None, None), ("partition", 3)]
+    assert kept[0].feature_sets == 3 and kept[2]["features_with_rules"]["kept"] == "partition"
+    tried = kept[2]["features_with_rules"]["tried"]
+    assert [(t["features"], t.get("sets"), t["score"]) for t in tried] == [
+        ("none", None, 1.0), ("partition", 5, 0.99), ("partition", 3, 0.5)]
+    finer, kept, asked = run({None: 1.0, 5: 0.5, 3: 0.1})  # five kept: three never built
+    assert kept[0] is finer[0] and asked == [(None, None)]
+    _, kept, asked = run({None: 1.0, 5: 0.99, 3: 0.995})  # both refused: the plain φ
+    assert kept[0].features is None and len(kept[2]["features_with_rules"]["tried"]) == 3

@@ -11,6 +11,10 @@ So where a basis was kept, the structure the search found without one gets its o
 as well (grown, scheduled, with the constant and the orders compared, as the first), and the
 basis stays only if its rule base lowers that held-out score (the rule search's: the tail and
 one tail earlier) by ``BASIS_MARGIN``: a near-tie keeps the paper's φ, the simpler model.
+A partition with more sets (``feature_sets="auto"``) can win the linear search by what rules
+would buy a coarser one; where the rules refuse it, the coarser partitions it replaced get a
+rule base in turn (on a tanh Hammerstein, five sets won the linear search and lost to the plain
+rule base, while three sets beat it: test free-run fit 76.1 % against 89.0 %).
 
 Not for long recordings (``simulation.AUTO_MIN_ROWS``), for the reason :mod:`.orders` gives.
 """
@@ -18,7 +22,7 @@ Not for long recordings (``simulation.AUTO_MIN_ROWS``), for the reason :mod:`.or
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from .orders import ORDER_MARGIN, Fitted, entry, rule_score
@@ -53,28 +57,38 @@ def compare_basis(
     result: Result,
     plain: Structure | None,
     rule_base: Callable[[Structure], Result],
+    coarser: Sequence[Structure] = (),
 ) -> Result:
     """The rule base of the structure with a basis (``result``) against that of ``plain``, the
     structure the search found without one (``None``: no basis was kept, nothing to compare).
+    Where the rules refuse a partition that replaced coarser ones (``feature_sets="auto"``),
+    those get a rule base in turn, nearest first: a finer partition can win the linear search
+    by what rules would buy the coarser one.
 
     Returns:
         The kept ``(structure, fitted, report)``; where the two were compared, ``report`` has
-        ``features_with_rules``: ``{"tried": [without, with], "kept": basis or "none"}``.
+        ``features_with_rules``: ``{"tried": [without, with, …], "kept": basis or "none"}``.
     """
-    structure, fitted, _ = result
-    if plain is None or not applies(s, fitted[1]):
+    if plain is None or not applies(s, result[1][1]):
         return result
     try:
         rival = rule_base(plain)
     except ValueError:  # too few rows for the plain rule base: the basis stays
         return result
-    score = rule_score(fitted[0], fitted[3])
     plain_score = rule_score(rival[1][0], rival[1][3])
-    # a finite score beats a diverged one; two diverged ones keep the simpler model
-    keep = math.isfinite(score) and score < (1.0 - BASIS_MARGIN) * plain_score
-    kept = result if keep else rival
-    compared = {
-        "tried": [entry(rival[0], rival[1], plain_score), entry(structure, fitted, score)],
-        "kept": structure.features if keep else "none",
-    }
+    tried = [entry(rival[0], rival[1], plain_score)]
+    kept, kept_basis = rival, "none"
+    for i, candidate in enumerate([result[0], *coarser]):
+        try:
+            current = result if i == 0 else rule_base(candidate)
+        except ValueError:  # a coarser partition too few rows can take: the next one
+            continue
+        structure, fitted = current[0], current[1]
+        score = rule_score(fitted[0], fitted[3])
+        tried.append(entry(structure, fitted, score))
+        # a finite score beats a diverged one; two diverged ones keep the simpler model
+        if math.isfinite(score) and score < (1.0 - BASIS_MARGIN) * plain_score:
+            kept, kept_basis = current, structure.features
+            break
+    compared = {"tried": tried, "kept": kept_basis}
     return kept[0], kept[1], {**(kept[2] or {}), "features_with_rules": compared}

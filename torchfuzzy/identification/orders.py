@@ -147,6 +147,7 @@ def entry(structure: Structure, fitted: Fitted, score: float) -> dict:
         "alpha0": structure.alpha0,
         "bias": structure.bias,
         "features": structure.features or "none",
+        **({"sets": structure.feature_sets} if structure.features == "partition" else {}),
         "n_rules": int(fitted[0].n_rules),
         "score": score if math.isfinite(score) else None,
     }

@@ -143,7 +143,7 @@ def identify(
         show = _show_progress(progress) and lead
         # The whole fit runs in deviations from the operating point; the model gets it at the end.
         with _phase(show, "structure search", "candidates") as tick:
-            u0, y0, structure, plain = _structure_and_offset(
+            u0, y0, structure, plain, coarser = _structure_and_offset(
                 s, u_t, y_t, lengths, operating_point, ckpt, tick
             )
         u_t, y_t = u_t - u0, y_t - y0
@@ -192,7 +192,7 @@ def identify(
                     return st, fitted, report
 
                 structure, fitted, searched = compare_basis(
-                    s, rule_base(structure), plain, rule_base
+                    s, rule_base(structure), plain, rule_base, coarser
                 )
             model, data, resolved, history = fitted
             history.structure = searched
@@ -277,7 +277,7 @@ def _build(
         learn_centers=s.learn_centers,
         input_features=structure.features,
         feature_degree=s.feature_degree,
-        feature_sets=s.feature_sets,
+        feature_sets=structure.feature_sets or _sets(s)[0],
     )
 
 
@@ -339,10 +339,11 @@ def _structure_and_offset(
     given: tuple[Any, Any] | None,
     ckpt: dict | None,
     tick: Callable[[], None] | None = None,
-) -> tuple[Tensor, Tensor, Structure, Structure | None]:
-    """The operating point, the constant term, the input features and the structure, and the
+) -> tuple[Tensor, Tensor, Structure, Structure | None, list[Structure]]:
+    """The operating point, the constant term, the input features and the structure, the
     structure without input features where ``input_features="auto"`` kept a basis (``None``
-    otherwise), which :mod:`.basis` compares again with rules.
+    otherwise), which :mod:`.basis` compares again with rules, and the coarser partitions a
+    finer one replaced (``feature_sets="auto"``; nearest first), which it falls back on.
 
     With ``bias="auto"`` the structure search runs without and with a constant term in the
     model (as an ARX search tries each structure with and without one), and with
@@ -358,7 +359,8 @@ def _structure_and_offset(
         return u0, y0, Structure(
             ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
             features=ms.get("input_features"), bias=bool(ms["bias"]),
-        ), None
+            feature_sets=ms.get("feature_sets"),
+        ), None, []
     t0, real = _held_out_starts(s, u, lengths)
     offsets = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
     biases = [False, True] if s.bias == AUTO else [s.bias]
@@ -382,12 +384,14 @@ def _structure_and_offset(
             keep = i
     u0, y0, structure, offset, s = searched[keep]
     plain = None  # the structure without input features, where "auto" kept a basis
-    if s.input_features == "auto":
+    coarser: list[Structure] = []  # the partitions a finer one replaced, nearest first
+    finer = s.input_features == "partition" and len(_sets(s)) > 1
+    if s.input_features == "auto" or finer:
         # A fixed structure is not searched, but the bases are still compared on it.
         fixed = structure.report is None
         if fixed:
-            structure = _search(s, u - u0, y - y0, t0, lengths, None, tick, score_fixed=True)
-        for basis in BASES:
+            structure = _search(s, u - u0, y - y0, t0, lengths, first, tick, score_fixed=True)
+        for basis in BASES if s.input_features == "auto" else ():
             try:
                 candidate = _search(
                     s, u - u0, y - y0, t0, lengths, basis, tick, score_fixed=fixed
@@ -396,7 +400,19 @@ def _structure_and_offset(
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
                 structure, plain = candidate, plain or structure
-    for report in [st.report for st in (structure, plain) if st is not None and st.report]:
+        if structure.features == "partition":  # finer partitions, each kept only if it pays
+            for sets in _sets(s)[1:]:
+                try:
+                    candidate = _search(
+                        s, u - u0, y - y0, t0, lengths, "partition", tick,
+                        score_fixed=fixed, sets=sets,
+                    )
+                except ValueError:  # finer than the data allow, and so is any finer one
+                    break
+                if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
+                    structure, coarser = candidate, [structure, *coarser]
+    reports = [st.report for st in (structure, plain, *coarser) if st is not None and st.report]
+    for report in reports:
         report["offset"] = "given" if given is not None else offset
         report["bias"] = s.bias
         # what "auto" compared, so that a user sees what the choice rests on
@@ -409,7 +425,7 @@ def _structure_and_offset(
             report["offset_rmse"] = {
                 o: _plain(min(c["rmse"] for c in compared if c["offset"] == o)) for o in offsets
             }
-    return u0, y0, structure, plain
+    return u0, y0, structure, plain, coarser
 
 
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:
@@ -431,10 +447,10 @@ def _smaller_structures(
     small = dataclasses.replace(
         s, na=AUTO, nb=AUTO, nk=winner.nk, max_order=SMALL_ORDER, bias=winner.bias
     )
-    searched = _search(small, u, y, t0, lengths, winner.features)
+    searched = _search(small, u, y, t0, lengths, winner.features, sets=winner.feature_sets)
     return [
         Structure(c["na"], tuple(c["nb"]), tuple(c["nk"]), c["alpha"],
-                  features=winner.features, bias=winner.bias)
+                  features=winner.features, bias=winner.bias, feature_sets=winner.feature_sets)
         for c in searched.report["ranking"]
     ]
 
@@ -449,24 +465,41 @@ def _search(
     tick: Callable[[], None] | None = None,
     *,
     score_fixed: bool = False,
+    sets: int | None = None,
 ) -> Structure:
-    """choose_structure on the inputs' features (``basis``) or on the inputs themselves; with
-    ``score_fixed`` a fixed structure gets its held-out RMSE too (to compare bases on it)."""
+    """choose_structure on the inputs' features (``basis``, a partition of ``sets`` sets, by
+    default the settings' first) or on the inputs themselves; with ``score_fixed`` a fixed
+    structure gets its held-out RMSE too (to compare bases on it)."""
     repeats = 1
+    sets = sets or _sets(s)[0]
     if basis is not None:
-        features = InputFeatures(
-            u.shape[-1], basis, degree=s.feature_degree, sets=s.feature_sets
-        ).to(u)
+        features = InputFeatures(u.shape[-1], basis, degree=s.feature_degree, sets=sets).to(u)
         real = u if lengths is None else u[sample_mask(lengths, u.shape[1], u.device)][None]
         u, repeats = features.fit(real)(u), features.per_input
     structure = choose_structure(
         s, u, y, t0, lengths=lengths, repeats=repeats, tick=tick, score_fixed=score_fixed
     )
     if basis is not None:
-        structure = dataclasses.replace(structure, features=basis)
+        structure = dataclasses.replace(
+            structure, features=basis, feature_sets=sets if basis == "partition" else None
+        )
     if structure.report is not None:
         structure.report["input_features"] = basis or "none"
+        if basis == "partition":
+            structure.report["feature_sets"] = sets
     return structure
+
+
+# feature_sets="auto": the partition's set counts, fewest first. The bases are compared with the
+# first; where the partition is kept, each finer one must then beat the best so far by
+# FEATURE_MARGIN. Three sets bend the gain once across the range; a saturation or a dead zone
+# has two kinks, which five or seven place.
+AUTO_FEATURE_SETS = (3, 5, 7)
+
+
+def _sets(s: Settings) -> tuple[int, ...]:
+    """The partition set counts the settings allow, fewest first."""
+    return AUTO_FEATURE_SETS if s.feature_sets == AUTO else (s.feature_sets,)
 
 
 def _option_scores(structures: list[Structure]) -> list[float]:

@@ -317,8 +317,13 @@ class Settings:
     feature_degree: int = _setting(
         3, Int(1), "structure", "highest power of input_features='poly'"
     )
-    feature_sets: int = _setting(
-        3, Int(2), "structure", "number of sets of input_features='partition'"
+    feature_sets: int | str = _setting(
+        AUTO,
+        Int(2, auto=True),
+        "structure",
+        "number of sets of input_features='partition'; 'auto' tries 3, 5 and 7 (those the "
+        "data allow) in the structure search and keeps more sets only if they lower its "
+        "held-out free-run error by 2 %",
     )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")

@@ -645,7 +645,8 @@ def alpha_grid(bounds: tuple[float, float]) -> list[float]:
 @dataclass(frozen=True)
 class Structure:
     """Orders, delays (per input), the starting α, the input-feature basis (``None``: the
-    paper's φ) and whether the rules have a constant term, with how they were chosen."""
+    paper's φ) and its number of partition sets (``None``: the settings' own), and whether the
+    rules have a constant term, with how they were chosen."""
 
     na: int
     nb: tuple[int, ...]
@@ -654,6 +655,7 @@ class Structure:
     report: dict | None = None
     features: str | None = None
     bias: bool = False
+    feature_sets: int | None = None
 
 
 def _check_length(

@@ -400,17 +400,25 @@ def _structure_and_offset(
                 continue  # samples per set) is not a candidate; asked for by name, it raises
             if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
                 structure, plain = candidate, plain or structure
-        if structure.features == "partition":  # finer partitions, each kept only if it pays
+        if structure.features == "partition":
+            # Finer partitions at the kept orders and delays (α profiled again), each kept only
+            # if it pays: searching the orders anew for each cost as much again and, on the
+            # known-truth tanh Hammerstein, chose worse ones (BENCHMARKS.md).
+            at = dataclasses.replace(s, na=structure.na, nb=structure.nb, nk=structure.nk)
+            tried = [{"sets": structure.feature_sets, "rmse": _plain(_rmse(structure))}]
             for sets in _sets(s)[1:]:
                 try:
                     candidate = _search(
-                        s, u - u0, y - y0, t0, lengths, "partition", tick,
-                        score_fixed=fixed, sets=sets,
+                        at, u - u0, y - y0, t0, lengths, "partition", tick,
+                        score_fixed=True, sets=sets,
                     )
                 except ValueError:  # finer than the data allow, and so is any finer one
                     break
+                tried.append({"sets": sets, "rmse": _plain(_rmse(candidate))})
                 if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
                     structure, coarser = candidate, [structure, *coarser]
+            if len(tried) > 1 and structure.report is not None:
+                structure.report["partition_sets"] = tried
     reports = [st.report for st in (structure, plain, *coarser) if st is not None and st.report]
     for report in reports:
         report["offset"] = "given" if given is not None else offset

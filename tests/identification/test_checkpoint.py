@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from torchfuzzy import (
+    fractional_hammerstein,
     identify,
 )
 
@@ -107,5 +108,24 @@ def test_resume_with_input_features_is_bit_identical(data, tmp_path):
         identify(u, y, **settings, checkpoint=ckpt, callback=interrupt_at("simulation", 1))
     resumed, resumed_history = identify(u, y, resume=ckpt, progress=False)
     assert resumed.features is not None and resumed.features.degree == 2
+    assert_same_state(model, resumed)
+    assert trace(resumed_history) == trace(history)
+
+
+def test_resume_keeps_the_partition_sets_auto_chose(tmp_path):
+    """feature_sets="auto" chose the count in the structure search, which a resumed fit does
+    not rerun: it must come back from the checkpoint, not from the settings' first count."""
+    u, y, _ = fractional_hammerstein(500, alpha=0.8, nonlinearity="saturation",
+                                     excitation="filtered_noise", noise=0.01, seed=1)
+    settings = {"na": 2, "nb": 2, "nk": 1, "rules": 1, "max_iter": 3, "sim_max_iter": 2,
+                "rel_tol": 0.0, "patience": 100, "progress": False,
+                "input_features": "partition"}
+    model, history = identify(u, y, **settings)
+    assert model.features.sets > 3  # the premise: auto kept more than the first count
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(u, y, **settings, checkpoint=ckpt, callback=interrupt_at("simulation", 1))
+    resumed, resumed_history = identify(u, y, resume=ckpt, progress=False)
+    assert resumed.features.sets == model.features.sets
     assert_same_state(model, resumed)
     assert trace(resumed_history) == trace(history)

@@ -321,9 +321,9 @@ class Settings:
         AUTO,
         Int(2, auto=True),
         "structure",
-        "number of sets of input_features='partition'; 'auto' tries 3, 5 and 7 (those the "
-        "data allow) in the structure search and keeps more sets only if they lower its "
-        "held-out free-run error by 2 %",
+        "number of sets of input_features='partition'; 'auto' starts at 3 and, where the "
+        "structure search keeps the partition, tries 5 and then 7 at its orders (those the "
+        "data allow), each kept only if it lowers the held-out free-run error by 2 %",
     )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")

@@ -762,3 +762,25 @@ def test_the_program_exits_with_mains_code_and_a_frozen_heap(
         assert gc.get_freeze_count() > before
     finally:
         gc.unfreeze()
+
+
+def test_fit_says_when_the_partition_took_more_sets(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """feature_sets="auto" keeping more than three sets is said, with both held-out RMSEs and
+    how to fix the count; a fixed count says nothing."""
+    from torchfuzzy import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(500, alpha=0.8, nonlinearity="saturation",
+                                     excitation="filtered_noise", seed=1)
+    data = write_csv(tmp_path / "sat.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    true = ("--input-features", "partition", "--na", "2", "--nb", "2", "--nk", "1",
+            "--rules", "1")
+    text, search = _fit_notes(data, tmp_path / "auto", capsys, *true)
+    sets = search["feature_sets"]
+    assert sets > 3 and search["partition_sets"][0]["sets"] == 3
+    assert f"note: --feature-sets auto: the partition kept {sets} sets" in text
+    assert "--feature-sets N fixes the count" in text
+    text, _ = _fit_notes(data, tmp_path / "fixed", capsys, *true, "--feature-sets", "3")
+    assert "--feature-sets auto" not in text
+

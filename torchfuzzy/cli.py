@@ -590,6 +590,15 @@ def _fit(args: argparse.Namespace) -> int:
             f"{basis['n_rules']} rules and {_score(basis)} with it); --input-features "
             f"{basis['features']} keeps it"
         )
+    partitions = search.get("partition_sets")
+    if search.get("input_features") == "partition" and partitions:
+        kept = next((p for p in partitions if p["sets"] == search.get("feature_sets")), None)
+        if kept is not None and kept is not partitions[0]:
+            print(
+                f"note: --feature-sets auto: the partition kept {kept['sets']} sets (held-out "
+                f"free-run RMSE {kept['rmse']:.4g} against {partitions[0]['rmse']:.4g} with "
+                f"{partitions[0]['sets']}); --feature-sets N fixes the count"
+            )
     constant = search.get("constant_with_rules")
     if constant and constant["kept"] != constant["tried"][0]["bias"]:
         first, kept = constant["tried"][0], constant["tried"][-1]

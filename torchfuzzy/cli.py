@@ -592,12 +592,13 @@ def _fit(args: argparse.Namespace) -> int:
         )
     partitions = search.get("partition_sets")
     if search.get("input_features") == "partition" and partitions:
-        kept = next((p for p in partitions if p["sets"] == search.get("feature_sets")), None)
-        if kept is not None and kept is not partitions[0]:
+        first = partitions[0]
+        kept = next((p for p in partitions if p["sets"] == search.get("feature_sets")), first)
+        if kept["sets"] != first["sets"]:
             print(
                 f"note: --feature-sets auto: the partition kept {kept['sets']} sets (held-out "
-                f"free-run RMSE {kept['rmse']:.4g} against {partitions[0]['rmse']:.4g} with "
-                f"{partitions[0]['sets']}); --feature-sets N fixes the count"
+                f"free-run RMSE {kept['rmse']:.4g} against {first['rmse']:.4g} with "
+                f"{first['sets']}); --feature-sets N fixes the count"
             )
     constant = search.get("constant_with_rules")
     if constant and constant["kept"] != constant["tried"][0]["bias"]:

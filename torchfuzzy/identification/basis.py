@@ -22,7 +22,7 @@ Not for long recordings (``simulation.AUTO_MIN_ROWS``), for the reason :mod:`.or
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from .orders import ORDER_MARGIN, Fitted, entry, rule_score
@@ -76,13 +76,18 @@ def compare_basis(
     except ValueError:  # too few rows for the plain rule base: the basis stays
         return result
     plain_score = rule_score(rival[1][0], rival[1][3])
+
+    def with_basis() -> Iterator[Result]:
+        yield result
+        for structure in coarser:  # built only where the finer ones were refused
+            try:
+                yield rule_base(structure)
+            except ValueError:  # a coarser partition too few rows can take: the next one
+                continue
+
     tried = [entry(rival[0], rival[1], plain_score)]
     kept, kept_basis = rival, "none"
-    for i, candidate in enumerate([result[0], *coarser]):
-        try:
-            current = result if i == 0 else rule_base(candidate)
-        except ValueError:  # a coarser partition too few rows can take: the next one
-            continue
+    for current in with_basis():
         structure, fitted = current[0], current[1]
         score = rule_score(fitted[0], fitted[3])
         tried.append(entry(structure, fitted, score))

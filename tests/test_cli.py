@@ -85,8 +85,8 @@ def test_fit_prints_the_summary(data_csv: Path, tmp_path: Path,
     assert run(argv) == 0
     text = capsys.readouterr().out
     assert "fuzzy model" in text and "fit% pred tr" in text and "α̂ =" in text
-    assert re.search(r"fit in [0-9.]+ s \([0-9.]+ s in all, with the baselines and figures\)",
-                     text)
+    # --no-plots --no-baselines: the total claims neither
+    assert re.search(r"fit in [0-9.]+ s \([0-9.]+ s in all\)", text)
     assert "tensorboard --logdir" not in text
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["n_train"] == round(0.6 * N)
@@ -445,6 +445,23 @@ def test_fit_refuses_a_constant_output(tmp_path: Path, capsys: pytest.CaptureFix
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("score", ["free_run", "one_step"])
+def test_twenty_rows_fit_one_rule_without_an_internal_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], score: str
+) -> None:
+    """20 rows support one rule: the fit says nothing about SKFCM's max_clusters (it used to
+    fail with "max_clusters must be an int >= 2", a name the user never gave)."""
+    u, y, _ = academic_example(20, seed=1)
+    data = write_csv(tmp_path / "short.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    code = run(["fit", data, "--out", tmp_path / "run", "--rule-score", score, "--no-baselines"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "max_clusters" not in captured.out + captured.err
+    # the total names only what ran (it claimed the baselines without them)
+    assert re.search(r"\([0-9.]+ s in all, with figures\)", captured.out)
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["n_rules"] == 1
+
+
 # -- messages ----------------------------------------------------------------------------------
 def test_warnings_are_one_line(monkeypatch: pytest.MonkeyPatch,
                                capsys: pytest.CaptureFixture[str]) -> None:
@@ -457,6 +474,26 @@ def test_warnings_are_one_line(monkeypatch: pytest.MonkeyPatch,
     assert run(["evaluate", "model.pt", "data.csv"]) == 0
     assert capsys.readouterr().err == "torchfuzzy: warning: the data look odd: check them\n"
     assert warnings.showwarning is before
+
+
+def test_a_repeated_warning_is_shown_once(monkeypatch: pytest.MonkeyPatch,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """A fit can warn at every least-squares solve: each text once, then how many were left
+    out (a newcomer saw the same line 13 times)."""
+    def noisy(args: argparse.Namespace) -> int:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")  # as from the many call sites of a fit
+            for text in ("ill-conditioned", "ill-conditioned", "odd", "ill-conditioned"):
+                warnings.warn(text, UserWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(cli, "_evaluate", noisy)
+    assert run(["evaluate", "model.pt", "data.csv"]) == 0
+    assert capsys.readouterr().err.splitlines() == [
+        "torchfuzzy: warning: ill-conditioned",
+        "torchfuzzy: warning: odd",
+        "torchfuzzy: warning: 2 repeat(s) of the warning(s) above left out",
+    ]
 
 
 def test_a_diverging_simulation_exits_2_and_names_an_option_that_exists(

@@ -96,9 +96,26 @@ def _warn(text: str) -> None:
     print(f"{PROG}: warning: {text}", file=sys.stderr)
 
 
-def _show_warning(message: Warning | str, *_: object, **__: object) -> None:
-    """``warnings.showwarning`` while a command runs: one line, not a Python source line."""
-    _warn(_one_line(message))
+class _OneLineWarnings:
+    """``warnings.showwarning`` while a command runs: one line, not a Python source line, and
+    each text once (a fit can raise the same one at every least-squares solve); :meth:`close`
+    says how many repeats it left out."""
+
+    def __init__(self) -> None:
+        self.seen: set[str] = set()
+        self.repeats = 0
+
+    def __call__(self, message: Warning | str, *_: object, **__: object) -> None:
+        text = _one_line(message)
+        if text in self.seen:
+            self.repeats += 1
+            return
+        self.seen.add(text)
+        _warn(text)
+
+    def close(self) -> None:
+        if self.repeats:
+            _warn(f"{self.repeats} repeat(s) of the warning(s) above left out")
 
 
 def _check_device(name: str) -> str:
@@ -561,12 +578,16 @@ def _fit(args: argparse.Namespace) -> int:
     )
     print(format_summary(result))
     st = result["structure"]
+    # what the total holds: only what this run did
+    parts = [p for p, on in (("the baselines", not args.no_baselines),
+                             ("figures", not args.no_plots)) if on]
+    extras = f", with {' and '.join(parts)}" if parts else ""
     print(
         f"structure na={st['na']} nb={st['nb']} nk={st['nk']}, operating point "
         f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "
         f"y0={st['operating_point']['y0']:.6g}; α̂ = {result['alpha']:.4f}, "
         f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s "
-        f"({time.perf_counter() - started:.1f} s in all, with the baselines and figures); "
+        f"({time.perf_counter() - started:.1f} s in all{extras}); "
         f"results in {out}/"
     )
     search = st.get("search") or {}  # None for a fixed structure
@@ -1126,7 +1147,7 @@ def main(argv: list[str] | None = None) -> int:
     in_main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
     saved = warnings.showwarning
-    warnings.showwarning = _show_warning
+    shown = warnings.showwarning = _OneLineWarnings()
     try:
         return int(args.func(args))
     except (CLIError, ValueError, OSError, ImportError) as err:
@@ -1146,6 +1167,7 @@ def main(argv: list[str] | None = None) -> int:
         return 143 if isinstance(err, _Terminated) else 130
     finally:
         warnings.showwarning = saved
+        shown.close()
         if in_main_thread:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 

@@ -16,8 +16,9 @@ Methods:
                  state by least squares on the last 50 measured samples before the free run
     fuzzy        torchfuzzy.identify with its defaults, whatever they are when this runs
     fuzzy_1rule  identify(..., rules=1): the one-rule fractional ARX of the same orders
-    fuzzy_features  identify(..., input_features="auto"): the defaults plus input features
-                 before Δ^α, kept only where the held-out free run says they help (issue 11)
+    fuzzy_plain  identify(..., input_features="none"): the defaults with the paper's φ, without
+                 the input features before Δ^α that the default keeps only where the held-out
+                 free run says they help (issue 11); its fit time is the features' baseline
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -40,8 +41,8 @@ Fit times: one run's time on a shared machine drifts by 2x between runs minutes 
 once, so drift falls on all of them alike); a row's ``fit_seconds`` is then the median of its
 runs (all in ``fit_seconds_runs``), its scores are the first run's, and ``repeats_agree`` says
 whether every run gave the same test output. Each case's summary gives
-``features_time_ratio``: the median fit time with input features over the median without
-(issue 11's "fit time <= 2x").
+``features_time_ratio``: the default's median fit time (input features compared) over
+fuzzy_plain's (issue 11's "fit time <= 2x").
 
 Writes OUT/results.json (strict JSON) and OUT/results.md (the table printed on stdout).
 """
@@ -92,7 +93,7 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "flutter": ((0,), 1),
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
-METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_features")
+METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain")
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
 PEER_PACKAGES = {"frols_deg1": "sysidentpy", "frols_deg2": "sysidentpy", "n4sid": "nfoursid"}
 DIVERGENCE_FACTOR = 100.0
@@ -444,8 +445,8 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
                                n4sid_fit)
             elif method == "fuzzy":
                 out = run_fuzzy(u_tr, y_tr, u_te, **grid["fuzzy"])
-            elif method == "fuzzy_features":
-                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "input_features": "auto"})
+            elif method == "fuzzy_plain":
+                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "input_features": "none"})
             else:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "rules": 1})
         except Exception as err:  # one method's failure is its row, never the whole benchmark
@@ -538,7 +539,7 @@ def markdown(cases: list[dict[str, Any]]) -> str:
     lines += ["", "fit % vs y0: the test free run scored against the noise-free output of a known "
               "system. Noise ceiling: the noise-free output's own fit % against the measured "
               "one (the true system's score). fit s: with --repeat, the median of the runs; "
-              "features / none: the fuzzy_features row's fit time over the fuzzy row's."]
+              "features / none: the fuzzy row's fit time over the fuzzy_plain row's."]
     return "\n".join(lines)
 
 
@@ -565,10 +566,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         beats = "no (diverged)"
     else:
         beats = "yes" if fuzzy_fit > best["fit"] else "no"
-    features = next((r for r in rows if r["method"] == "fuzzy_features"), None)
-    ratio = None
-    if fuzzy and features and fuzzy.get("fit_seconds") and features.get("fit_seconds"):
-        ratio = features["fit_seconds"] / fuzzy["fit_seconds"]
+    plain = next((r for r in rows if r["method"] == "fuzzy_plain"), None)
+    ratio = None  # what the default's input-feature comparison costs
+    if fuzzy and plain and fuzzy.get("fit_seconds") and plain.get("fit_seconds"):
+        ratio = fuzzy["fit_seconds"] / plain["fit_seconds"]
     return {"best_peer": best["method"] if best else None,
             "best_peer_fit": best["fit"] if best else None,
             "fuzzy_fit": fuzzy_fit, "fuzzy_beats_best_peer": beats,

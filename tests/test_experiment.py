@@ -28,7 +28,7 @@ from torchfuzzy.experiment import finite_json
 from . import strict_json
 
 SETTINGS = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rules": 2, "max_iter": 2, "sim_max_iter": 1,
-            "offset": "none", "guard": False, "progress": False}
+            "offset": "none", "guard": False, "input_features": "none", "progress": False}
 METRIC_KEYS = {"mse", "rmse", "fit", "error_range"}
 FILES = ("metrics.json", "history.json", "model.pt", "rules.md", "rules.csv", "io.png",
          "prediction.png", "simulation.png", "alpha.png")
@@ -87,6 +87,25 @@ def test_metrics_json_schema(experiment_dir):
         check_part_metrics(b, diverged_allowed=True)
     assert baselines["arx"]["n_parameters"] == 4
     assert baselines["fractional_arx"]["n_parameters"] == 5
+
+
+def test_baselines_are_the_plain_arx_and_the_models_own_features(tmp_path):
+    """With input features kept (the default compares them), the ARX baseline is still the
+    least-squares ARX of the raw inputs and the one-rule fractional ARX has the model's basis;
+    before, the ARX baseline compared bases on its own and could carry features."""
+    from torchfuzzy.datasets import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(300, alpha=0.45, nonlinearity="quadratic", noise=0.01,
+                                     seed=4)
+    settings = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.45, "rules": 1, "max_iter": 2,
+                "sim_max_iter": 1, "progress": False, "input_features": "poly"}
+    result = run_experiment(u[:, None], y[:, None], tmp_path / "run", name="features",
+                            settings=settings, plots=False)
+    model = FractionalTSModel.load(tmp_path / "run" / "model.pt")
+    assert model.features is not None and model.features.basis == "poly"
+    arx, farx = result["baselines"]["arx"], result["baselines"]["fractional_arx"]
+    assert arx["n_parameters"] == 2 + 2  # y- and u-lags of the raw input: no basis
+    assert farx["n_parameters"] == model.consequent.theta.numel() + 1  # its θ and α
 
 
 def test_metrics_agree_with_an_independent_computation(data, experiment_dir):

@@ -147,17 +147,19 @@ def test_alpha_of_an_exact_fractional_hammerstein_is_recovered():
     assert float(torchfuzzy.fit_percent(y[400:], y_sim[0, :, 0])) > 99.0
 
 
-def test_auto_features_are_kept_where_they_help_and_refused_where_not():
-    """auto picks a basis on a Hammerstein system and none on a linear fractional ARX."""
+def test_the_default_keeps_input_features_where_they_help_and_refuses_them_where_not():
+    """input_features="auto" is the default: a basis on a Hammerstein system, none (the paper's
+    φ) on a linear fractional ARX."""
+    assert Settings().input_features == "auto"
     u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="quadratic", noise=0.01,
                                      seed=4)
-    model, history = identify(u[:400], y[:400], input_features="auto", rules=1,
-                              max_order=3, max_delay=1, progress=False)
+    model, history = identify(u[:400], y[:400], rules=1, max_order=3, max_delay=1,
+                              progress=False)
     assert history.structure["input_features"] in BASES and model.features is not None
     u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="identity", noise=0.01,
                                      seed=4)
-    model, history = identify(u[:400], y[:400], input_features="auto", rules=1,
-                              max_order=3, max_delay=1, progress=False)
+    model, history = identify(u[:400], y[:400], rules=1, max_order=3, max_delay=1,
+                              progress=False)
     assert history.structure["input_features"] == "none" and model.features is None
 
 

@@ -166,7 +166,7 @@ def test_bench_accuracy_repeat_times_every_method_in_rounds(tmp_path):
     bench = load_script("bench_accuracy")
     out = tmp_path / "accuracy"
     doc = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--repeat", "2",
-                      "--methods", "fuzzy", "fuzzy_features",
+                      "--methods", "fuzzy", "fuzzy_plain",
                       "--data", str(tmp_path / "no_recordings"), "--out", str(out)])
     (case,) = doc["cases"]
     rows = {r["method"]: r for r in case["methods"]}
@@ -176,8 +176,8 @@ def test_bench_accuracy_repeat_times_every_method_in_rounds(tmp_path):
         assert row["fit_seconds"] == pytest.approx((runs[0] + runs[1]) / 2)
         assert row["repeats_agree"] is True
     ratio = case["summary"]["features_time_ratio"]
-    assert ratio == pytest.approx(rows["fuzzy_features"]["fit_seconds"]
-                                  / rows["fuzzy"]["fit_seconds"])
+    assert ratio == pytest.approx(rows["fuzzy"]["fit_seconds"]
+                                  / rows["fuzzy_plain"]["fit_seconds"])
     assert f"| {ratio:.2f} |" in (out / "results.md").read_text()
     with pytest.raises(SystemExit):
         bench.main(["--repeat", "0"])
@@ -394,7 +394,8 @@ def test_bench_distributed_tiny(tmp_path):
     out = tmp_path / "bench"
     args = ["--recordings", "2", "--samples", "300", "600", "--procs", "1", "2", "--timeout",
             "600", "--set", "na=2", "nb=2", "nk=1", "rules=2", "guard=false", "max_iter=3",
-            "sim_max_iter=2",  # one model size at both lengths: the traffic depends on it
+            "sim_max_iter=2", "input_features=none",  # one model size at both lengths: the
+            # traffic depends on it
             "--out", str(out)]
     # a subprocess, as a user runs it: spawned workers import the script as __main__'s module
     done = subprocess.run([sys.executable, str(SCRIPTS / "bench_distributed.py"), *args],

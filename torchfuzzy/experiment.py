@@ -131,7 +131,8 @@ def _baselines(
         focus="prediction",
         max_iter=0,
         progress=False,
-        guard=False,  # a plain least-squares ARX
+        guard=False,  # a plain least-squares ARX, on the raw inputs
+        input_features="none",
         # around the same operating point as the fuzzy model
         operating_point=(model.u_offset, model.y_offset),
     )
@@ -143,6 +144,8 @@ def _baselines(
     }
     # the model's own input features, not a fresh 'auto' choice the fixed orders cannot make
     keep["input_features"] = "none" if model.features is None else model.features.basis
+    if model.features is not None and model.features.basis == "partition":
+        keep["feature_sets"] = model.features.sets
     # The one-rule fit takes about as long as the fuzzy one: a terminal shows its progress too.
     progress = settings.get("progress")
     if progress is None:
@@ -631,8 +634,8 @@ def format_summary(result: dict) -> str:
 
 
 # The paper's settings: α0 = 0.5, the rule count chosen by SKFCM on the one-step error, no
-# operating point and no constant term. The academic example (section 4.1, SPEC §5.1) has
-# φ = [Δy(k-1..3), Δu(k-1..3)].
+# operating point, no constant term and no input features (φ holds Δ^α of the raw inputs).
+# The academic example (section 4.1, SPEC §5.1) has φ = [Δy(k-1..3), Δu(k-1..3)].
 PAPER_SETTINGS: dict[str, Any] = {
     "nk": 1,
     "rules": "auto",
@@ -642,6 +645,7 @@ PAPER_SETTINGS: dict[str, Any] = {
     "bias": False,
     "antecedent": None,
     "guard": False,
+    "input_features": "none",  # the paper's φ
 }
 ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, **PAPER_SETTINGS}
 QUICK_SETTINGS: dict[str, Any] = {"max_iter": 2, "sim_max_iter": 1, "max_rules": 4}

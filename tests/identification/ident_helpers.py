@@ -11,7 +11,7 @@ from torchfuzzy import academic_example
 # paper's pipeline (fixed structure and α0, one-step rule count, every φ column in the antecedent,
 # no operating point, no guard), so that each test sees the stage it is about.
 SMALL = {"na": 2, "nb": 2, "nk": 1, "alpha0": 0.5, "rule_score": "one_step", "offset": "none",
-         "antecedent": None, "guard": False, "progress": False}
+         "antecedent": None, "guard": False, "input_features": "none", "progress": False}
 
 
 def small_data() -> tuple[torch.Tensor, torch.Tensor]:

@@ -104,4 +104,4 @@ def test_a_narx_is_scheduled_by_its_output_lag():
 def test_one_rule_compares_nothing():
     u, y, _ = fractional_narx(400, alpha=0.5, seed=2)
     model, history = identify(u, y, na=2, nb=2, nk=1, rules=1, progress=False)
-    assert history.antecedents == [] and model.antecedent == (0, 1, 2, 3)
+    assert history.antecedents == [] and model.antecedent == tuple(range(model.n_regressors))

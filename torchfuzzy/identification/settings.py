@@ -304,7 +304,7 @@ class Settings:
         "on it)",
     )
     input_features: str = _setting(
-        "none",
+        AUTO,
         Choice(INPUT_FEATURES),
         "structure",
         "static basis of each input before Δ^α (fractional Hammerstein): 'none' (the paper's "
@@ -312,7 +312,7 @@ class Settings:
         "sets over the input's range), or 'auto' (a basis is kept only if it lowers the "
         "held-out free-run error of the structure search by 2 %, and, with rules='auto' and no "
         "recording of more than 16384 fitted rows, its rule base also that of the rule base "
-        "without it)",
+        "without it; otherwise the model is the paper's φ)",
     )
     feature_degree: int = _setting(
         3, Int(1), "structure", "highest power of input_features='poly'"

@@ -165,6 +165,17 @@ def max_rel_diff(a: dict, b: dict) -> float:
     return worst
 
 
+def _setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE``: a JSON value (3, false, [2, 2]), or else the text (none, lm)."""
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise SystemExit(f"--set {text!r}: expected KEY=VALUE")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--recordings", type=int, default=8)
@@ -172,10 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--procs", type=int, nargs="+", default=[1, 2])
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds per run")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="identify settings (JSON values), e.g. max_order=3")
+                   help="identify settings, e.g. max_order=3 input_features=none (a JSON "
+                   "value, or else the text itself)")
     p.add_argument("--out", type=Path, default=Path("runs/bench_distributed"))
     args = p.parse_args(argv)
-    settings = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.set)}
+    settings = dict(_setting(kv) for kv in args.set)
     started = dt.datetime.now(dt.timezone.utc)
     rows = []
     print(f"started {started:%Y-%m-%d %H:%M:%S} UTC; {args.recordings} recordings; settings "

@@ -397,6 +397,28 @@ def test_fit_reads_a_time_column_as_the_time_axis(
     assert model.signals["units"] == {"Time [s]": "s"}  # the unit a header states (issue 13)
 
 
+def test_the_recorded_time_axis_is_found_wherever_it_stands(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A model fitted with a time axis finds that column by name in new data even where it is
+    not the first column (it was read as a signal, or lost, before)."""
+    u, y, _ = academic_example(N, seed=1)
+    t = [0.01 * k for k in range(N)]
+    data = write_csv(tmp_path / "tuy.csv", ["time", "voltage", "speed"],
+                     [t, u.tolist(), y.tolist()])
+    out = tmp_path / "run"
+    assert run(["fit", data, "--out", out, *FAST, "--no-plots", "--no-baselines"]) == 0
+    moved = write_csv(tmp_path / "moved.csv", ["voltage", "time", "speed"],
+                      [u.tolist(), t, y.tolist()])
+    capsys.readouterr()
+    assert run(["evaluate", out / "model.pt", moved]) == 0
+    assert "time axis 'time' (step 0.01)" in capsys.readouterr().out
+    sim = tmp_path / "sim.csv"
+    assert run(["simulate", out / "model.pt", moved, "--out", sim]) == 0
+    assert "time axis 'time' (step 0.01)" in capsys.readouterr().out
+    assert sim.read_text().splitlines()[0] == "k,time,voltage,speed,speed_sim"
+
+
 def test_uneven_time_and_another_sampling_time_are_warned(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

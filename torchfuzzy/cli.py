@@ -160,13 +160,22 @@ def _named(table: Any) -> bool:
     return bool(table.columns) and len(table.columns) == table.data.shape[1]
 
 
-def _time_index(table: Any, in_idx: list[int] | None, out_idx: int | None) -> int | None:
+def _time_index(
+    table: Any, in_idx: list[int] | None, out_idx: int | None, recorded: str | None = None
+) -> int | None:
     """The table's time axis, unless the user chose that column as a signal (``in_idx``
-    ``None``: the inputs are to be every other column)."""
+    ``None``: the inputs are to be every other column): a leading time column, or else the
+    column of the name a model recorded as its time axis (``recorded``) wherever it stands,
+    if it strictly increases."""
     from .datasets import is_time_name
 
     chosen = [*(in_idx or []), *([] if out_idx is None else [out_idx])]
     index = table.time_column()
+    if index is None and recorded is not None and recorded in (table.columns or []):
+        at = table.columns.index(recorded)
+        t = table.data[:, at]
+        if t.shape[0] >= 2 and bool((t[1:] > t[:-1]).all()):
+            index = at
     if index is None and in_idx is None and _named(table) and is_time_name(table.columns[0]):
         _warn(
             f"{table.path}: column {table.columns[0]!r} is named like a time axis but does not "
@@ -295,7 +304,7 @@ def _select_for_model(
         )
     else:
         out_idx = None  # simulate: only a named or recorded output is the measured one
-    time_idx = _time_index(table, in_idx, out_idx)
+    time_idx = _time_index(table, in_idx, out_idx, recorded.get("time") if named else None)
     if out_idx is None and need_output:
         out_idx = _last_free(table, in_idx, time_idx)
     if in_idx is None:

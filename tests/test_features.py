@@ -156,11 +156,18 @@ def test_the_default_keeps_input_features_where_they_help_and_refuses_them_where
     model, history = identify(u[:400], y[:400], rules=1, max_order=3, max_delay=1,
                               progress=False)
     assert history.structure["input_features"] in BASES and model.features is not None
+    compared = {b["features"]: b for b in history.structure["bases"]}
+    assert list(compared) == ["none", *BASES] and all(b["rmse"] for b in compared.values())
     u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="identity", noise=0.01,
                                      seed=4)
     model, history = identify(u[:400], y[:400], rules=1, max_order=3, max_delay=1,
                               progress=False)
     assert history.structure["input_features"] == "none" and model.features is None
+    # The cubic screens the question (does the gain vary with the level?): where it does not
+    # pay, the partition's search is skipped, and the report says why.
+    none, poly, partition = history.structure["bases"]
+    assert poly["rmse"] > 0.98 * none["rmse"]
+    assert partition["rmse"] is None and "gain does not vary" in partition["skipped"]
 
 
 

@@ -385,20 +385,33 @@ def _structure_and_offset(
     u0, y0, structure, offset, s = searched[keep]
     plain = None  # the structure without input features, where "auto" kept a basis
     coarser: list[Structure] = []  # the partitions a finer one replaced, nearest first
+    bases: list[dict] = []  # what input_features="auto" compared, with each held-out RMSE
     finer = s.input_features == "partition" and len(_sets(s)) > 1
     if s.input_features == "auto" or finer:
         # A fixed structure is not searched, but the bases are still compared on it.
         fixed = structure.report is None
         if fixed:
             structure = _search(s, u - u0, y - y0, t0, lengths, first, tick, score_fixed=True)
+        screened = None  # the polynomial's verdict: does the gain vary with the level?
+        bases.append({"features": "none", "rmse": _plain(_rmse(structure))})
         for basis in BASES if s.input_features == "auto" else ():
+            if basis != SCREEN_BASIS and screened is False:
+                bases.append({"features": basis, "rmse": None, "skipped": f"{SCREEN_BASIS} did "
+                              "not lower the held-out RMSE: the gain does not vary with the level"})
+                continue
             try:
                 candidate = _search(
                     s, u - u0, y - y0, t0, lengths, basis, tick, score_fixed=fixed
                 )
-            except ValueError:  # a basis the data cannot support (a constant input, too few
-                continue  # samples per set) is not a candidate; asked for by name, it raises
-            if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
+            except ValueError as err:  # a basis the data cannot support (a constant input, too
+                # few samples per set) is not a candidate; asked for by name, it raises
+                bases.append({"features": basis, "rmse": None, "skipped": str(err)})
+                continue
+            bases.append({"features": basis, "rmse": _plain(_rmse(candidate))})
+            better = _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure)
+            if basis == SCREEN_BASIS:
+                screened = better
+            if better:
                 structure, plain = candidate, plain or structure
         if structure.features == "partition":
             # Finer partitions at the kept orders and delays (α profiled again), each kept only
@@ -421,6 +434,8 @@ def _structure_and_offset(
                 structure.report["partition_sets"] = tried
     reports = [st.report for st in (structure, plain, *coarser) if st is not None and st.report]
     for report in reports:
+        if bases:
+            report["bases"] = bases
         report["offset"] = "given" if given is not None else offset
         report["bias"] = s.bias
         # what "auto" compared, so that a user sees what the choice rests on
@@ -439,6 +454,11 @@ def _structure_and_offset(
 # input_features="auto" keeps a basis only if the held-out free-run RMSE falls by this fraction:
 # more columns always fit the training rows better.
 FEATURE_MARGIN = 0.02
+# input_features="auto" searches this basis first; where it does not pay, no other is searched.
+# The cubic and three Gaussian sets bend the input's gain alike (their held-out RMSEs agreed to
+# 1-4 % on the DaISy recordings and the known-truth suite, BENCHMARKS.md), so a recording whose
+# gain does not vary with the input's level spends one search on the question, not two.
+SCREEN_BASIS = "poly"
 # offset="auto" keeps the units' zero, and bias="auto" the constant term, only if it lowers the
 # held-out free-run RMSE of the model around the training means without one by this fraction:
 # that model is the same in any units, the units' zero depends on where they put it, and a

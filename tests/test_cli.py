@@ -397,6 +397,24 @@ def test_fit_reads_a_time_column_as_the_time_axis(
     assert model.signals["units"] == {"Time [s]": "s"}  # the unit a header states (issue 13)
 
 
+def test_fit_says_which_input_features_it_kept(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from torchfuzzy.datasets import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(600, alpha=0.45, nonlinearity="quadratic", noise=0.01,
+                                     seed=4)
+    data = write_csv(tmp_path / "hammerstein.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    fast = ["--rules", "1", "--max-order", "3", "--max-delay", "1", "--no-plots",
+            "--no-baselines"]
+    assert run(["fit", data, "--out", tmp_path / "auto", *fast]) == 0
+    line = next(t for t in capsys.readouterr().out.splitlines() if t.startswith("structure"))
+    assert re.search(r", input features (poly|partition of \d sets), operating point", line)
+    assert run(["fit", data, "--out", tmp_path / "none", *fast, "--input-features", "none"]) == 0
+    line = next(t for t in capsys.readouterr().out.splitlines() if t.startswith("structure"))
+    assert "input features" not in line
+
+
 def test_the_recorded_time_axis_is_found_wherever_it_stands(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

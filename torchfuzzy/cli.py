@@ -591,15 +591,19 @@ def _fit(args: argparse.Namespace) -> int:
     parts = [p for p, on in (("the baselines", not args.no_baselines),
                              ("figures", not args.no_plots)) if on]
     extras = f", with {' and '.join(parts)}" if parts else ""
+    search = st.get("search") or {}  # None for a fixed structure
+    basis = search.get("input_features")
+    if basis == "partition":
+        basis += f" of {search.get('feature_sets')} sets"
     print(
-        f"structure na={st['na']} nb={st['nb']} nk={st['nk']}, operating point "
+        f"structure na={st['na']} nb={st['nb']} nk={st['nk']}"
+        f"{'' if basis in (None, 'none') else f', input features {basis}'}, operating point "
         f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "
         f"y0={st['operating_point']['y0']:.6g}; α̂ = {result['alpha']:.4f}, "
         f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s "
         f"({time.perf_counter() - started:.1f} s in all{extras}); "
         f"results in {out}/"
     )
-    search = st.get("search") or {}  # None for a fixed structure
     compared = search.get("offset_rmse") or {}
     if search.get("offset") == "none" and compared.get("mean") is not None:
         # The units' zero won the held-out comparison: say that this model, unlike one around

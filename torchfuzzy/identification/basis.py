@@ -1,11 +1,12 @@
 """Input features for a rule base: a basis the linear search kept must pay with the rules too.
 
-``input_features="auto"`` searches the structure with each basis (:mod:`torchfuzzy.features`)
-and keeps one where the one-rule model's held-out free run is 2 % better than without. That
-compares linear models: a basis can buy a linear model what rules buy the plain φ, and then the
-rule base without it is the better model. On pH the cubic basis won the linear search (one
-rule, held-out score 0.851), and the rule base without it, with a constant per rule, scores
-0.465 on the same held-out rows (test free-run fit −84.7 against 19.6 %).
+``input_features="auto"`` searches the structure with each basis (:mod:`torchfuzzy.features`;
+the partition only where the cubic paid) and keeps one where the one-rule model's held-out free
+run is 2 % better than without. That compares linear models: a basis can buy a linear model what
+rules buy the plain φ, and then the rule base without it is the better model. On pH the cubic
+basis won the linear search (one rule, held-out score 0.851), and the rule base without it, with
+a constant per rule, scores 0.465 on the same held-out rows (test free-run fit −84.7 against
+19.6 %).
 
 So where a basis was kept, the structure the search found without one gets its own rule base
 as well (grown, scheduled, with the constant and the orders compared, as the first), and the

@@ -351,7 +351,8 @@ def _structure_and_offset(
     (no constant, the training means) is kept unless another lowers the held-out free-run error
     by ``OFFSET_MARGIN``. With ``input_features="auto"``
     each basis is then searched at that operating point and kept only if it lowers the
-    held-out error by ``FEATURE_MARGIN``. A resumed fit takes all of it from its checkpoint
+    held-out error by ``FEATURE_MARGIN`` (``SCREEN_BASIS`` first: where it does not, the
+    others are skipped). A resumed fit takes all of it from its checkpoint
     (the model's own offsets stay zero during a fit)."""
     if ckpt is not None:
         ms = ckpt["model_settings"]

@@ -108,6 +108,17 @@ def test_baselines_are_the_plain_arx_and_the_models_own_features(tmp_path):
     assert farx["n_parameters"] == model.consequent.theta.numel() + 1  # its θ and α
 
 
+def test_a_one_rule_model_counts_the_parameters_of_its_fractional_arx(data, tmp_path):
+    """One rule's centre and width do not shape the model (its membership is 1): the fuzzy row
+    and the one-rule fractional ARX row, the same model, report the same count (14 against 7
+    on a newcomer's one-input recording before)."""
+    settings = {**SETTINGS, "rules": 1}
+    result = run_experiment(*data, tmp_path / "one", name="one", settings=settings, plots=False)
+    theta = result["baselines"]["arx"]["n_parameters"]  # na + nb, no α
+    assert result["n_parameters"] == theta + 1
+    assert result["n_parameters"] == result["baselines"]["fractional_arx"]["n_parameters"]
+
+
 def test_metrics_agree_with_an_independent_computation(data, experiment_dir):
     out, result = experiment_dir
     model = FractionalTSModel.load(out / "model.pt")

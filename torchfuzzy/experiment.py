@@ -47,8 +47,14 @@ __all__ = [
 
 
 def count_parameters(model: FractionalTSModel) -> int:
-    """Numbers that define the model: θ, centres, widths and α."""
-    return sum(p.numel() for p in model.parameters())
+    """Numbers that define the model: θ, centres, widths and α; one rule's centre and width
+    are not among them (its membership is 1 everywhere), so a one-rule model counts as the
+    fractional ARX it is."""
+    return sum(
+        p.numel()
+        for name, p in model.named_parameters()
+        if model.n_rules > 1 or not name.startswith("scheduler.")
+    )
 
 
 def _simulate_report(

@@ -426,6 +426,9 @@ def test_time_column_is_a_leading_increasing_column_named_like_time(name, is_tim
     assert Table(data.flip(0), [name, "y"]).time_column() is None  # decreasing: a signal
     assert Table(data[:, [1, 0]], ["y", name]).time_column() is None  # not leading
     assert Table(data).time_column() is None  # no header, no names
+    # a recorded time axis by its name, wherever it stands, if it increases
+    assert Table(data[:, [1, 0]], ["y", name]).time_column(name) == 1
+    assert Table(data.flip(0)[:, [1, 0]], ["y", name]).time_column(name) is None
 
 
 def test_load_io_leaves_the_time_axis_out_of_the_inputs(tmp_path):

@@ -91,8 +91,8 @@ def test_metrics_json_schema(experiment_dir):
 
 def test_baselines_are_the_plain_arx_and_the_models_own_features(tmp_path):
     """With input features kept (the default compares them), the ARX baseline is still the
-    least-squares ARX of the raw inputs and the one-rule fractional ARX has the model's basis;
-    before, the ARX baseline compared bases on its own and could carry features."""
+    least-squares ARX of the raw inputs (it is fitted with input_features="none", not the
+    default "auto") and the one-rule fractional ARX has the model's basis."""
     from torchfuzzy.datasets import fractional_hammerstein
 
     u, y, _ = fractional_hammerstein(300, alpha=0.45, nonlinearity="quadratic", noise=0.01,

@@ -170,12 +170,7 @@ def _time_index(
     from .datasets import is_time_name
 
     chosen = [*(in_idx or []), *([] if out_idx is None else [out_idx])]
-    index = table.time_column()
-    if index is None and recorded is not None and recorded in (table.columns or []):
-        at = table.columns.index(recorded)
-        t = table.data[:, at]
-        if t.shape[0] >= 2 and bool((t[1:] > t[:-1]).all()):
-            index = at
+    index = table.time_column(recorded)
     if index is None and in_idx is None and _named(table) and is_time_name(table.columns[0]):
         _warn(
             f"{table.path}: column {table.columns[0]!r} is named like a time axis but does not "
@@ -592,12 +587,12 @@ def _fit(args: argparse.Namespace) -> int:
                              ("figures", not args.no_plots)) if on]
     extras = f", with {' and '.join(parts)}" if parts else ""
     search = st.get("search") or {}  # None for a fixed structure
-    basis = search.get("input_features")
-    if basis == "partition":
-        basis += f" of {search.get('feature_sets')} sets"
+    kept_basis = search.get("input_features")
+    if kept_basis == "partition":
+        kept_basis += f" of {search.get('feature_sets')} sets"
+    features = "" if kept_basis in (None, "none") else f", input features {kept_basis}"
     print(
-        f"structure na={st['na']} nb={st['nb']} nk={st['nk']}"
-        f"{'' if basis in (None, 'none') else f', input features {basis}'}, operating point "
+        f"structure na={st['na']} nb={st['nb']} nk={st['nk']}{features}, operating point "
         f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "
         f"y0={st['operating_point']['y0']:.6g}; α̂ = {result['alpha']:.4f}, "
         f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s "

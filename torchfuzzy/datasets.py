@@ -381,14 +381,21 @@ class Table:
             f"use an index 0..{n - 1}{names}"
         )
 
-    def time_column(self) -> int | None:
+    def time_column(self, name: str | None = None) -> int | None:
         """The index of the time axis: a first column named like ``time``, ``t`` or
         ``timestamp`` (any case, with or without a unit: ``time [s]``, ``t_ms``) whose values
-        strictly increase; ``None`` if there is none. It is not a signal: loaders and the command
-        line leave it out of the default inputs."""
-        if not self.columns or not is_time_name(self.columns[0]) or self.data.shape[0] < 2:
+        strictly increase, or else the column called ``name`` (the time axis a model recorded)
+        wherever it stands, if it strictly increases; ``None`` if there is none. It is not a
+        signal: loaders and the command line leave it out of the default inputs."""
+        if not self.columns or self.data.shape[0] < 2:
             return None
-        return 0 if bool((self.data[1:, 0] > self.data[:-1, 0]).all()) else None
+        candidates = [0] if is_time_name(self.columns[0]) else []
+        if name is not None and name in self.columns:
+            candidates.append(self.columns.index(name))
+        for i in candidates:
+            if bool((self.data[1:, i] > self.data[:-1, i]).all()):
+                return i
+        return None
 
 
 _TIME_NAME = re.compile(

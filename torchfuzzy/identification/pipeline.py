@@ -394,7 +394,8 @@ def _structure_and_offset(
         if fixed:
             structure = _search(s, u - u0, y - y0, t0, lengths, first, tick, score_fixed=True)
         screened = None  # the polynomial's verdict: does the gain vary with the level?
-        bases.append({"features": "none", "rmse": _plain(_rmse(structure))})
+        if s.input_features == "auto":
+            bases.append({"features": "none", "rmse": _plain(_rmse(structure))})
         for basis in BASES if s.input_features == "auto" else ():
             if basis != SCREEN_BASIS and screened is False:
                 bases.append({"features": basis, "rmse": None, "skipped": f"{SCREEN_BASIS} did "
@@ -456,9 +457,10 @@ def _structure_and_offset(
 # more columns always fit the training rows better.
 FEATURE_MARGIN = 0.02
 # input_features="auto" searches this basis first; where it does not pay, no other is searched.
-# The cubic and three Gaussian sets bend the input's gain alike (their held-out RMSEs agreed to
-# 1-4 % on the DaISy recordings and the known-truth suite, BENCHMARKS.md), so a recording whose
-# gain does not vary with the input's level spends one search on the question, not two.
+# The cubic and three Gaussian sets bend the input's gain alike: on the DaISy recordings and the
+# known-truth suite the sets lowered the held-out RMSE by 2 % exactly where the cubic did
+# (BENCHMARKS.md), so a recording whose gain does not vary with the input's level spends one
+# search on the question, not two.
 SCREEN_BASIS = "poly"
 # offset="auto" keeps the units' zero, and bias="auto" the constant term, only if it lowers the
 # held-out free-run RMSE of the model around the training means without one by this fraction:

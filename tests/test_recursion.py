@@ -30,20 +30,26 @@ def _gl(alpha: float, n: int) -> torch.Tensor:
     return torch.tensor(w, dtype=D)
 
 
-def _problem(B: int, T0: int, H: int, na: int, n: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
+def _problem(
+    B: int, T0: int, H: int, na: int, n: int, seed: int = 0, slots: int = 1
+) -> tuple[torch.Tensor, ...]:
+    """A run's arguments; S ``(na, P + 1, 2n)`` in window order as the model builds it: the
+    squares (slot 0) in the memberships, the products (slots 1 … P - 1, only with the older lags
+    inside the window) and the lags (the last slot) in the local models."""
     g = torch.Generator().manual_seed(seed)
-    S = 0.3 * torch.randn(2 * na, 2 * n, generator=g, dtype=D)
-    S[:na, :n] = -0.2 * S[:na, :n].abs()  # memberships that fall off far from the centres
-    S[:na, n:] = 0.0  # local models linear in the lags, as the model's
-    S[na:, n:] *= 0.5 / na  # and stable
+    S = 0.3 * torch.randn(na, slots + 1, 2 * n, generator=g, dtype=D)
+    S[:, 0, :n] = -0.2 * S[:, 0, :n].abs()  # memberships that fall off far from the centres
+    S[:, 1:slots, :n] = 0.0  # products only in the local models
+    if slots == 1:
+        S[:, 0, n:] = 0.0  # local models linear in the lags, as the model's without products
+    else:
+        S[:, :slots, n:] *= 0.2 / na
+    for q in range(na):  # entry (q, m) is d(q) d(q - m): none reaching before the window
+        S[q, q + 1 : slots] = 0.0
+    S[:, -1, n:] *= 0.5 / na  # and stable
     offset = 0.5 * torch.randn(B, H, 2 * n, generator=g, dtype=D)
     y_init = torch.randn(B, T0, generator=g, dtype=D)
     return offset, S, y_init, _gl(0.6, T0 + H)
-
-
-def _window_order(S: torch.Tensor) -> torch.Tensor:
-    na = S.shape[-2] // 2
-    return S[..., [r for j in reversed(range(na)) for r in (j, na + j)], :]
 
 
 def _loop(offset, S, y_init, w, n, block):
@@ -54,7 +60,7 @@ def _loop(offset, S, y_init, w, n, block):
         y_init[..., None],
         w,
         n_rules=n,
-        na=S.shape[0] // 2,
+        na=S.shape[0],
         block_size=block,
         bound=None,
     )
@@ -62,9 +68,13 @@ def _loop(offset, S, y_init, w, n, block):
 
 
 def _kernel(offset, S, y_init, w, n, block):
-    return _recursion.recursion(offset, _window_order(S), y_init, w, n, block)
+    """The recursion on S ``(…, na, P + 1, 2n)``, flattened to its rows as it takes them."""
+    slots = S.shape[-2] - 1
+    flat = S.reshape(*S.shape[:-3], S.shape[-3] * S.shape[-2], S.shape[-1])
+    return _recursion.recursion(offset, flat, y_init, w, n, block, slots=slots)
 
 
+@pytest.mark.parametrize("products", [False, True])
 @pytest.mark.parametrize(
     ("B", "T0", "H", "na", "block"),
     [
@@ -76,9 +86,9 @@ def _kernel(offset, S, y_init, w, n, block):
     ],
 )
 def test_the_run_is_the_loops_run(
-    B: int, T0: int, H: int, na: int, block: int, steps: str
+    B: int, T0: int, H: int, na: int, block: int, products: bool, steps: str
 ) -> None:
-    offset, S, y_init, w = _problem(B, T0, H, na, 4)
+    offset, S, y_init, w = _problem(B, T0, H, na, 4, slots=na if products else 1)
     torch.testing.assert_close(
         _kernel(offset, S, y_init, w, 4, block),
         _loop(offset, S, y_init, w, 4, block),
@@ -87,15 +97,22 @@ def test_the_run_is_the_loops_run(
     )
 
 
-@pytest.mark.parametrize(("B", "numpy_steps"), [(1, True), (1, False), (2, True)])
+@pytest.mark.parametrize(
+    ("B", "numpy_steps", "slots"), [(1, True, 1), (1, False, 1), (2, True, 1), (1, True, 3),
+                                    (2, True, 3), (1, False, 2)]
+)
 def test_reverse_and_forward_mode_pass_gradcheck(
-    B: int, numpy_steps: bool, monkeypatch: pytest.MonkeyPatch
+    B: int, numpy_steps: bool, slots: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """Every entry of S gets its derivative, those of the products too (the gains of a product
+    go to both of its lags)."""
     monkeypatch.setattr(_recursion_steps, "NUMPY_ON_CPU", numpy_steps)
-    offset, S, y_init, w = (t.requires_grad_() for t in _problem(B, 4, 30, 3, 3))
+    offset, S, y_init, w = _problem(B, 4, 30, 3, 3, slots=slots)
+    S = S.reshape(-1, S.shape[-1])
+    offset, S, y_init, w = (t.requires_grad_() for t in (offset, S, y_init, w))
 
     def f(o, s, yi, ww):
-        return _recursion.recursion(o, s, yi, ww, 3, 8)
+        return _recursion.recursion(o, s, yi, ww, 3, 8, slots=slots)
 
     assert torch.autograd.gradcheck(f, (offset, S, y_init, w))
     assert torch.autograd.gradcheck(
@@ -161,7 +178,7 @@ def test_a_diverging_run_overflows_as_with_torch_ops(monkeypatch: pytest.MonkeyP
     """Overflow inside a numpy step gives the inf and nan torch's ops give, silently, so that
     the divergence test after the block reports it."""
     offset, S, y_init, w = _problem(1, 3, 400, 2, 2)
-    S[2:, 2:] = 3.0  # local models that amplify the lags: the run explodes
+    S[:, -1, 2:] = 3.0  # local models that amplify the lags: the run explodes
     runs = []
     for numpy_steps in (True, False):
         monkeypatch.setattr(_recursion_steps, "NUMPY_ON_CPU", numpy_steps)
@@ -180,9 +197,9 @@ def _scaled(fn, offset, S, y_init, w):
     return lambda p: fn(offset * p[0], S * p[1], y_init * p[2], w * p[3], 3, 16)
 
 
-@pytest.mark.parametrize("B", [1, 2])
-def test_jacfwd_and_the_backward_match_the_loop(B: int) -> None:
-    offset, S, y_init, w = _problem(B, 5, 120, 3, 3, seed=1)
+@pytest.mark.parametrize(("B", "slots"), [(1, 1), (2, 1), (1, 3), (2, 3)])
+def test_jacfwd_and_the_backward_match_the_loop(B: int, slots: int) -> None:
+    offset, S, y_init, w = _problem(B, 5, 120, 3, 3, seed=1, slots=slots)
     p = torch.tensor([1.0, 1.1, 0.9, 1.05], dtype=D)
     kernel, loop = _scaled(_kernel, offset, S, y_init, w), _scaled(_loop, offset, S, y_init, w)
     expected = torch.func.jacfwd(loop)(p)

@@ -78,6 +78,11 @@ FUZZY = {
                       "feature_degree": 3},
     "partition_miso": {"n_inputs": 2, "na": 2, "nb": (2, 1), "nk": (0, 2),
                        "input_features": "partition", "feature_sets": 2, "antecedent": [0, 3]},
+    "products": {"n_inputs": 1, "na": 3, "nb": 2, "output_products": True},
+    "products_miso": {"n_inputs": 2, "na": 2, "nb": (2, 1), "nk": (0, 2), "bias": True,
+                      "output_products": True, "antecedent": [1, 3], "memory": 9},
+    "products_one_lag": {"n_inputs": 1, "na": 1, "nb": 2, "output_products": True,
+                         "input_features": "poly", "feature_degree": 2},
 }
 
 

@@ -5,8 +5,14 @@ Autograd's record of the step-by-step loop holds a dozen small nodes per step, a
 backwards costs more than the forward. The loop is the recursion
 
     d(j) = Σ_i w_i y(j-i)                          (Δ^α of the output, h^(-α) inside w)
-    out(k) = offset(k) + x(k) @ S,   x(k) = [d(k-na)², d(k-na), …, d(k-1)², d(k-1)]
+    out(k) = offset(k) + x(k) @ S,   x(k) = [z(k-na), …, z(k-1)]
     y(k) = softmax(out_logit(k)) · out_local(k)                               (k >= T0)
+
+where z(j) = [d(j) d(j), d(j) d(j-1), …, d(j) d(j-P+1), d(j)] holds each difference after its
+products with the P - 1 before it (P = ``slots``: 1, the squares only, which the Gaussian
+memberships need; up to na adds the products of two fed-back lags, a bilinear feedback). S's
+row of a product that reaches before the window (z(k-na+q)'s entry m > q) must be zero: the
+derivatives follow the na lags of the window only.
 
 and its derivative is again a recursion, linear and with the same long memory: once the forward
 has run, the gain of y(k) on each of its fed-back differences, ``gain(k) = ∂y(k)/∂d(k-na..k-1)``,
@@ -30,8 +36,8 @@ loops (:mod:`torchfuzzy._recursion_steps`) run a single experiment's on numpy vi
 buffers there, and torch ops on every other device and for batches.
 
 Shape:
-    ``offset`` ``(B, H, 2n)``; ``S`` ``(2 na, 2n)`` or ``(B, 2 na, 2n)``, rows in window order
-    (``x(k)`` above); warm-up ``y_init`` ``(B, T0)`` with T0 >= na; ``w`` ``(N,)`` or
+    ``offset`` ``(B, H, 2n)``; ``S`` ``(na (P + 1), 2n)`` or ``(B, na (P + 1), 2n)``, rows in
+    window order (``x(k)`` above); warm-up ``y_init`` ``(B, T0)`` with T0 >= na; ``w`` ``(N,)`` or
     ``(B, N)`` with N = T0 + H. The result is the whole output history ``(B, N)``, the warm-up
     first. na >= 1 (without output lags there is nothing to recur on).
 """
@@ -67,14 +73,16 @@ def recursion(
     n_rules: int,
     block: int,
     on_block: OnBlock | None = None,
+    slots: int = 1,
 ) -> Tensor:
     """Run the recursion: the output history ``(B, T0 + H)``, differentiable (reverse and
     forward mode, under ``vmap`` too) with respect to ``offset``, ``S``, ``y_init`` and ``w``.
 
     ``on_block(y_block, first)`` is called on each block's outputs ``(B, ≤ L)`` as soon as they
-    exist (the divergence test); it may raise to stop the run.
+    exist (the divergence test); it may raise to stop the run. ``slots`` is P of z(j) (module
+    docstring): 1, or na for the products of the lags.
     """
-    return _Recursion.apply(offset, S, y_init, w, n_rules, block, on_block)[0]
+    return _Recursion.apply(offset, S, y_init, w, n_rules, block, on_block, slots)[0]
 
 
 class _Layout:
@@ -139,7 +147,14 @@ def _cheap_views(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 @_cheap_views
 def _forward(
-    offset: Tensor, S: Tensor, y_init: Tensor, w: Tensor, n: int, block: int, on_block: Any
+    offset: Tensor,
+    S: Tensor,
+    y_init: Tensor,
+    w: Tensor,
+    n: int,
+    block: int,
+    on_block: Any,
+    slots: int = 1,
 ) -> Tensor:
     B, H, _ = offset.shape
     T0 = y_init.shape[1]
@@ -151,17 +166,18 @@ def _forward(
     ybuf = offset.new_zeros(B, L - 1 + N)
     y = ybuf[:, L - 1 :]
     y[:, :T0] = y_init
-    # z[:, j] = (d(j)², d(j)); x(k) is z[:, k-na:k] flattened.
-    z = offset.new_zeros(B, N, 2)
+    # z[:, j] = (d(j) d(j), …, d(j) d(j-P+1), d(j)); x(k) is z[:, k-na:k] flattened.
+    z = offset.new_zeros(B, N, slots + 1)
     d_warm = _conv(y_init, torch.fft.rfft(w, n=lay.nfft), lay.nfft, T0)
-    z[:, :T0, 1] = d_warm
-    z[:, :T0, 0] = d_warm * d_warm
+    z[:, :T0, slots] = d_warm
+    for m in range(min(slots, T0)):
+        z[:, m:T0, m] = d_warm[:, m:] * d_warm[:, : T0 - m]
     # out(k) starts as offset(k) and d(k) as its far past: each step adds to them in place.
     out = offset.transpose(0, 1).clone()
     steps = forward_steps(ybuf, z, out, S, near, T0, n)
     for start in lay.starts:
         stop = min(start + L, N)
-        z[:, start:stop, 1] = far_past(y[:, :start], stop)[:, start:]
+        z[:, start:stop, slots] = far_past(y[:, :start], stop)[:, start:]
         steps(start, stop)
         if on_block is not None:
             on_block(y[:, start:stop], start - T0)
@@ -177,15 +193,19 @@ def _linearisation(
     ``(B, H, 2 na)``, ``∂y(k)/∂out(k)`` ``(B, H, 2n)`` and the gains
     ``gain(k) = ∂y(k)/∂d(k-na..k-1)`` ``(B, H, na)``, all vectorised over k."""
     B, N = y.shape
-    na = S.shape[-2] // 2
-    windows = z.unfold(1, na, 1)[:, T0 - na : N - na]  # (B, H, 2, na)
-    x = windows.transpose(-1, -2).reshape(B, N - T0, 2 * na)
+    width = z.shape[-1]
+    slots, na = width - 1, S.shape[-2] // width
+    windows = z.unfold(1, na, 1)[:, T0 - na : N - na]  # (B, H, P + 1, na)
+    x = windows.transpose(-1, -2).reshape(B, N - T0, width * na)
     p = torch.softmax(out[..., :n], dim=-1)
-    # ∂y/∂out = [p (local - y), p]; ∂out/∂x = S; ∂x/∂d = (2d, 1) per lag.
+    # ∂y/∂out = [p (local - y), p]; ∂out/∂x = S; ∂x/∂d: a product's two factors, d's 1.
     d_out = torch.cat([p * (out[..., n:] - y[:, T0:, None]), p], dim=-1)
-    d_x = d_out @ S.transpose(-1, -2)
-    lags = windows[:, :, 1]  # d(k-na..k-1)
-    gain = d_x[..., 0::2] * (2.0 * lags) + d_x[..., 1::2]
+    d_x = (d_out @ S.transpose(-1, -2)).view(B, N - T0, na, width)
+    lags = windows[:, :, slots]  # d(k-na..k-1)
+    gain = d_x[..., slots] + d_x[..., 0] * (2.0 * lags)
+    for m in range(1, min(slots, na)):  # window entry (q, m) is d(q) d(q - m), for q >= m
+        gain[..., m:] += d_x[..., m:, m] * lags[..., :-m]
+        gain[..., :-m] += d_x[..., m:, m] * lags[..., m:]
     return x, d_out, gain
 
 
@@ -297,16 +317,16 @@ class _Recursion(torch.autograd.Function):
     """The recursion with its adjoint (backward), tangent (jvp) and batching (vmap) rules.
 
     Returns ``(y, z, out)``: the run and, not differentiable, the values the derivatives
-    linearise at (``z`` ``(B, N, 2)`` the differences and their squares, ``out`` ``(B, H, 2n)``
+    linearise at (``z`` ``(B, N, P + 1)`` the differences and their products, ``out`` ``(B, H, 2n)``
     the logits and local outputs)."""
 
     @staticmethod
-    def forward(offset, S, y_init, w, n_rules, block, on_block):  # type: ignore[override]
-        return _forward(offset, S, y_init, w, n_rules, block, on_block)
+    def forward(offset, S, y_init, w, n_rules, block, on_block, slots):  # type: ignore[override]
+        return _forward(offset, S, y_init, w, n_rules, block, on_block, slots)
 
     @staticmethod
     def setup_context(ctx, inputs, output):  # type: ignore[override]
-        _, S, y_init, w, n_rules, block, _ = inputs
+        _, S, y_init, w, n_rules, block, _, _ = inputs
         y, z, out = output
         ctx.n_rules, ctx.block, ctx.T0 = n_rules, block, y_init.shape[1]
         ctx.mark_non_differentiable(z, out)
@@ -318,7 +338,7 @@ class _Recursion(torch.autograd.Function):
         S, w, y, z, out = ctx.saved_tensors
         needs = tuple(ctx.needs_input_grad[:4])
         grads = _Adjoint.apply(g, S, w, y, z, out, ctx.T0, ctx.n_rules, ctx.block, needs)
-        return (*grads, None, None, None)
+        return (*grads, None, None, None, None)
 
     @staticmethod
     def jvp(ctx, t_off, t_S, t_init, t_w, *_):  # type: ignore[override]
@@ -327,16 +347,17 @@ class _Recursion(torch.autograd.Function):
         return t_y, None, None
 
     @staticmethod
-    def vmap(info, in_dims, offset, S, y_init, w, n_rules, block, on_block):  # type: ignore[override]
+    def vmap(info, in_dims, offset, S, y_init, w, n_rules, block, on_block, slots):  # type: ignore[override]
         tensors, dims = (offset, S, y_init, w), in_dims[:4]
         if all(d is None for d in dims):
-            return _Recursion.apply(*tensors, n_rules, block, on_block), (None, None, None)
+            out = _Recursion.apply(*tensors, n_rules, block, on_block, slots)
+            return out, (None, None, None)
         # The vmapped dim becomes more experiments: (V, B, …) -> (V·B, …), S and w one per
         # experiment.
         V = info.batch_size
         B = (y_init if dims[2] is None else y_init.movedim(dims[2], 0)[0]).shape[0]
         flat = [_fold(t, d, V, B, core) for t, d, core in zip(tensors, dims, (2, 2, 1, 1))]
-        y, z, out = _Recursion.apply(*flat, n_rules, block, on_block)
+        y, z, out = _Recursion.apply(*flat, n_rules, block, on_block, slots)
         return (
             y.view(V, B, *y.shape[1:]),
             z.view(V, B, *z.shape[1:]),

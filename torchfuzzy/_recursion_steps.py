@@ -13,9 +13,10 @@ cost as much in numpy as in torch, and the torch ops run, as they do on every ot
 write the same buffers, so the results are torch tensors on the input's device either way.
 
 Shape (k is absolute time, h = k - T0 the simulated step; B experiments, R tangents):
-    forward: ``ybuf`` ``(B, L - 1 + N)``, L - 1 zeros then y; ``z`` ``(B, N, 2)``, the
-    differences d and their squares as ``(d², d)``; ``out`` ``(H, B, 2n)``, offset(k) to which
-    the step adds x(k) @ S; ``S`` ``(2 na, 2n)`` or ``(B, 2 na, 2n)``; ``near`` ``(L,)`` or
+    forward: ``ybuf`` ``(B, L - 1 + N)``, L - 1 zeros then y; ``z`` ``(B, N, P + 1)``, the
+    differences d after their products with the P - 1 before them, ``(d d, …, d)``; ``out``
+    ``(H, B, 2n)``, offset(k) to which the step adds x(k) @ S; ``S`` ``(na (P + 1), 2n)`` or
+    ``(B, na (P + 1), 2n)``; ``near`` ``(L,)`` or
     ``(B, L)``, the lags below L oldest first.
     adjoint: ``dbuf`` ``(B, N + L - 1)``, d̄ then L - 1 zeros; ``ybar`` ``(B, N)``; ``far``
     ``(B, H)``; ``gain`` ``(B, H, na)``; ``near`` ``(L,)`` or ``(B, L)``, w_0 first.
@@ -60,7 +61,7 @@ def forward_steps(
     ybuf: Tensor, z: Tensor, out: Tensor, S: Tensor, near: Tensor, T0: int, n: int
 ) -> Steps:
     """The forward steps: out(k) += x(k) @ S, y(k) = softmax(logits) · local outputs,
-    d(k) += Σ_i w_i y(k-i) over the last L samples, and its square."""
+    d(k) += Σ_i w_i y(k-i) over the last L samples, and its products d(k) d(k-m), m < P."""
     if _one_on_numpy(ybuf, z, out, S, near):
         return _forward_numpy(ybuf, z, out, S, near, T0, n)
     return _forward_torch(ybuf, z, out, S, near, T0, n)
@@ -99,11 +100,14 @@ def _forward_torch(
     ybuf: Tensor, z: Tensor, out: Tensor, S: Tensor, near: Tensor, T0: int, n: int
 ) -> Steps:
     H, B, _ = out.shape
-    N, L, na = z.shape[1], near.shape[-1], S.shape[-2] // 2
+    N, L, width = z.shape[1], near.shape[-1], z.shape[-1]
+    na, slots = S.shape[-2] // width, width - 1
     # The views of all steps, made once.
-    xs = _windows(z.view(B, 2 * N), 2 * (T0 - na), H, 2 * na, step=2)
-    d_slot = z[:, T0:, 1].unbind(1)
-    sq_slot = z[:, T0:, 0].unbind(1)
+    xs = _windows(z.view(B, width * N), width * (T0 - na), H, width * na, step=width)
+    d_slot = z[:, T0:, slots].unbind(1)
+    # products[m][h] = d(k) d(k-m) at k = T0 + h, from d(k) and earlier[m][h] = d(k-m)
+    products = [z[:, T0:, m].unbind(1) for m in range(slots)]
+    earlier = [z[:, T0 - m : N - m, slots].unbind(1) for m in range(slots)]
     y_slot = ybuf[:, L - 1 + T0 :, None, None].unbind(1)
     y_win = _windows(ybuf, T0, H, L)
     out_h = out.unbind(0)
@@ -125,7 +129,8 @@ def _forward_torch(
                 d_slot[h].addmv_(y_win[h], near)
             else:
                 d_slot[h].add_(torch.linalg.vecdot(y_win[h], near))
-            torch.mul(d_slot[h], d_slot[h], out=sq_slot[h])
+            for m in range(slots):
+                torch.mul(d_slot[h], earlier[m][h], out=products[m][h])
 
     return steps
 
@@ -189,7 +194,8 @@ def _forward_numpy(
     y, zf, o_all = _np(ybuf)[0], _np(z.view(-1)), _np(out)[:, 0]
     S_ = _np(S.reshape(S.shape[-2:]).contiguous())
     near_ = _np(near.reshape(-1).contiguous())
-    L, na = near_.shape[0], S.shape[-2] // 2
+    width = z.shape[-1]
+    L, na, slots = near_.shape[0], S.shape[-2] // width, width - 1
     xS = np.empty(2 * n, y.dtype)
     dot, add, exp = np.dot, np.add, math.exp
 
@@ -197,7 +203,7 @@ def _forward_numpy(
         with np.errstate(all="ignore"):
             for k in range(start, stop):
                 o = o_all[k - T0]
-                dot(zf[2 * (k - na) : 2 * k], S_, out=xS)
+                dot(zf[width * (k - na) : width * k], S_, out=xS)
                 add(o, xS, out=o)
                 row = o.tolist()
                 m = max(row[:n])
@@ -207,9 +213,12 @@ def _forward_numpy(
                     den += p
                     num += p * local
                 y[L - 1 + k] = num / den
-                d = float(zf[2 * k + 1]) + float(dot(y[k : k + L], near_))
-                zf[2 * k + 1] = d
-                zf[2 * k] = d * d
+                at = width * k
+                d = float(zf[at + slots]) + float(dot(y[k : k + L], near_))
+                zf[at + slots] = d
+                zf[at] = d * d
+                for m in range(1, slots):
+                    zf[at + m] = d * float(zf[width * (k - m) + slots])
 
     return steps
 

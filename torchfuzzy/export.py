@@ -83,7 +83,9 @@ class OneStepPredictor(nn.Module):
         n = 2 * T  # >= 2T - 1: a linear, not circular, convolution
         spectrum = torch.fft.rfft(x, n=n, dim=1) * torch.fft.rfft(w, n=n)[None, :, None]
         d = torch.fft.irfft(spectrum, n=n, dim=1)[:, :T]
-        return lag_regressor(d[..., :1], d[..., 1:], m.na, m._channel_nb, m._channel_nk)
+        return m._with_products(
+            lag_regressor(d[..., :1], d[..., 1:], m.na, m._channel_nb, m._channel_nk)
+        )
 
     def forward(self, u: Tensor, y: Tensor) -> Tensor:
         """ŷ(k) for k = max_lag … T-1, aligned with ``y[:, max_lag:]`` (paper eq 13)."""

@@ -40,7 +40,7 @@ from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_c
 from .distributed import all_int, all_max, all_min, row_mean, world_size
 from .features import InputFeatures
 from .fractional import GLDifference
-from .regressors import lag_regressor, max_lag, regressor_names
+from .regressors import lag_products, lag_regressor, max_lag, output_pairs, regressor_names
 from .scheduler import GaussianScheduler
 from .simulate import SimulationDivergedError, free_run
 
@@ -75,6 +75,9 @@ class RuleBase:
         u0, y0: the operating point: the rules act on u - u0 and y - y0 (all zero: none).
         antecedent: the names of the φ columns the centres live in (those of
             :attr:`FractionalTSModel.regressor_names`).
+        p: ``(n_rules, na (na + 1) / 2)`` with output products, else ``None``; … + Σ p_lij
+            Δ^α y(k-i) Δ^α y(k-j) (i <= j), in the sign of b.
+        p_names: their labels (``p_l1_l2``: the product of the lags 1 and 2).
     """
 
     centers: Tensor
@@ -88,6 +91,8 @@ class RuleBase:
     u0: tuple[float, ...] = ()
     y0: float = 0.0
     antecedent: tuple[str, ...] = ()
+    p: Tensor | None = None
+    p_names: tuple[str, ...] = ()
 
     @property
     def n_rules(self) -> int:
@@ -96,6 +101,9 @@ class RuleBase:
     def _columns(self) -> tuple[list[str], Tensor]:
         names = [*self.a_names, *self.b_names]
         blocks = [self.a, self.b]
+        if self.p is not None:
+            names += self.p_names
+            blocks.append(self.p)
         if self.bias is not None:
             names.append("c_l")
             blocks.append(self.bias[:, None])
@@ -146,6 +154,10 @@ class FractionalTSModel(nn.Module):
             (``"poly"``, ``"partition"``) applied to each input before Δ^α; each feature gets
             its input's ``nb`` and ``nk``. Its range is fitted by :meth:`fit_standardization`.
         feature_degree, feature_sets: the basis' size (highest power; number of sets).
+        output_products: the consequents also take the products Δ^α y(k-i) Δ^α y(k-j),
+            1 <= i <= j <= na (the last columns of φ, after the lags; never in the antecedent):
+            a bilinear feedback such as the academic example's a2 Δ^α y(k-2) Δ^α y(k-1), which
+            linear consequents reach only through many rules.
 
     Attributes:
         gl: the :class:`GLDifference` holding α.
@@ -183,6 +195,7 @@ class FractionalTSModel(nn.Module):
         input_features: str | None = None,
         feature_degree: int = 3,
         feature_sets: int = 3,
+        output_products: bool = False,
     ) -> None:
         super().__init__()
         self.n_inputs = check_int(n_inputs, "n_inputs", 1)
@@ -201,7 +214,10 @@ class FractionalTSModel(nn.Module):
         p = 1 if self.features is None else self.features.per_input
         self._channel_nb = tuple(b for b in self.nb for _ in range(p))
         self._channel_nk = tuple(k for k in self.nk for _ in range(p))
-        self.n_regressors = self.na + sum(self._channel_nb)
+        # φ: the lags (the antecedent's columns), then the output products (consequents only).
+        self.output_products = bool(output_products)
+        self.n_lagged = self.na + sum(self._channel_nb)
+        self.n_regressors = self.n_lagged + len(output_pairs(self.na, self.output_products))
         self.antecedent = self._antecedent_columns(antecedent)
         self.bias = bool(bias)
         self.per_dimension_width = bool(per_dimension_width)
@@ -263,23 +279,30 @@ class FractionalTSModel(nn.Module):
 
     def _antecedent_columns(self, antecedent: Sequence[int] | None) -> tuple[int, ...]:
         if antecedent is None:
-            return tuple(range(self.n_regressors))
+            return tuple(range(self.n_lagged))
         columns = tuple(int(i) for i in antecedent)
         if (
             not columns
             or len(set(columns)) != len(columns)
-            or not all(0 <= i < self.n_regressors for i in columns)
+            or not all(0 <= i < self.n_lagged for i in columns)
         ):
+            names = self.regressor_names[: self.n_lagged]
+            products = " of lags (output products never schedule the rules)"
             raise ValueError(
-                f"antecedent must be distinct indices of φ's {self.n_regressors} columns "
-                f"(0 … {self.n_regressors - 1}: {self.regressor_names}), got {antecedent!r}"
+                f"antecedent must be distinct indices of φ's {self.n_lagged} columns"
+                f"{products if self.output_products else ''} (0 … {self.n_lagged - 1}: "
+                f"{names}), got {antecedent!r}"
             )
         return columns
 
     @property
     def regressor_names(self) -> list[str]:
         return regressor_names(
-            self.na, self._channel_nb, self._channel_nk, labels=self._channel_labels()
+            self.na,
+            self._channel_nb,
+            self._channel_nk,
+            labels=self._channel_labels(),
+            products=self.output_products,
         )
 
     def _channel_labels(self) -> list[str]:
@@ -324,6 +347,7 @@ class FractionalTSModel(nn.Module):
                     "feature_sets": self.features.sets,
                 }
             ),
+            **({"output_products": True} if self.output_products else {}),
         }
 
     @property
@@ -481,7 +505,15 @@ class FractionalTSModel(nn.Module):
     # -- the series-parallel path ---------------------------------------------------------------
     def _regressors(self, u: Tensor, y: Tensor) -> Tensor:
         d = self.gl.difference(torch.cat([y, self._lift(u)], dim=-1))
-        return lag_regressor(d[..., :1], d[..., 1:], self.na, self._channel_nb, self._channel_nk)
+        return self._with_products(
+            lag_regressor(d[..., :1], d[..., 1:], self.na, self._channel_nb, self._channel_nk)
+        )
+
+    def _with_products(self, phi: Tensor) -> Tensor:
+        """φ's lag columns followed, with output products, by theirs."""
+        if not self.output_products:
+            return phi
+        return torch.cat([phi, lag_products(phi, self.na)], dim=-1)
 
     def _standardise(self, phi: Tensor) -> Tensor:
         z = phi[..., list(self.antecedent)]
@@ -707,7 +739,8 @@ class FractionalTSModel(nn.Module):
         scheduler, consequent = self._require_rules()
         theta = consequent.theta.detach()
         a = -theta[:, : self.na]
-        b = theta[:, self.na : self.n_regressors]
+        b = theta[:, self.na : self.n_lagged]
+        products = theta[:, self.n_lagged : self.n_regressors] if self.output_products else None
         if self.n_inputs == 1 and self.features is None:
             b_names = tuple(f"b_l{j}" for j in range(1, self.nb[0] + 1))
         elif self.features is None:
@@ -732,6 +765,8 @@ class FractionalTSModel(nn.Module):
             u0=tuple(float(v) for v in self.u_offset),
             y0=float(self.y_offset[0]),
             antecedent=tuple(self.regressor_names[i] for i in self.antecedent),
+            p=None if products is None else products.clone(),
+            p_names=tuple(f"p_l{i}_l{j}" for i, j in output_pairs(self.na, self.output_products)),
         )
 
     # -- persistence ----------------------------------------------------------------------------

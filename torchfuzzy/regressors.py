@@ -22,7 +22,14 @@ from torch import Tensor
 from ._checks import as_io, per_input
 from .functional import _alpha_tensor, _gl_difference
 
-__all__ = ["fractional_regressor", "lag_regressor", "max_lag", "regressor_names"]
+__all__ = [
+    "fractional_regressor",
+    "lag_products",
+    "lag_regressor",
+    "max_lag",
+    "output_pairs",
+    "regressor_names",
+]
 
 
 def _orders(
@@ -57,11 +64,12 @@ def regressor_names(
     *,
     n_inputs: int = 1,
     labels: Sequence[str] | None = None,
+    products: bool = False,
 ) -> list[str]:
     """Labels of φ's columns, e.g. ``["Δy(k-1)", …, "Δu1(k-1)", …]``, in φ's order.
 
     ``labels`` names the input channels (e.g. input features ``["u", "u^2"]``); their number
-    sets ``n_inputs``.
+    sets ``n_inputs``. With ``products`` the output products follow (``"Δy(k-1)·Δy(k-2)"``).
     """
     if labels is not None:
         n_inputs = len(labels)
@@ -71,7 +79,21 @@ def regressor_names(
     names = [f"Δy(k-{i})" for i in range(1, na_ + 1)]
     for label, b, k in zip(labels, nb_, nk_):
         names += [f"Δ{label}(k-{lag})" if lag else f"Δ{label}(k)" for lag in range(k, k + b)]
-    return names
+    return names + [f"Δy(k-{i})·Δy(k-{j})" for i, j in output_pairs(na_, products)]
+
+
+def output_pairs(na: int, products: bool = True) -> list[tuple[int, int]]:
+    """The output lags ``(i, j)``, 1 <= i <= j <= na, whose product Δ^α y(k-i) Δ^α y(k-j) is a
+    column of φ with output products, in φ's order (``[]`` without them)."""
+    return [(i, j) for i in range(1, na + 1) for j in range(i, na + 1)] if products else []
+
+
+def lag_products(phi: Tensor, na: int) -> Tensor:
+    """The products of φ's output lags (its first ``na`` columns) in :func:`output_pairs`' order,
+    ``(..., na (na + 1) / 2)``: a bilinear feedback, which the paper's linear consequents lack
+    (its academic example has a Δ^α y(k-2) Δ^α y(k-1) term)."""
+    i, j = zip(*output_pairs(na)) if na else ((), ())
+    return phi[..., [a - 1 for a in i]] * phi[..., [b - 1 for b in j]]
 
 
 def lag_regressor(

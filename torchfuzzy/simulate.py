@@ -8,10 +8,13 @@ over the whole past, the measured warm-up included (long memory). The input part
 for the whole horizon and computed up front; only the ``na`` output lags are fed back. With them
 written λ(k) = [Δ^α ŷ(k-1), …, Δ^α ŷ(k-na)], one step is a single small matmul: the log-memberships
 are a quadratic in λ (eq 10 expanded, :func:`~torchfuzzy.scheduler._log_memberships_quadratic`) and
-the local outputs are linear in it (eq 9), so
+the local outputs are linear in it (eq 9), with output products also in its products λ_i λ_j, so
 
-    [log μ_1 … log μ_n | y_1 … y_n](k) = offset(k) + [λ(k)², λ(k)] @ step_matrix,
+    [log μ_1 … log μ_n | y_1 … y_n](k) = offset(k) + x(λ(k)) @ step_matrix,
     ŷ(k) = softmax(log μ(k)) · y(k)                                                  (eqs 10–13)
+
+where x holds each lag's square (and, with products, its products with the older lags) and the
+lag itself (:func:`_step_terms`).
 
 Time is cut into blocks of L steps: the far past's contribution to a whole block is one
 zero-padded FFT convolution, the in-block history a running sum, so a step costs O(L), not O(k).
@@ -38,7 +41,7 @@ from torch import Tensor
 
 from ._recursion import default_block, recursion
 from .functional import _next_fast_len
-from .regressors import lag_regressor
+from .regressors import lag_regressor, output_pairs
 from .scheduler import _log_memberships, _log_memberships_quadratic
 
 if TYPE_CHECKING:
@@ -150,9 +153,8 @@ def _recursion_run(
 ) -> Tensor:
     """The feedback loop as :func:`~torchfuzzy._recursion.recursion`, whose backward and
     forward-mode rules are the adjoint and tangent recursions (not autograd's record of every
-    step). ``step_matrix``'s rows go from newest-lag-first to the recursion's window order."""
-    na = step_matrix.shape[0] // 2
-    order = [r for j in reversed(range(na)) for r in (j, na + j)]
+    step); ``step_matrix`` ``(na, P + 1, 2n)`` as :func:`_step_terms` gives it."""
+    na, width, _ = step_matrix.shape
     T0 = y_init.shape[1]
     on_block = None
     if bound is not None:
@@ -162,12 +164,13 @@ def _recursion_run(
 
     y = recursion(
         offset,
-        step_matrix[order],
+        step_matrix.reshape(na * width, -1),
         y_init[..., 0],
         weights,
         n_rules,
         block_size or default_block(weights.shape[0]),
         on_block,
+        slots=width - 1,
     )
     return y[:, T0:, None]
 
@@ -196,25 +199,43 @@ def _step_terms(
     consequent: TSConsequent,
     phi_u: Tensor,
 ) -> tuple[Tensor, Tensor]:
-    """One step as an affine map of the fed-back lags: ``(step_matrix, offset)``.
+    """One step as an affine map of the fed-back lags and their products:
+    ``(step_matrix, offset)``.
 
-    ``[logits | local outputs](k) = offset(k) + [λ(k)², λ(k)] @ step_matrix``, with
-    ``step_matrix`` ``(2 na, 2 n)`` and ``offset`` ``(batch, horizon, 2 n)`` (module docstring).
+    ``[logits | local outputs](k) = offset(k) + x(k) @ step_matrix`` (module docstring), with
+    ``offset`` ``(batch, horizon, 2 n)`` and ``step_matrix`` ``(na, P + 1, 2 n)`` in the
+    recursion's window order: entry q holds the lag λ_i = Δ^α ŷ(k-i), i = na - q, as the rows of
+    λ_i λ_i, λ_i λ_{i+1}, …, λ_i λ_{i+P-1} and λ_i (:mod:`torchfuzzy._recursion`). The square
+    carries the memberships' quadratic and, with output products, its consequent; the other
+    products (P = na) only their consequents, zero past the last lag.
     """
     na, n = model.na, scheduler.n_rules
+    slots = _slots(model)
     logit_u, quad, lin, const = _membership_terms(model, scheduler, phi_u)
     theta = consequent.theta.to(phi_u.dtype)
-    y_u = phi_u @ theta[:, na : model.n_regressors].T
+    y_u = phi_u @ theta[:, na : model.n_lagged].T
     if model.bias:
         y_u = y_u + theta[:, -1]
-    step_matrix = torch.cat(
-        [
-            torch.cat([quad.T, phi_u.new_zeros(na, n)], dim=1),
-            torch.cat([lin.T, theta[:, :na].T], dim=1),
-        ],
-        dim=0,
-    )
+    zeros = phi_u.new_zeros(n)
+    products = output_pairs(na, model.output_products)
+    pairs = {pair: model.n_lagged + c for c, pair in enumerate(products)}  # θ's column of each
+    blocks = []
+    for i in range(na, 0, -1):  # window order: oldest lag first
+        rows = []
+        for m in range(slots):
+            column = pairs.get((i, i + m))
+            local = zeros if column is None else theta[:, column]
+            rows.append(torch.cat([quad[:, i - 1] if m == 0 else zeros, local]))
+        rows.append(torch.cat([lin[:, i - 1], theta[:, i - 1]]))
+        blocks.append(torch.stack(rows))
+    step_matrix = torch.stack(blocks) if blocks else phi_u.new_zeros(0, slots + 1, 2 * n)
     return step_matrix, torch.cat([logit_u + const, y_u], dim=-1)
+
+
+def _slots(model: FractionalTSModel) -> int:
+    """P of the recursion's z(j): the products of a fed-back lag with the ones after it that
+    enter a step (1: its square only, for the memberships)."""
+    return model.na if model.output_products and model.na else 1
 
 
 def _membership_terms(
@@ -284,15 +305,14 @@ def _block_loop(
     nfft = _next_fast_len(N + max(L, na - 1))
     w_hat = torch.fft.rfft(weights, n=nfft)
 
-    # Warm-up: measured y and its differences. Newest first: lags[i] = Δŷ(k-1-i), lags_sq[i] its
-    # square, each (B,); kept as lists so each step adds one entry instead of re-slicing a tensor
-    # (the per-step op count is the cost).
+    # Warm-up: measured y and its differences. Newest first: lags[i] = Δŷ(k-1-i), each (B,);
+    # kept as a list so each step adds one entry instead of re-slicing a tensor (the per-step op
+    # count is the cost).
     hist = y_init[..., 0]
     lags: list[Tensor] = []
     if na:
         dy_w = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[:, :T0]
         lags = list(dy_w[:, T0 - na :].flip(1).unbind(1))
-    lags_sq = [v * v for v in lags]
     w0 = weights[0]
     in_block = _in_block_columns(weights, L)
 
@@ -305,9 +325,7 @@ def _block_loop(
             far_past = torch.fft.irfft(torch.fft.rfft(hist, n=nfft) * w_hat, n=nfft)[
                 :, start : start + L
             ].T  # (L, B)
-            y_blk, lags, lags_sq = _feedback_steps(
-                rows, far_past, lags, lags_sq, step_matrix, in_block, w0, n_rules
-            )
+            y_blk, lags = _feedback_steps(rows, far_past, lags, step_matrix, in_block, w0, n_rules)
         else:  # no output lags: no feedback, one vectorised step for the block
             logit, y_loc = torch.stack(rows, dim=1).split(n_rules, dim=-1)
             y_blk = (torch.softmax(logit, dim=-1) * y_loc).sum(-1)
@@ -333,23 +351,34 @@ def _feedback_steps(
     rows: tuple[Tensor, ...],
     far_past: Tensor,
     lags: list[Tensor],
-    lags_sq: list[Tensor],
     step_matrix: Tensor,
     in_block: tuple[Tensor, ...],
     w0: Tensor,
     n_rules: int,
-) -> tuple[Tensor, list[Tensor], list[Tensor]]:
-    """The steps of one block: ``(ŷ of the block (B, len(rows)), lags, lags_sq)``."""
+) -> tuple[Tensor, list[Tensor]]:
+    """The steps of one block: ``(ŷ of the block (B, len(rows)), lags)``."""
+    na, width, _ = step_matrix.shape
+    flat = step_matrix.reshape(na * width, -1)
     block = []
     for t, row in enumerate(rows):
-        out = torch.addmm(row, torch.stack(lags_sq + lags, dim=1), step_matrix)
+        out = torch.addmm(row, _window(lags, width - 1), flat)
         y_k = torch.linalg.vecdot(torch.softmax(out[:, :n_rules], dim=1), out[:, n_rules:])
         block.append(y_k)
         dy_k = torch.addcmul(far_past[t], y_k, w0)  # Δŷ(k) = w_0 ŷ(k) + its history
         lags = [dy_k, *lags[:-1]]
-        lags_sq = [dy_k * dy_k, *lags_sq[:-1]]
         far_past = torch.addcmul(far_past, in_block[t], y_k)
-    return torch.stack(block, dim=1), lags, lags_sq
+    return torch.stack(block, dim=1), lags
+
+
+def _window(lags: list[Tensor], slots: int) -> Tensor:
+    """x(k) of the recursion from the lags (newest first): per lag, oldest first, its products
+    with itself and the ``slots - 1`` older ones (zero past the last), then the lag itself."""
+    na, zero = len(lags), torch.zeros_like(lags[0])
+    columns = []
+    for i in range(na - 1, -1, -1):
+        columns += [lags[i] * lags[i + m] if i + m < na else zero for m in range(slots)]
+        columns.append(lags[i])
+    return torch.stack(columns, dim=1)
 
 
 def _raise_if_diverged(y_blk: Tensor, offset: int, centre: float, bound: float) -> None:

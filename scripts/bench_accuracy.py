@@ -16,9 +16,10 @@ Methods:
                  state by least squares on the last 50 measured samples before the free run
     fuzzy        torchfuzzy.identify with its defaults, whatever they are when this runs
     fuzzy_1rule  identify(..., rules=1): the one-rule fractional ARX of the same orders
-    fuzzy_plain  identify(..., input_features="none"): the defaults with the paper's φ, without
-                 the input features before Δ^α that the default keeps only where the held-out
-                 free run says they help (issue 11); its fit time is the features' baseline
+    fuzzy_plain  identify(..., input_features="none", output_products=False): the defaults with
+                 the paper's φ and linear consequents, without the input features before Δ^α
+                 and the output products that the default keeps only where the held-out free
+                 run says they help (issue 11); its fit time is their baseline
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -94,6 +95,8 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
 METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain")
+# fuzzy_plain: the paper's φ (no input features) and linear consequents (no output products)
+PLAIN = {"input_features": "none", "output_products": False}
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
 PEER_PACKAGES = {"frols_deg1": "sysidentpy", "frols_deg2": "sysidentpy", "n4sid": "nfoursid"}
 DIVERGENCE_FACTOR = 100.0
@@ -398,7 +401,9 @@ def run_fuzzy(
             row["choice"]["sets"] = model.features.sets
     if model.bias:  # a constant term in every rule (bias="auto" kept one)
         row["choice"]["constant"] = True
-    if model.n_antecedents < model.n_regressors:  # antecedent="auto" kept other than all of φ
+    if model.output_products:  # output_products="auto" kept them
+        row["choice"]["products"] = True
+    if model.n_antecedents < model.n_lagged:  # antecedent="auto" kept other than all of φ
         row["choice"]["antecedent"] = ",".join(model.regressor_names[i] for i in model.antecedent)
     try:
         with torch.no_grad():
@@ -446,7 +451,7 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
             elif method == "fuzzy":
                 out = run_fuzzy(u_tr, y_tr, u_te, **grid["fuzzy"])
             elif method == "fuzzy_plain":
-                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "input_features": "none"})
+                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], **PLAIN})
             else:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "rules": 1})
         except Exception as err:  # one method's failure is its row, never the whole benchmark

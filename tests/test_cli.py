@@ -415,6 +415,25 @@ def test_fit_says_which_input_features_it_kept(
     assert "input features" not in line
 
 
+def test_fit_says_when_the_model_has_output_products(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The structure line names output products where the model has them, and the rule table
+    holds their coefficients (p_l1_l2: the academic example's Δy(k-1)·Δy(k-2))."""
+    u, y, _ = academic_example(N, seed=2)
+    data = write_csv(tmp_path / "academic.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    fast = ["--na", "2", "--nb", "2", "--nk", "1", "--rules", "1", "--input-features", "poly",
+            "--no-plots", "--no-baselines", "--max-iter", "2", "--sim-max-iter", "1"]
+    out = tmp_path / "products"
+    assert run(["fit", data, "--out", out, *fast, "--output-products", "yes"]) == 0
+    line = next(t for t in capsys.readouterr().out.splitlines() if t.startswith("structure"))
+    assert ", input features poly, output products, operating point" in line
+    assert "p_l1_l2" in FractionalTSModel.load(out / "model.pt").rules().to_csv()
+    assert run(["fit", data, "--out", tmp_path / "plain", *fast, "--no-output-products"]) == 0
+    line = next(t for t in capsys.readouterr().out.splitlines() if t.startswith("structure"))
+    assert "output products" not in line
+
+
 def test_the_recorded_time_axis_is_found_wherever_it_stands(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

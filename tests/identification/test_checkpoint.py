@@ -112,6 +112,23 @@ def test_resume_with_input_features_is_bit_identical(data, tmp_path):
     assert trace(resumed_history) == trace(history)
 
 
+def test_resume_with_output_products_is_bit_identical(data, tmp_path):
+    """The products come back from the checkpoint with the model's settings."""
+    u, y = data
+    settings = {"na": 2, "nb": 2, "nk": 1, "rules": 2, "max_iter": 3, "sim_max_iter": 2,
+                "rel_tol": 0.0, "patience": 100, "progress": False, "input_features": "none",
+                "output_products": True}
+    model, history = identify(u, y, **settings)
+    assert model.output_products
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(u, y, **settings, checkpoint=ckpt, callback=interrupt_at("simulation", 1))
+    resumed, resumed_history = identify(u, y, resume=ckpt, progress=False)
+    assert resumed.output_products
+    assert_same_state(model, resumed)
+    assert trace(resumed_history) == trace(history)
+
+
 def test_resume_keeps_the_partition_sets_auto_chose(tmp_path):
     """feature_sets="auto" chose the count in the structure search, which a resumed fit does
     not rerun: it must come back from the checkpoint, not from the settings' first count."""

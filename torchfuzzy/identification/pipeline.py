@@ -27,6 +27,7 @@ from .guard import Guard
 from .history import FitHistory
 from .orders import SMALL_ORDER, compare_orders
 from .prediction import prediction_stage
+from .products import compare_products
 from .recordings import sample_mask, stack_recordings
 from .rules import _plain, initialise
 from .run import Run, TrainingData
@@ -194,6 +195,15 @@ def identify(
                 structure, fitted, searched = compare_basis(
                     s, rule_base(structure), plain, rule_base, coarser
                 )
+                structure, fitted, searched = compare_products(
+                    s,
+                    (structure, fitted, searched),
+                    lambda st: _smaller_structures(s, u_t, y_t, lengths, st)
+                    if s.na == AUTO and s.nb == AUTO
+                    else [],
+                    prepare,
+                    rule_base,
+                )
             model, data, resolved, history = fitted
             history.structure = searched
             stage, stage_state = next(iter(STAGES)), None
@@ -278,6 +288,7 @@ def _build(
         input_features=structure.features,
         feature_degree=s.feature_degree,
         feature_sets=structure.feature_sets or _sets(s)[0],
+        output_products=structure.products,
     )
 
 
@@ -361,6 +372,7 @@ def _structure_and_offset(
             ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
             features=ms.get("input_features"), bias=bool(ms["bias"]),
             feature_sets=ms.get("feature_sets"),
+            products=bool(ms.get("output_products", False)),
         ), None, []
     t0, real = _held_out_starts(s, u, lengths)
     offsets = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
@@ -434,6 +446,10 @@ def _structure_and_offset(
                     structure, coarser = candidate, [structure, *coarser]
             if len(tried) > 1 and structure.report is not None:
                 structure.report["partition_sets"] = tried
+    if s.output_products is True:  # asked for: every structure compared has them
+        structure = dataclasses.replace(structure, products=True)
+        plain = None if plain is None else dataclasses.replace(plain, products=True)
+        coarser = [dataclasses.replace(st, products=True) for st in coarser]
     reports = [st.report for st in (structure, plain, *coarser) if st is not None and st.report]
     for report in reports:
         if bases:
@@ -481,7 +497,8 @@ def _smaller_structures(
     searched = _search(small, u, y, t0, lengths, winner.features, sets=winner.feature_sets)
     return [
         Structure(c["na"], tuple(c["nb"]), tuple(c["nk"]), c["alpha"],
-                  features=winner.features, bias=winner.bias, feature_sets=winner.feature_sets)
+                  features=winner.features, bias=winner.bias, feature_sets=winner.feature_sets,
+                  products=winner.products)
         for c in searched.report["ranking"]
     ]
 

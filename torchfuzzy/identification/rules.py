@@ -240,7 +240,7 @@ def antecedent_candidates(model: FractionalTSModel) -> list[tuple[int, ...]]:
     columns = model.channel_columns
     output = columns.pop("y")[:1]
     inputs = tuple(c[0] for c in columns.values() if c)
-    out = [tuple(range(model.n_regressors))]
+    out = [tuple(range(model.n_lagged))]
     both = (output,) if model.features is not None else (output, inputs, output + inputs)
     for candidate in both:
         if candidate and candidate not in out:

@@ -325,6 +325,17 @@ class Settings:
         "structure search keeps the partition, tries 5 and then 7 at its orders (those the "
         "data allow), each kept only if it lowers the held-out free-run error by 2 %",
     )
+    output_products: bool | str = _setting(
+        AUTO,
+        Flag(auto=True),
+        "structure",
+        "the products Δ^α y(k-i) Δ^α y(k-j), i <= j <= na, in every rule's consequent (a "
+        "bilinear feedback the paper's linear consequents lack); 'auto' gives them to the small "
+        "structures (na, nb <= 3) and the chosen one, profiles α with one rule, and keeps the "
+        "best one only if it lowers the held-out free-run error by 2 % against its own orders "
+        "without them and, with its rules, against the rule base without them (with "
+        "rules='auto' and no recording of more than 16384 fitted rows; otherwise no products)",
+    )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")
     alpha0: float | str = _setting(

@@ -583,6 +583,13 @@ def _refine_alpha(
         out.append(c)
         return c.rmse
 
+    golden_section(cost, lo, hi)
+    return out
+
+
+def golden_section(cost: Callable[[float], float], lo: float, hi: float) -> None:
+    """``ALPHA_STEPS`` golden-section steps of ``cost`` on [lo, hi] (the caller keeps what it
+    evaluated)."""
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = lo, hi
     x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
@@ -596,7 +603,6 @@ def _refine_alpha(
             a, x1, f1 = x1, x2, f2
             x2 = a + ratio * (b - a)
             f2 = cost(x2)
-    return out
 
 
 def _earlier_report(best: Candidate, tried: list[Candidate]) -> dict | None:
@@ -645,8 +651,8 @@ def alpha_grid(bounds: tuple[float, float]) -> list[float]:
 @dataclass(frozen=True)
 class Structure:
     """Orders, delays (per input), the starting α, the input-feature basis (``None``: the
-    paper's φ) and its number of partition sets (``None``: the settings' own), and whether the
-    rules have a constant term, with how they were chosen."""
+    paper's φ) and its number of partition sets (``None``: the settings' own), whether the
+    rules have a constant term and output products, with how they were chosen."""
 
     na: int
     nb: tuple[int, ...]
@@ -656,6 +662,7 @@ class Structure:
     features: str | None = None
     bias: bool = False
     feature_sets: int | None = None
+    products: bool = False
 
 
 def _check_length(

@@ -1,0 +1,170 @@
+"""Output products in the consequents: the academic system as a member of the model class (an
+analytic oracle), the columns and the rule table, persistence and export, the kernel's gradients
+against autograd's loop, and the identification keeping them where the plant has them and
+refusing them where it does not."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import pytest
+import torch
+
+import torchfuzzy
+from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy import simulate as sim
+from torchfuzzy.export import FreeRunSimulator, OneStepPredictor
+from torchfuzzy.identification.settings import Settings
+from torchfuzzy.regressors import lag_products, output_pairs
+
+F64 = torch.float64
+
+
+def _academic_model(u: torch.Tensor, y: torch.Tensor) -> FractionalTSModel:
+    """The academic system (SPEC §5.1) written as one rule with output products, no operating
+    point: y(k) = a1 Δy(k-1) + a2 Δy(k-2) Δy(k-1) + Σ b_j Δu(k-j) + p2 b_j Δ[u²](k-j)."""
+    model = FractionalTSModel(
+        1, 2, 2, 1, alpha=0.6, input_features="poly", feature_degree=2, output_products=True
+    )
+    model.fit_standardization(u, y)
+    r = float(torch.maximum(model.features.low.abs(), model.features.high.abs()))
+    a1, a2, b1, b2, p2 = 0.1, 0.2, 0.4, 0.2, 0.5
+    # φ = [Δy1, Δy2, Δu1, Δu2, Δ(u²/r)1, Δ(u²/r)2, Δy1Δy1, Δy1Δy2, Δy2Δy2]
+    theta = torch.tensor([[a1, 0.0, b1, b2, p2 * b1 * r, p2 * b2 * r, 0.0, a2, 0.0]], dtype=F64)
+    model.set_rules(torch.zeros(1, model.n_antecedents, dtype=F64), 1.0, theta)
+    return model
+
+
+def test_the_academic_system_is_one_rule_with_output_products():
+    """Simulated from rest, the one-rule model with the system's own coefficients is the
+    noise-free output, sample for sample: the class contains the system exactly."""
+    u, _, y0 = torchfuzzy.academic_example(600, seed=1, noise_var=0.0)
+    U, Y = u[None, :, None], y0[None, :, None]
+    model = _academic_model(U, Y)
+    with torch.no_grad():
+        y_sim = model.simulate(U)
+    torch.testing.assert_close(y_sim, Y, rtol=0, atol=1e-10)
+    # without the product column the same coefficients are another system
+    with torch.no_grad():
+        model.consequent.theta[0, 7] = 0.0
+        assert float((model.simulate(U) - Y).abs().max()) > 1e-2
+
+
+def test_products_follow_the_lags_and_never_schedule_the_rules():
+    model = FractionalTSModel(2, 3, (2, 1), output_products=True)
+    pairs = output_pairs(3)
+    assert pairs == [(1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3)]
+    assert model.n_lagged == 6 and model.n_regressors == 12
+    assert model.regressor_names[6:8] == ["Δy(k-1)·Δy(k-1)", "Δy(k-1)·Δy(k-2)"]
+    assert model.antecedent == tuple(range(6))  # every lag column, no product
+    with pytest.raises(ValueError, match=r"φ's 6 columns of lags \(output products never"):
+        model.set_antecedent([0, 7])
+    phi = torch.randn(2, 5, 6, dtype=F64)
+    products = lag_products(phi, 3)
+    torch.testing.assert_close(products[..., 4], phi[..., 1] * phi[..., 2], rtol=0, atol=0)
+    assert FractionalTSModel(1, 2, 2).n_regressors == 4  # off by default: the paper's φ
+
+
+def _fitted(seed: int = 0) -> tuple[FractionalTSModel, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    model = FractionalTSModel(1, 2, 2, alpha=0.7, bias=True, output_products=True)
+    u = torch.randn(2, 120, 1, generator=g, dtype=F64)
+    y = 0.3 * torch.randn(2, 120, 1, generator=g, dtype=F64)
+    model.fit_standardization(u, y)
+    model.set_rules(
+        torch.randn(3, model.n_antecedents, generator=g, dtype=F64),
+        torch.rand(3, generator=g, dtype=F64) + 1.0,
+    )
+    with torch.no_grad():
+        model.consequent.theta.normal_(0.0, 0.15, generator=g)
+    return model, u, y
+
+
+def test_the_rule_table_has_the_product_columns():
+    model, _, _ = _fitted()
+    rules = model.rules()
+    assert rules.p_names == ("p_l1_l1", "p_l1_l2", "p_l2_l2")
+    theta = model.consequent.theta.detach()
+    torch.testing.assert_close(rules.p, theta[:, 4:7], rtol=0, atol=0)
+    header = rules.to_csv().splitlines()[0].split(",")
+    assert header[-4:] == ["p_l1_l1", "p_l1_l2", "p_l2_l2", "c_l"]
+    assert "p_l1_l2" in rules.to_markdown()
+    assert FractionalTSModel(1, 2, 2, n_rules=1).rules().p is None
+
+
+def test_save_load_and_export_keep_the_products(tmp_path):
+    model, u, y = _fitted(1)
+    model.save(tmp_path / "m.pt")
+    loaded = FractionalTSModel.load(tmp_path / "m.pt")
+    assert loaded.output_products and loaded.n_regressors == model.n_regressors
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.simulate(u), model.simulate(u), rtol=0, atol=0)
+        torch.testing.assert_close(loaded(u, y), model(u, y), rtol=0, atol=0)
+        torch.testing.assert_close(OneStepPredictor(model)(u, y), model(u, y))
+        warm = model.max_lag + 4
+        torch.testing.assert_close(
+            FreeRunSimulator(model)(u[:, warm:], y[:, :warm], u[:, :warm]),
+            model.simulate(u[:, warm:], y_init=y[:, :warm], u_init=u[:, :warm]),
+        )
+
+
+def test_the_kernels_gradients_are_the_recorded_loops(monkeypatch):
+    """With products, model.simulate's gradients (α, widths, θ, u) from the recursion's adjoint
+    are those of autograd's record of the step-by-step loop."""
+    model, u, _ = _fitted(2)
+    u = u.clone().requires_grad_()
+
+    def grads():
+        model.zero_grad(set_to_none=True)
+        u.grad = None
+        model.simulate(u).square().sum().backward()
+        return [model.gl.raw_alpha.grad, model.scheduler.raw_widths.grad,
+                model.consequent.theta.grad, u.grad]
+
+    kernel = grads()
+    monkeypatch.setattr(sim, "_RECURSION", False)
+    for got, want in zip(kernel, grads()):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_identification_recovers_alpha_and_the_product_on_the_academic_system():
+    """Noise-free academic example, its true orders, one rule: α within 0.01 of 0.6 (issue 11)
+    and the product coefficient a2 = 0.2 found as a consequent."""
+    u, y, _ = torchfuzzy.academic_example(1000, seed=1, noise_var=0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, _ = identify(
+            u[:500, None], y[:500, None], na=2, nb=2, nk=1, input_features="poly",
+            feature_degree=2, bias=False, rules=1, output_products=True, progress=False,
+        )
+    assert abs(float(model.alpha.detach()) - 0.6) <= 0.01
+    assert math.isclose(float(model.rules().p[0, 1]), 0.2, abs_tol=0.02)
+
+
+def test_auto_keeps_products_where_the_plant_has_them_and_refuses_them_where_not():
+    """``output_products="auto"`` (the default): the academic example (seed 2, the paper's
+    noise) keeps them, and its α comes within 0.03 of the truth; a linear fractional ARX does
+    not keep them."""
+    u, y, _ = torchfuzzy.academic_example(1000, seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, history = identify(u[:500, None], y[:500, None], progress=False)
+    report = history.structure["output_products"]
+    assert model.output_products and report["kept"] is True
+    assert abs(float(model.alpha.detach()) - 0.6) <= 0.03
+    u, y, _ = torchfuzzy.fractional_hammerstein(
+        600, alpha=0.5, nonlinearity="identity", excitation="filtered_noise", seed=1
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, history = identify(u[:, None], y[:, None], input_features="none", progress=False)
+    assert not model.output_products
+    assert history.structure["output_products"]["kept"] is False
+
+
+def test_the_setting_takes_auto_yes_no_and_nothing_else():
+    assert Settings().output_products == "auto"
+    assert Settings(output_products=True).output_products is True
+    with pytest.raises(TypeError, match=r"output_products must be 'auto', True or False"):
+        Settings(output_products="yes")

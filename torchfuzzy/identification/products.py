@@ -1,0 +1,215 @@
+"""Output products in the consequents: a bilinear feedback, kept where the held-out free run pays.
+
+The paper's consequents are linear in φ, so a term such as its academic example's
+a2 Δ^α y(k-2) Δ^α y(k-1) is reached only through rules, which approximate the product piecewise
+and flatten it beyond their outer centres; the free run then misses exactly the excursions the
+product drives. With ``output_products`` the consequents also take Δ^α y(k-i) Δ^α y(k-j),
+1 <= i <= j <= na (:func:`torchfuzzy.regressors.output_pairs`), and stay linear in θ, so least
+squares still applies; the free run feeds the products back
+(:mod:`torchfuzzy._recursion`).
+
+The linear structure search cannot score them (its free run is a linear recursion), and the
+orders it picks stand in for the products with more lags, at another α (academic example, seed
+2: na = 4, nb = 6 at α ≈ 0). So ``output_products="auto"`` first profiles α for the kept
+structure's one-rule model with and without them (least squares on the fitted rows, the rule
+search's held-out free-run score, over the structure search's grid and refined by golden
+section). Only where the products lower that score by ``PRODUCTS_MARGIN`` are the small
+structures (na, nb <= ``SMALL_ORDER``, at the kept delays, input features and constant term)
+given them too and profiled (the ``REFINED`` best refined), and the best of all must pay twice
+more, each time by the margin: at its own orders against the one-rule model without them (the
+best of several structures can win by its orders alone), and then with its rule base, grown as
+the kept structure's was, against the kept rule base (the rule search's held-out score: the tail
+and one tail earlier).
+
+Not for long recordings (``simulation.AUTO_MIN_ROWS``), for the reason :mod:`.orders` gives.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+
+from ..distributed import row_mean
+from .orders import ORDER_MARGIN, Fitted, entry, rule_score
+from .rules import _held_out_score
+from .settings import AUTO, Settings
+from .simulation import is_long
+from .structure import Structure, alpha_grid, golden_section
+
+__all__ = ["PRODUCTS_MARGIN", "applies", "compare_products"]
+
+# The products must lower the held-out score of the kept rule base by this fraction, as smaller
+# orders, the other constant and a basis must.
+PRODUCTS_MARGIN = ORDER_MARGIN
+
+# (structure, its rule base, the structure report with what was compared)
+Result = tuple[Structure, Fitted, "dict | None"]
+# (model, data, resolved) of a structure, before its rule base
+Prepared = tuple[Any, Any, Any]
+
+
+def applies(s: Settings, data: Any = None) -> bool:
+    """Whether the products are compared: ``output_products="auto"``, the rule count grown on
+    the held-out free run (whose score decides), and no recording of ``data`` (a
+    ``TrainingData``) long enough for windowed held-out runs."""
+    return (
+        (data is None or not is_long(data))
+        and s.output_products == AUTO
+        and s.rules == AUTO
+        and s.rule_score == "free_run"
+    )
+
+
+def compare_products(
+    s: Settings,
+    result: Result,
+    candidates: Callable[[Structure], list[Structure]],
+    prepare: Callable[[Structure], Prepared],
+    rule_base: Callable[[Structure], Result],
+) -> Result:
+    """The kept rule base (``result``) against the rule base of the best structure with output
+    products.
+
+    Args:
+        s: the settings.
+        result: ``(structure, fitted, report)`` of the kept rule base.
+        candidates: the small structures to give the products, best first by the linear search
+            (called only where the products are compared).
+        prepare: builds a structure's model and data (without rules).
+        rule_base: grows and schedules a structure's rule base, as the kept one's was.
+
+    Returns:
+        The kept ``(structure, fitted, report)``; where the products were compared, ``report``
+        has ``output_products``: ``{"at_kept_orders": {"with", "without"}, "profiled": [...],
+        "without_products": the best one's orders without them, "tried": [kept, with
+        products], "kept": bool}`` (scores ``None`` where a run diverged).
+    """
+    structure, fitted, report = result
+    if structure.products or structure.na == 0 or not applies(s, fitted[1]):
+        return result
+
+    def profile(c: Structure, products: bool, refined: bool = True) -> _Profile | None:
+        try:
+            out = _Profile(dataclasses.replace(c, products=products), prepare, s)
+        except ValueError:  # too few rows for these orders with the products
+            return None
+        if refined:
+            out.refine()
+        return out
+
+    kept_score = rule_score(fitted[0], fitted[3])
+    tried = [entry(structure, fitted, kept_score)]
+    # First at the kept orders, with and without them: where they do not pay there, the other
+    # structures are not profiled (on the DaISy recordings they paid nowhere, and this costs a
+    # quarter of profiling every small structure).
+    at_kept = profile(structure, True), profile(structure, False)
+    if at_kept[0] is None or at_kept[1] is None:
+        return result
+    screen = {"with": _finite(at_kept[0].best[0]), "without": _finite(at_kept[1].best[0])}
+    profiles, linear = [at_kept[0]], at_kept[1]
+    if _pays(at_kept[0], at_kept[1]):
+        try:
+            small = candidates(structure)
+        except ValueError:  # every small structure diverges on the held-out tail
+            small = []
+        keys = {(structure.na, structure.nb, structure.nk)}
+        others = []
+        for c in small:
+            if c.na and (c.na, c.nb, c.nk) not in keys:
+                keys.add((c.na, c.nb, c.nk))
+                others.append(profile(c, True, refined=False))
+        others = [p for p in others if p is not None]
+        # α refined between its grid neighbours for the REFINED best, as the structure search
+        for other in sorted(others, key=lambda p: p.best[0])[:REFINED]:
+            other.refine()
+        profiles += others
+    listed = [{**_key(p.structure), "alpha0": p.best[1], "score": _finite(p.best[0])}
+              for p in profiles]
+    best = min(profiles, key=lambda p: (p.best[0], p.structure.na + sum(p.structure.nb)))
+    if best is not profiles[0]:
+        # The products must pay at their own orders: the best of several structures, each with
+        # its own α, can win on the held-out tail by its orders alone (a tanh Hammerstein: the
+        # products at na = nb = 3 beat the kept na = 4, nb = 8 by what three lags without them
+        # also gained).
+        linear = profile(best.structure, False) or best
+    rival = None
+    if _pays(best, linear):
+        try:
+            rival = rule_base(dataclasses.replace(best.structure, alpha0=best.best[1]))
+        except ValueError:  # too few rows for its rule base
+            rival = None
+    kept = result
+    if rival is not None:
+        score = rule_score(rival[1][0], rival[1][3])
+        tried.append(entry(rival[0], rival[1], score))
+        if math.isfinite(score) and score < (1.0 - PRODUCTS_MARGIN) * kept_score:
+            kept = rival
+    compared = {
+        "at_kept_orders": screen,
+        "profiled": listed,
+        "without_products": {**_key(linear.structure), "alpha0": linear.best[1],
+                             "score": _finite(linear.best[0])},
+        "tried": tried,
+        "kept": kept[0].products,
+    }
+    return kept[0], kept[1], {**(kept[2] or report or {}), "output_products": compared}
+
+
+def _pays(with_products: _Profile, without: _Profile) -> bool:
+    """Whether the products lower the one-rule held-out score by ``PRODUCTS_MARGIN``."""
+    score = with_products.best[0]
+    return math.isfinite(score) and score < (1.0 - PRODUCTS_MARGIN) * without.best[0]
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def _key(c: Structure) -> dict:
+    return {"na": c.na, "nb": list(c.nb), "nk": list(c.nk)}
+
+
+# How many of the structures with products get α refined beyond the grid.
+REFINED = 2
+
+
+class _Profile:
+    """The one-rule model of ``structure`` against α: θ by least squares on the fitted rows,
+    scored as the rule search scores a rule base, first at each α of the structure search's
+    grid inside the bounds (the given α alone where it is fixed); ``best`` is
+    ``(score, α)``, the lowest score, the smaller α on a tie."""
+
+    def __init__(
+        self, structure: Structure, prepare: Callable[[Structure], Prepared], s: Settings
+    ) -> None:
+        self.structure, self.s = structure, s
+        self.model, self.data, _ = prepare(structure)
+        lo, hi = s.alpha_bounds
+        self.grid: Sequence[float] = [a for a in alpha_grid(s.alpha_bounds) if lo < a < hi]
+        if s.alpha0 != AUTO or not s.learn_alpha:
+            self.grid = [structure.alpha0]
+        self.best = (math.inf, structure.alpha0)
+        for a in self.grid:
+            self(a)
+
+    @torch.no_grad()
+    def __call__(self, alpha: float) -> float:
+        model, data = self.model, self.data
+        model.alpha = alpha
+        model.fit_standardization(data.u, data.y, rows=data.real)
+        Z = model._standardise(model._regressors(data.u, data.y))[data.fit]
+        score = _held_out_score(model, data, self.s)(row_mean(Z)[None], Z.new_ones(1))
+        if score < self.best[0]:
+            self.best = (score, float(alpha))
+        return score
+
+    def refine(self) -> None:
+        """Golden-section search of α between the grid neighbours of the best grid point."""
+        if len(self.grid) < 2 or not math.isfinite(self.best[0]):
+            return
+        i = self.grid.index(self.best[1])
+        golden_section(self, self.grid[max(i - 1, 0)], self.grid[min(i + 1, len(self.grid) - 1)])

@@ -24,6 +24,8 @@ CONFIGS = {
     "poly_features": {"n_inputs": 1, "na": 2, "nb": 2, "input_features": "poly"},
     "partition_miso": {"n_inputs": 2, "na": 1, "nb": (2, 1), "nk": (1, 0),
                        "input_features": "partition", "feature_sets": 3},
+    # the output products' columns and the traceable loop's window of their products
+    "output_products": {"n_inputs": 1, "na": 3, "nb": 2, "bias": True, "output_products": True},
 }
 
 

@@ -6,7 +6,10 @@ figures (paper Figs 3–5) into ``--out``.
 
     python scripts/academic_example.py [--out runs/academic_example] [--seed 1]
         [--noise-var 0.01] [--square-input] [--square inside|outside]
-        [--input-features none|poly|partition|auto] [--tensorboard] [--quick]
+        [--input-features none|poly|partition|auto] [--no-default] [--tensorboard] [--quick]
+
+Beside the paper's settings it reports what ``identify``'s defaults get on the same split (the
+"default identify" row; ``metrics.json["beside"]``), unless ``--no-default``.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ def main(argv: list[str] | None = None) -> dict:
                         "outside it ((Δ^α u)²)")
     parser.add_argument("--input-features", choices=INPUT_FEATURES, default="none",
                         help="input features before Δ^α (poly: u, u², u³); none is the paper's φ")
+    parser.add_argument("--no-default", action="store_true",
+                        help="skip the fit with identify's defaults reported beside the paper's "
+                        "settings (always skipped with --square-input)")
     parser.add_argument("--tensorboard", action="store_true", help="log to OUT/tensorboard")
     parser.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test)")
     args = parser.parse_args(argv)
@@ -43,7 +49,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = run_academic(out, seed=args.seed, noise_var=args.noise_var,
                           square_input=args.square_input, square=args.square,
                           input_features=args.input_features, quick=args.quick,
-                          tensorboard=args.tensorboard)
+                          tensorboard=args.tensorboard,
+                          default_beside=not (args.no_default or args.square_input))
     print(format_summary(result))
     print(f"fit in {result['fit_seconds']:.2f} s; wrote {out}/metrics.json")
     return result

@@ -6,7 +6,10 @@ nb = 5 by default, and writes ``metrics.json``, the rule tables, the model and t
 ``../shared/data/daisy/robot_arm.txt`` beside the project.
 
     python scripts/robot_arm.py [DATA] [--out runs/robot_arm] [--na 3] [--nb 5] [--rules auto]
-        [--bias] [--tensorboard] [--quick]
+        [--bias] [--no-default] [--tensorboard] [--quick]
+
+Beside the paper's settings it reports what ``identify``'s defaults get on the same split (the
+"default identify" row; ``metrics.json["beside"]``), unless ``--no-default``.
 """
 
 from __future__ import annotations
@@ -31,6 +34,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--rules", default="auto", help="'auto' or a number of rules")
     parser.add_argument("--alpha0", type=float, default=0.5)
     parser.add_argument("--bias", action="store_true", help="a constant term in every rule")
+    parser.add_argument("--no-default", action="store_true",
+                        help="skip the fit with identify's defaults reported beside the paper's "
+                        "settings")
     parser.add_argument("--tensorboard", action="store_true", help="log to OUT/tensorboard")
     parser.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test)")
     args = parser.parse_args(argv)
@@ -41,7 +47,9 @@ def main(argv: list[str] | None = None) -> dict:
                 "bias": args.bias, **(QUICK_SETTINGS if args.quick else {})}
     result = run_experiment(u, y, args.out, name="robot_arm", settings=settings,
                             tensorboard=args.tensorboard, input_names=["torque"],
-                            extra={"data": str(args.data)})
+                            extra={"data": str(args.data)},
+                            beside=None if args.no_default else dict(
+                                QUICK_SETTINGS if args.quick else {}))
     print(format_summary(result))
     lo, hi = result["test"]["prediction"]["error_range"]
     print(f"test one-step error range [{lo:.4f}, {hi:.4f}]; fit in {result['fit_seconds']:.2f} s; "

@@ -52,6 +52,15 @@ def test_academic_example_script(tmp_path, capsys):
     assert metrics["true_alpha"] == 0.6 and metrics["n_train"] == metrics["n_test"] == 500
     printed = capsys.readouterr().out
     assert "fuzzy model" in printed and "metrics.json" in printed
+    # beside the paper's settings, what identify's defaults get on the same split (issue 10)
+    beside = metrics["beside"]
+    assert "default identify" in printed
+    assert metrics["settings"]["na"] == 3 and beside["n_rules"] >= 1
+    assert beside["settings"] == {"max_iter": 2, "sim_max_iter": 1, "max_rules": 4}  # --quick
+    assert beside["test"]["simulation"]["fit"] is not None or beside["test"]["simulation"][
+        "diverged"]
+    load_script("academic_example").main(["--quick", "--no-default", "--out", str(out)])
+    assert "beside" not in json.loads((out / "metrics.json").read_text())
 
 
 def test_robot_arm_script(tmp_path, robot_arm_path, capsys):
@@ -60,7 +69,9 @@ def test_robot_arm_script(tmp_path, robot_arm_path, capsys):
     metrics = check_experiment_metrics(out / "metrics.json", "robot_arm")
     assert metrics["n_train"] == metrics["n_test"] == 512
     assert metrics["settings"]["na"] == 3 and metrics["settings"]["nb"] == 5
-    assert "error range" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "error range" in printed and "default identify" in printed
+    assert metrics["beside"]["structure"]["na"] >= 1 and "alpha" in metrics["beside"]
 
 
 def test_cli_demo_quick(tmp_path, capsys):

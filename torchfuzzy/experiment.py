@@ -214,6 +214,7 @@ def run_experiment(
     profile: Sequence[float] | None = None,
     overwrite: bool = True,
     signal_names: dict[str, Any] | None = None,
+    beside: dict[str, Any] | None = None,
 ) -> dict:
     """Split, fit, evaluate and write everything about one experiment into ``out_dir``.
 
@@ -240,6 +241,10 @@ def run_experiment(
         overwrite: replace an earlier run in ``out_dir``; with ``False`` it is refused.
         signal_names: the data's column names and time axis, saved in ``model.pt`` as
             :attr:`FractionalTSModel.signals`.
+        beside: settings of a second fit on the same split, scored the same way and reported
+            beside the first (``metrics.json["beside"]``, a row of :func:`format_summary`):
+            ``{}`` is the library's defaults, which the paper scripts report next to the
+            paper's settings. Only the first fit is saved.
 
     Returns:
         The metrics dictionary written to ``out_dir/metrics.json``: strict JSON (a number that
@@ -277,6 +282,8 @@ def run_experiment(
         model, history, u_t, y_t, signals, result = _fit_and_score(
             u_t, y_t, n_train, name, settings, baselines, profile, extra, logger
         )
+        if beside is not None:
+            result["beside"] = _beside(u_t, y_t, n_train, beside, settings.get("progress"))
         result = {"run_id": run.run_id, **result}
         model.signals = signal_names  # the columns evaluate/simulate read new files by
         figures = {}
@@ -477,6 +484,35 @@ def _fit_and_score(u_t, y_t, n_train, name, settings, baselines, profile, extra,
     return model, history, u_t, y_t, signals, result
 
 
+def _beside(
+    u: Tensor, y: Tensor, n_train: int, settings: dict[str, Any], progress: bool | None
+) -> dict[str, Any]:
+    """A second fit of the training part with ``settings``, scored like the first: what it
+    chose, and its metrics."""
+    if progress is None:
+        progress = bool(getattr(sys.stderr, "isatty", bool)())
+    if progress:
+        print("beside: identify with " + (f"{settings}" if settings else "its defaults"),
+              file=sys.stderr)
+    started = time.perf_counter()
+    model, _ = identify(u[:, :n_train], y[:, :n_train], **{"progress": progress, **settings})
+    fit_seconds = time.perf_counter() - started
+    metrics, _ = evaluate(model, u, y, n_train)
+    return {
+        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()},
+        **_model_summary(model, fit_seconds),
+        "structure": {
+            "na": model.na,
+            "nb": list(model.nb),
+            "nk": list(model.nk),
+            "bias": model.bias,
+            "input_features": None if model.features is None else model.features.basis,
+            "output_products": model.output_products,
+        },
+        **metrics,
+    }
+
+
 def _model_summary(model: FractionalTSModel, fit_seconds: float) -> dict[str, Any]:
     return {
         "alpha": float(model.alpha.detach()),
@@ -623,6 +659,9 @@ def format_summary(result: dict) -> str:
         return f"{value:.2f}" if key == "fit" else f"{value:.4g}"
 
     rows = [("fuzzy model", result)]
+    if result.get("beside") is not None:  # the defaults (iterations capped at most) or other
+        defaults = set(result["beside"]["settings"]) <= set(QUICK_SETTINGS)
+        rows.append(("default identify" if defaults else "beside", result["beside"]))
     rows += [(name.replace("_", " "), b) for name, b in result.get("baselines", {}).items()]
     header = (
         f"{'model':<16} {'alpha':>7} {'rules':>5} {'params':>6} | "
@@ -675,6 +714,7 @@ def run_academic(
     progress: bool | None = None,
     plots: bool = True,
     overwrite: bool = True,
+    default_beside: bool = False,
 ) -> dict:
     """The academic example end to end: generate, split 50/50, fit, evaluate, write.
 
@@ -689,6 +729,8 @@ def run_academic(
             library's way to the Δ^α[u²] terms); the paper's pipeline otherwise.
         quick: tiny iteration counts (smoke tests).
         tensorboard, progress, plots, overwrite: as in :func:`run_experiment`.
+        default_beside: also fit with ``identify``'s defaults (on the paper's regressor input
+            u, whatever ``square_input`` says) and report it beside (``metrics.json["beside"]``).
     """
     from .datasets import academic_example
 
@@ -703,12 +745,18 @@ def run_academic(
     name = "academic_example" + ("_u_and_u2" if square_input else "")
     name += "" if square == "inside" else "_square_outside"
     name += "" if input_features == "none" else f"_{input_features}_features"
+    if default_beside and square_input:
+        raise ValueError(
+            "default_beside fits the defaults on the paper's input u; with square_input the "
+            "main fit has u and u² as inputs: run the two separately"
+        )
     return run_experiment(
         inputs,
         y,
         out_dir,
         name=name,
         settings=settings,
+        beside=({**(QUICK_SETTINGS if quick else {})} if default_beside else None),
         tensorboard=tensorboard,
         plots=plots,
         input_names=["u", "u²"] if square_input else ["u"],

@@ -163,6 +163,19 @@ def test_auto_keeps_products_where_the_plant_has_them_and_refuses_them_where_not
     assert history.structure["output_products"]["kept"] is False
 
 
+def test_auto_compares_no_products_around_the_units_zero():
+    """Around the units' zero a product of two levels is mostly the level squared, a
+    pseudo-constant the held-out tail cannot judge: ``"auto"`` compares products only around an
+    operating point (the academic example keeps them around its means, above)."""
+    u, y, _ = torchfuzzy.academic_example(1000, seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, history = identify(u[:500, None], y[:500, None], offset="none", max_order=3,
+                                  progress=False)
+    assert not model.output_products
+    assert "output_products" not in history.structure
+
+
 def test_the_setting_takes_auto_yes_no_and_nothing_else():
     assert Settings().output_products == "auto"
     assert Settings(output_products=True).output_products is True

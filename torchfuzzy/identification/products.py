@@ -21,7 +21,9 @@ best of several structures can win by its orders alone), and then with its rule 
 the kept structure's was, against the kept rule base (the rule search's held-out score: the tail
 and one tail earlier).
 
-Not for long recordings (``simulation.AUTO_MIN_ROWS``), for the reason :mod:`.orders` gives.
+Only around an operating point (the training means, or a given one; not where ``offset="auto"``
+kept the units' zero), and not for long recordings (``simulation.AUTO_MIN_ROWS``), for the
+reason :mod:`.orders` gives.
 """
 
 from __future__ import annotations
@@ -90,6 +92,12 @@ def compare_products(
     """
     structure, fitted, report = result
     if structure.products or structure.na == 0 or not applies(s, fitted[1]):
+        return result
+    if (report or {}).get("offset") == "none":
+        # Around the units' zero (offset="auto" kept it) a product of two levels is mostly the
+        # square of the output's level, a pseudo-constant the held-out tail cannot judge (the
+        # heating system at u + 1000 V, y + 273.15: kept on its tail, −116.5 % on the test part
+        # against 60.3 % without): the products are compared around an operating point only.
         return result
 
     def profile(c: Structure, products: bool, refined: bool = True) -> _Profile | None:

@@ -334,7 +334,8 @@ class Settings:
         "structures (na, nb <= 3) and the chosen one, profiles α with one rule, and keeps the "
         "best one only if it lowers the held-out free-run error by 2 % against its own orders "
         "without them and, with its rules, against the rule base without them (with "
-        "rules='auto' and no recording of more than 16384 fitted rows; otherwise no products)",
+        "rules='auto', an operating point (not the units' zero) and no recording of more than "
+        "16384 fitted rows; otherwise no products)",
     )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")

@@ -174,6 +174,13 @@ def test_auto_compares_no_products_around_the_units_zero():
                                   progress=False)
     assert not model.output_products
     assert "output_products" not in history.structure
+    # a structure given whole (orders, delay, α0) has no search report to say so: the same
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, history = identify(u[:500, None], y[:500, None], offset="none", na=2, nb=2,
+                                  nk=1, alpha0=0.6, input_features="poly", progress=False)
+    assert not model.output_products
+    assert "output_products" not in (history.structure or {})
 
 
 def test_the_setting_takes_auto_yes_no_and_nothing_else():

@@ -148,6 +148,11 @@ def identify(
                 s, u_t, y_t, lengths, operating_point, ckpt, tick
             )
         u_t, y_t = u_t - u0, y_t - y0
+        # where the fit works around: a searched structure's report says; a fixed one keeps the
+        # first option (the training means for offset="auto")
+        around = (structure.report or {}).get("offset") or (
+            "given" if operating_point is not None else "mean" if s.offset == AUTO else s.offset
+        )
         # antecedent="auto" is chosen with the rules; a resumed fit takes its checkpoint's
         antecedent = s.antecedent if s.antecedent != AUTO else None
         if ckpt is not None:
@@ -203,6 +208,7 @@ def identify(
                     else [],
                     prepare,
                     rule_base,
+                    around_zero=around == "none",
                 )
             model, data, resolved, history = fitted
             history.structure = searched

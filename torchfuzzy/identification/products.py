@@ -72,6 +72,8 @@ def compare_products(
     candidates: Callable[[Structure], list[Structure]],
     prepare: Callable[[Structure], Prepared],
     rule_base: Callable[[Structure], Result],
+    *,
+    around_zero: bool = False,
 ) -> Result:
     """The kept rule base (``result``) against the rule base of the best structure with output
     products.
@@ -83,6 +85,8 @@ def compare_products(
             (called only where the products are compared).
         prepare: builds a structure's model and data (without rules).
         rule_base: grows and schedules a structure's rule base, as the kept one's was.
+        around_zero: the fit works around the units' zero (``offset="none"``, or ``"auto"``
+            kept it): nothing is compared.
 
     Returns:
         The kept ``(structure, fitted, report)``; where the products were compared, ``report``
@@ -93,7 +97,7 @@ def compare_products(
     structure, fitted, report = result
     if structure.products or structure.na == 0 or not applies(s, fitted[1]):
         return result
-    if (report or {}).get("offset") == "none":
+    if around_zero:
         # Around the units' zero (offset="auto" kept it) a product of two levels is mostly the
         # square of the output's level, a pseudo-constant the held-out tail cannot judge (the
         # heating system at u + 1000 V, y + 273.15: kept on its tail, −116.5 % on the test part

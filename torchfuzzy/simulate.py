@@ -216,20 +216,33 @@ def _step_terms(
     y_u = phi_u @ theta[:, na : model.n_lagged].T
     if model.bias:
         y_u = y_u + theta[:, -1]
-    zeros = phi_u.new_zeros(n)
-    products = output_pairs(na, model.output_products)
-    pairs = {pair: model.n_lagged + c for c, pair in enumerate(products)}  # θ's column of each
-    blocks = []
-    for i in range(na, 0, -1):  # window order: oldest lag first
-        rows = []
-        for m in range(slots):
-            column = pairs.get((i, i + m))
-            local = zeros if column is None else theta[:, column]
-            rows.append(torch.cat([quad[:, i - 1] if m == 0 else zeros, local]))
-        rows.append(torch.cat([lin[:, i - 1], theta[:, i - 1]]))
-        blocks.append(torch.stack(rows))
-    step_matrix = torch.stack(blocks) if blocks else phi_u.new_zeros(0, slots + 1, 2 * n)
-    return step_matrix, torch.cat([logit_u + const, y_u], dim=-1)
+    window = torch.arange(na - 1, -1, -1, device=phi_u.device)  # oldest lag first
+    # memberships: the squares' quadratic and the lags' linear part; no product enters them
+    logits = torch.cat(
+        [quad.T[window, None], phi_u.new_zeros(na, slots - 1, n), lin.T[window, None]], dim=1
+    )
+    # local outputs: each product's θ column (the appended zero column where there is none),
+    # then the lag's own
+    padded = torch.cat([theta, theta.new_zeros(n, 1)], dim=1)
+    local = torch.cat(
+        [padded[:, _product_columns(model, slots, phi_u.device)].permute(1, 2, 0),
+         theta[:, :na].T[window, None]],
+        dim=1,
+    )
+    return torch.cat([logits, local], dim=-1), torch.cat([logit_u + const, y_u], dim=-1)
+
+
+def _product_columns(model: FractionalTSModel, slots: int, device: torch.device) -> Tensor:
+    """``(na, P)`` θ columns of the products λ_i λ_{i+m} in window order (q holds lag na - q),
+    ``n_regressors + bias`` (past θ's last column) where there is no such product."""
+    none = model.n_regressors + int(model.bias)
+    column = {pair: model.n_lagged + c for c, pair in enumerate(
+        output_pairs(model.na, model.output_products))}
+    return torch.tensor(
+        [[column.get((model.na - q, model.na - q + m), none) for m in range(slots)]
+         for q in range(model.na)],
+        dtype=torch.long, device=device,
+    ).reshape(model.na, slots)
 
 
 def _slots(model: FractionalTSModel) -> int:

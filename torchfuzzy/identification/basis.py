@@ -26,9 +26,8 @@ import math
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from .orders import ORDER_MARGIN, Fitted, entry, rule_score
+from .orders import ORDER_MARGIN, Fitted, entry, rule_score, rules_compared
 from .settings import AUTO, Settings
-from .simulation import is_long
 from .structure import Structure
 
 __all__ = ["BASIS_MARGIN", "applies", "compare_basis"]
@@ -45,12 +44,7 @@ def applies(s: Settings, data: Any = None) -> bool:
     """Whether a kept basis is compared with rules: ``input_features="auto"``, the rule count
     grown on the held-out free run, and no recording of ``data`` (a ``TrainingData``) long
     enough for windowed held-out runs."""
-    return (
-        (data is None or not is_long(data))
-        and s.input_features == AUTO
-        and s.rules == AUTO
-        and s.rule_score == "free_run"
-    )
+    return rules_compared(s, data) and s.input_features == AUTO
 
 
 def compare_basis(

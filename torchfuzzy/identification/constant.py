@@ -25,9 +25,8 @@ from collections.abc import Callable
 from typing import Any
 
 from ..model import FractionalTSModel
-from .orders import ORDER_MARGIN, Fitted, contest
+from .orders import ORDER_MARGIN, Fitted, contest, rules_compared
 from .settings import AUTO, Settings
-from .simulation import is_long
 from .structure import Structure
 
 __all__ = ["CONSTANT_MARGIN", "applies", "compare_constant"]
@@ -41,13 +40,7 @@ def applies(s: Settings, model: FractionalTSModel, data: Any = None) -> bool:
     held-out free run, a rule base of several rules (for one rule the structure search has
     compared both already), and no recording of ``data`` long enough for windowed held-out
     runs."""
-    return (
-        (data is None or not is_long(data))
-        and s.bias == AUTO
-        and s.rules == AUTO
-        and s.rule_score == "free_run"
-        and model.n_rules > 1
-    )
+    return rules_compared(s, data) and s.bias == AUTO and model.n_rules > 1
 
 
 def compare_constant(

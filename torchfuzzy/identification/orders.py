@@ -34,7 +34,7 @@ from .structure import Structure
 
 __all__ = [
     "ORDER_MARGIN", "SMALL_CANDIDATES", "SMALL_ORDER", "compare_orders", "contest", "entry",
-    "rule_score",
+    "rule_score", "rules_compared",
 ]
 
 # The largest na and nb of the smaller structures, and how many of them get a rule base.
@@ -48,17 +48,23 @@ ORDER_MARGIN = GROWTH_MARGIN
 Fitted = tuple[FractionalTSModel, Any, Any, FitHistory]
 
 
+def rules_compared(s: Settings, data: Any = None) -> bool:
+    """Whether rule bases can be compared with one another: the rule count grown on the
+    held-out free run (its score is what they are compared by) and no recording of ``data`` (a
+    ``TrainingData``) long enough for windowed held-out runs (each rule base's growth would
+    cost seconds more)."""
+    return (data is None or not is_long(data)) and s.rules == AUTO and s.rule_score == "free_run"
+
+
 def applies(s: Settings, model: FractionalTSModel, data: Any = None) -> bool:
     """Whether the orders are compared: both searched, the rule count grown on the held-out free
     run, an antecedent that means the same at any orders (``"auto"`` or all of φ), a rule base
     of several rules (a linear plant keeps the linear search's orders), and no recording of
     ``data`` (a ``TrainingData``) long enough for windowed held-out runs."""
     return (
-        (data is None or not is_long(data))
+        rules_compared(s, data)
         and s.na == AUTO
         and s.nb == AUTO
-        and s.rules == AUTO
-        and s.rule_score == "free_run"
         and (s.antecedent == AUTO or s.antecedent is None)
         and model.n_rules > 1
     )

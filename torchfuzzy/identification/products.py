@@ -35,11 +35,9 @@ from typing import Any
 
 import torch
 
-from ..distributed import row_mean
-from .orders import ORDER_MARGIN, Fitted, entry, rule_score
-from .rules import _held_out_score
+from .orders import ORDER_MARGIN, Fitted, entry, rule_score, rules_compared
+from .rules import _held_out_score, _plain
 from .settings import AUTO, Settings
-from .simulation import is_long
 from .structure import Structure, alpha_grid, golden_section
 
 __all__ = ["PRODUCTS_MARGIN", "applies", "compare_products"]
@@ -58,12 +56,7 @@ def applies(s: Settings, data: Any = None) -> bool:
     """Whether the products are compared: ``output_products="auto"``, the rule count grown on
     the held-out free run (whose score decides), and no recording of ``data`` (a
     ``TrainingData``) long enough for windowed held-out runs."""
-    return (
-        (data is None or not is_long(data))
-        and s.output_products == AUTO
-        and s.rules == AUTO
-        and s.rule_score == "free_run"
-    )
+    return rules_compared(s, data) and s.output_products == AUTO
 
 
 def compare_products(
@@ -121,7 +114,7 @@ def compare_products(
     at_kept = profile(structure, True), profile(structure, False)
     if at_kept[0] is None or at_kept[1] is None:
         return result
-    screen = {"with": _finite(at_kept[0].best[0]), "without": _finite(at_kept[1].best[0])}
+    screen = {"with": _plain(at_kept[0].best[0]), "without": _plain(at_kept[1].best[0])}
     profiles, linear = [at_kept[0]], at_kept[1]
     if _pays(at_kept[0], at_kept[1]):
         try:
@@ -133,13 +126,13 @@ def compare_products(
         for c in small:
             if c.na and (c.na, c.nb, c.nk) not in keys:
                 keys.add((c.na, c.nb, c.nk))
-                others.append(profile(c, True, refined=False))
-        others = [p for p in others if p is not None]
+                other = profile(c, True, refined=False)
+                others += [] if other is None else [other]
         # α refined between its grid neighbours for the REFINED best, as the structure search
         for other in sorted(others, key=lambda p: p.best[0])[:REFINED]:
             other.refine()
         profiles += others
-    listed = [{**_key(p.structure), "alpha0": p.best[1], "score": _finite(p.best[0])}
+    listed = [{**_key(p.structure), "alpha0": p.best[1], "score": _plain(p.best[0])}
               for p in profiles]
     best = min(profiles, key=lambda p: (p.best[0], p.structure.na + sum(p.structure.nb)))
     if best is not profiles[0]:
@@ -164,7 +157,7 @@ def compare_products(
         "at_kept_orders": screen,
         "profiled": listed,
         "without_products": {**_key(linear.structure), "alpha0": linear.best[1],
-                             "score": _finite(linear.best[0])},
+                             "score": _plain(linear.best[0])},
         "tried": tried,
         "kept": kept[0].products,
     }
@@ -175,10 +168,6 @@ def _pays(with_products: _Profile, without: _Profile) -> bool:
     """Whether the products lower the one-rule held-out score by ``PRODUCTS_MARGIN``."""
     score = with_products.best[0]
     return math.isfinite(score) and score < (1.0 - PRODUCTS_MARGIN) * without.best[0]
-
-
-def _finite(value: float) -> float | None:
-    return value if math.isfinite(value) else None
 
 
 def _key(c: Structure) -> dict:
@@ -200,6 +189,12 @@ class _Profile:
     ) -> None:
         self.structure, self.s = structure, s
         self.model, self.data, _ = prepare(structure)
+        # One rule's membership is 1 wherever its centre is, so the antecedent's statistics need
+        # no refit per α; the output range (the divergence bound) and the features' range do not
+        # depend on α.
+        self.model.fit_standardization(self.data.u, self.data.y, rows=self.data.real)
+        like = self.data.y
+        self.rule = (like.new_zeros(1, self.model.n_antecedents), like.new_ones(1))
         lo, hi = s.alpha_bounds
         self.grid: Sequence[float] = [a for a in alpha_grid(s.alpha_bounds) if lo < a < hi]
         if s.alpha0 != AUTO or not s.learn_alpha:
@@ -210,11 +205,8 @@ class _Profile:
 
     @torch.no_grad()
     def __call__(self, alpha: float) -> float:
-        model, data = self.model, self.data
-        model.alpha = alpha
-        model.fit_standardization(data.u, data.y, rows=data.real)
-        Z = model._standardise(model._regressors(data.u, data.y))[data.fit]
-        score = _held_out_score(model, data, self.s)(row_mean(Z)[None], Z.new_ones(1))
+        self.model.alpha = alpha
+        score = _held_out_score(self.model, self.data, self.s)(*self.rule)
         if score < self.best[0]:
             self.best = (score, float(alpha))
         return score

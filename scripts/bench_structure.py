@@ -1,13 +1,14 @@
-"""Time of the structure search alone, with its least squares from one QR factor per α (the
-default) against each candidate building and solving its own (what short recordings took
-before), run by run on the same data.
+"""Time of the structure search alone, three ways run by run on the same data: the default
+(the α grid scored in one batch per candidate, its least squares from one QR factor per α),
+the grid scored α by α from the same factors (before the batch), and each candidate building
+and solving its own (what short recordings took before the factor).
 
 The search is ``identify``'s whole structure phase (``pipeline._structure_and_offset``: the
 search without and with a constant term, and with ``--features`` each input basis too) on the
-first half of every DaISy recording, with the default settings. The two ways alternate, one
-after the other, ``--repeats`` times, so that the machine's drift falls on both alike; the
-table gives each one's median and their ratio, and checks that both chose the same structure
-and α to 1e-9.
+first half of every DaISy recording, with the default settings. The ways alternate, one
+after the other, ``--repeats`` times, so that the machine's drift falls on all alike; the
+table gives each one's median, each one's ratio to the default, and checks that all chose the
+same structure and α, and scored it the same, to 1e-9.
 
     python scripts/bench_structure.py [--repeats 5] [--features] [--data DIR] [--out DIR]
 
@@ -39,13 +40,28 @@ from bench_accuracy import DEFAULT_DATA, recording_cases, split_half
 
 @contextlib.contextmanager
 def own_least_squares():
-    """Every candidate builds its φ and solves its own least squares (no QR factor)."""
+    """Every candidate builds its φ and solves its own least squares (no QR factor, and so no
+    batch over the grid)."""
     factor = structure.LinearFreeRun._factor
     structure.LinearFreeRun._factor = lambda self, na, lags: None
     try:
         yield
     finally:
         structure.LinearFreeRun._factor = factor
+
+
+@contextlib.contextmanager
+def alpha_by_alpha():
+    """The grid scored α by α, each run from its own factor (no batch)."""
+    batched = structure._GridRuns.rmse
+    structure._GridRuns.rmse = lambda self, na, nb, nk: None
+    try:
+        yield
+    finally:
+        structure._GridRuns.rmse = batched
+
+
+WAYS = {"batched": contextlib.nullcontext, "per_alpha": alpha_by_alpha, "own": own_least_squares}
 
 
 def search(u: torch.Tensor, y: torch.Tensor, features: bool) -> tuple[float, tuple]:
@@ -83,27 +99,29 @@ def main(argv: list[str] | None = None) -> dict:
     lines = [f"structure search, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, torchfuzzy "
              f"{torchfuzzy.__version__}, torch {torch.__version__}, {platform.machine()}, "
              f"1 thread; input_features={'auto' if args.features else 'none'}; median of "
-             f"{args.repeats} (min … max)", "",
-             f"{'recording':<18} {'QR factor':>22} {'own solves':>22} {'ratio':>6}  same"]
+             f"{args.repeats} (min … max); ratios: the way's median over the batch's", "",
+             f"{'recording':<18} {'batched grid':>22} {'α by α':>22} {'ratio':>6} "
+             f"{'own solves':>22} {'ratio':>6}  same"]
     for case in recording_cases(args.data):
         n = split_half(len(case.y))
         u = torch.from_numpy(case.u[:n])[None]
         y = torch.from_numpy(case.y[:n])[None, :, None]
-        times: dict[str, list[float]] = {"factor": [], "own": []}
+        times: dict[str, list[float]] = {way: [] for way in WAYS}
         chosen: dict[str, tuple] = {}
         search(u, y, args.features)  # warm-up: first calls pay one-off costs
         for _ in range(args.repeats):
-            seconds, chosen["factor"] = search(u, y, args.features)
-            times["factor"].append(seconds)
-            with own_least_squares():
-                seconds, chosen["own"] = search(u, y, args.features)
-            times["own"].append(seconds)
+            for way, context in WAYS.items():
+                with context():
+                    seconds, chosen[way] = search(u, y, args.features)
+                times[way].append(seconds)
         med = {k: statistics.median(v) for k, v in times.items()}
-        agree = same(chosen["factor"], chosen["own"])
-        results[case.name] = {**times, "median": med, "ratio": med["own"] / med["factor"],
-                              "same_choice": agree, "choice": list(map(str, chosen["factor"]))}
-        lines.append(f"{case.name:<18} {_cell(times['factor']):>22} {_cell(times['own']):>22} "
-                     f"{med['own'] / med['factor']:>6.2f}  {'yes' if agree else 'NO'}")
+        ratio = {k: med[k] / med["batched"] for k in WAYS}
+        agree = all(same(chosen["batched"], chosen[way]) for way in WAYS)
+        results[case.name] = {**times, "median": med, "ratio": ratio, "same_choice": agree,
+                              "choice": list(map(str, chosen["batched"]))}
+        lines.append(f"{case.name:<18} {_cell(times['batched']):>22} "
+                     f"{_cell(times['per_alpha']):>22} {ratio['per_alpha']:>6.2f} "
+                     f"{_cell(times['own']):>22} {ratio['own']:>6.2f}  {'yes' if agree else 'NO'}")
     table = "\n".join(lines)
     print(table)
     args.out.mkdir(parents=True, exist_ok=True)

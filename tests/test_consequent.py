@@ -214,3 +214,55 @@ def test_small_problems_take_the_whole_design_bit_for_bit() -> None:
     y = target.reshape(-1)
     A, b, X_back = cq._normal_equations(phi, mu, y, False)
     assert X_back is not None and torch.equal(A, X.T @ X) and torch.equal(b, X.T @ y)
+
+
+def _one_rule_system(seed: int, rows: int = 40, p: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    phi = torch.randn(rows, p, generator=g, dtype=torch.float64) * torch.logspace(-3, 3, p)
+    return phi, torch.randn(rows, generator=g, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("dead", [False, True])
+def test_the_one_rule_solve_is_the_general_one_bit_for_bit(dead):
+    """The structure search's lean solve of a one-rule system equals _solve_consequents with
+    unit memberships exactly, a dead (all-zero) column included."""
+    from torchfuzzy.consequent import _solve_consequents, _solve_one_rule
+
+    phi, y = _one_rule_system(0)
+    if dead:
+        phi[:, 2] = 0.0
+    general = _solve_consequents(phi, phi.new_ones(len(phi), 1), y, ridge=1e-8, bias=False)[0]
+    assert torch.equal(_solve_one_rule(phi, y, ridge=1e-8), general)
+
+
+def test_the_one_rule_solve_falls_back_as_the_general_one():
+    """An ill-conditioned system (two equal columns, no ridge) takes the general solve's lstsq
+    fallback, with its warning, to the same θ; no rows at all give zeros, as there."""
+    from torchfuzzy.consequent import _solve_consequents, _solve_one_rule
+
+    phi, y = _one_rule_system(1)
+    phi[:, 1] = phi[:, 0]
+    with pytest.warns(IllConditionedWarning):
+        lean = _solve_one_rule(phi, y, ridge=0.0)
+    with pytest.warns(IllConditionedWarning):
+        general = _solve_consequents(phi, phi.new_ones(len(phi), 1), y, ridge=0.0, bias=False)[0]
+    assert torch.equal(lean, general)
+    empty = torch.zeros(5, 3, dtype=torch.float64)
+    assert torch.equal(_solve_one_rule(empty, torch.zeros(5, dtype=torch.float64), ridge=1e-8),
+                       torch.zeros(3, dtype=torch.float64))
+
+
+def test_the_batched_one_rule_solve_is_each_systems_own():
+    """Many systems at once give each one's θ to rounding; an ill-conditioned member is solved
+    alone, with the fallback (and warning) it gets alone."""
+    from torchfuzzy.consequent import _solve_one_rule, _solve_one_rule_batch
+
+    systems = [_one_rule_system(seed) for seed in range(4)]
+    systems[2][0][:, 1] = systems[2][0][:, 0]
+    phi = torch.stack([s[0] for s in systems])
+    y = torch.stack([s[1] for s in systems])
+    with pytest.warns(IllConditionedWarning):
+        batch = _solve_one_rule_batch(phi, y, ridge=0.0)
+    with pytest.warns(IllConditionedWarning):
+        alone = torch.stack([_solve_one_rule(p, t, ridge=0.0) for p, t in systems])
+    assert torch.allclose(batch, alone, rtol=1e-9, atol=0.0)

@@ -296,7 +296,7 @@ def test_bench_accuracy_failures_are_rows(monkeypatch):
 
 
 def test_bench_structure_tiny(tmp_path):
-    """Both ways of the search time one recording and choose the same structure."""
+    """The three ways of the search time one recording and choose the same structure."""
     from torchfuzzy import fractional_narx
 
     u, y, _ = fractional_narx(240, alpha=0.5, seed=1)
@@ -307,7 +307,8 @@ def test_bench_structure_tiny(tmp_path):
     results = load_script("bench_structure").main(["--repeats", "1", "--data", str(data),
                                                    "--out", str(out)])
     row = results["narx"]
-    assert len(row["factor"]) == len(row["own"]) == 1 and row["ratio"] > 0
+    assert len(row["batched"]) == len(row["per_alpha"]) == len(row["own"]) == 1
+    assert row["ratio"]["batched"] == 1.0 and row["ratio"]["own"] > 0
     assert row["same_choice"] is True
     assert json.loads((out / "results.json").read_text()) == results
     assert "narx" in (out / "results.txt").read_text()

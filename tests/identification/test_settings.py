@@ -162,7 +162,7 @@ def test_the_rule_growth_scores_the_tail_and_one_tail_earlier(monkeypatch):
     from torchfuzzy.identification.run import TrainingData
     from torchfuzzy.identification.settings import Resolved
 
-    def scorer(model, data, ridge, stable_rules=True):
+    def scorer(model, data, ridge, stable_rules=True, own=False):
         early = data.y.shape[1] < 100
         # more rules fit the tail better and one tail earlier worse
         return lambda c, w: (3.0 + c.shape[0]) if early else 4.0 / c.shape[0]

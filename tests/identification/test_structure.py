@@ -104,6 +104,69 @@ def test_the_dense_path_takes_its_least_squares_from_the_qr_factor(bias):
     )
 
 
+@pytest.mark.parametrize("bias", [False, True])
+def test_the_grid_scores_every_alpha_at_once_to_each_runs_numbers(bias):
+    """The α grid scored in one batch (``_GridRuns``) gives every run's own RMSE: two recordings
+    of different lengths (two groups), candidates at the span's edges, one too large for the
+    rows (inf at every α), one outside the span (``None``: each run scores its own), and a
+    diverging α (inf there only)."""
+    from torchfuzzy.identification.structure import _GridRuns
+
+    u1, y1 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=1)
+    u2, y2 = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25), seed=2)
+    u = torch.stack([u1, torch.cat([u2[:330], u2[329:330].expand(70)])])[..., None]
+    y = torch.stack([y1, torch.cat([y2[:330], y2[329:330].expand(70)])])[..., None]
+    alphas = (1e-6, 0.3, 0.6, 1.4)
+    runs = [
+        LinearFreeRun(u, y, a, (250, 260), lengths=(400, 330), span=(3, 4), bias=bias)
+        for a in alphas
+    ]
+    grid = _GridRuns(runs)
+    assert grid.ok
+    for c in [(2, (2,), (1,)), (3, (1,), (0,)), (1, (4,), (0,)), (3, (3,), (1,)), (1, (1,), (3,))]:
+        assert grid.rmse(*c) == pytest.approx([r.rmse(*c) for r in runs], rel=1e-10)
+    assert grid.rmse(4, (2,), (1,)) is None  # outside the span
+    many = LinearFreeRun(u[:, :12], y[:, :12], 0.5, 6, span=(3, 4), bias=bias)
+    assert _GridRuns([many, many]).rmse(3, (4,), (0,)) == [math.inf, math.inf]
+    up, yp = _growing()
+    diverging = [LinearFreeRun(up, yp, a, 30, span=(1, 2)) for a in (0.02, 1.0)]
+    assert math.isinf(diverging[0].rmse(1, (1,), (1,)))
+    scores = _GridRuns(diverging).rmse(1, (1,), (1,))
+    assert scores == pytest.approx([r.rmse(1, (1,), (1,)) for r in diverging], rel=1e-10)
+
+
+def test_the_grid_is_batched_only_where_every_run_has_its_factor_and_dense_tails(monkeypatch):
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    dense = [LinearFreeRun(u, y, a, 250, span=(2, 3)) for a in (0.3, 0.6)]
+    assert structure._GridRuns(dense).ok
+    assert not structure._GridRuns(dense[:1]).ok  # one α: nothing to batch
+    assert not structure._GridRuns([LinearFreeRun(u, y, a, 250) for a in (0.3, 0.6)]).ok
+    monkeypatch.setattr(structure, "DENSE_MAX", 0)
+    fft = [LinearFreeRun(u, y, a, 250, span=(2, 3)) for a in (0.3, 0.6)]
+    assert fft[0].dense == [False] and not structure._GridRuns(fft).ok
+
+
+def test_the_search_chooses_as_each_run_scoring_its_own(monkeypatch):
+    """search_structure with the grid batched chooses what it chose run by run, and every
+    candidate's RMSE is the same to rounding."""
+    from torchfuzzy.identification import structure
+
+    u, y = fractional_arx(400, 0.6, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None] + 0.02 * torch.randn(
+        1, 400, 1, generator=torch.Generator().manual_seed(0), dtype=torch.float64
+    )
+    kwargs = dict(na=None, nb=None, nk=None, alphas=alpha_grid((0.0, 1.5)), max_order=4)
+    best, tried = search_structure(u, y, 300, **kwargs)
+    monkeypatch.setattr(structure._GridRuns, "rmse", lambda self, *c: None)
+    best_own, tried_own = search_structure(u, y, 300, **kwargs)
+    assert (best.na, best.nb, best.nk) == (best_own.na, best_own.nb, best_own.nk)
+    assert best.alpha == pytest.approx(best_own.alpha, rel=1e-9)
+    assert [c.rmse for c in tried] == pytest.approx([c.rmse for c in tried_own], rel=1e-9)
+
+
 def test_a_long_tail_is_scored_on_its_first_tail_max_samples(monkeypatch):
     """The FFT path scores the first TAIL_MAX samples of a tail, after the whole measured past:
     the same as a recording that ends there."""

@@ -206,7 +206,7 @@ class _Profile:
     @torch.no_grad()
     def __call__(self, alpha: float) -> float:
         self.model.alpha = alpha
-        score = _held_out_score(self.model, self.data, self.s)(*self.rule)
+        score = _held_out_score(self.model, self.data, self.s, own=True)(*self.rule)
         if score < self.best[0]:
             self.best = (score, float(alpha))
         return score

@@ -39,11 +39,12 @@ Scorer = Callable[[FractionalTSModel, TrainingData, float], ScoreFn]
 
 
 def _scratch_solver(
-    model: FractionalTSModel, data: TrainingData, ridge: float
+    model: FractionalTSModel, data: TrainingData, ridge: float, own: bool = False
 ) -> tuple[FractionalTSModel, Tensor, Callable[[Tensor, Tensor], Tensor]]:
-    """A copy of the model, φ of every row, and a function that installs a rule base in the
-    copy, solves θ on the fitted rows and returns the memberships of every row."""
-    scratch = copy.deepcopy(model)
+    """A copy of the model (``own``: the model itself, which the caller gives up), φ of every
+    row, and a function that installs a rule base in it, solves θ on the fitted rows and
+    returns the memberships of every row."""
+    scratch = model if own else copy.deepcopy(model)
     fit = data.fit
     with torch.no_grad():
         phi = scratch._regressors(data.u, data.y)
@@ -78,13 +79,18 @@ def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) 
 
 
 def free_run_scorer(
-    model: FractionalTSModel, data: TrainingData, ridge: float, stable_rules: bool = True
+    model: FractionalTSModel,
+    data: TrainingData,
+    ridge: float,
+    stable_rules: bool = True,
+    own: bool = False,
 ) -> ScoreFn:
     """Held-out free-run MSE: the tail simulated after its measured past (on long data, the
     windows of :func:`~.simulation.long_held_out` over it, each after its measured past, as
     the simulation stage scores them); a run that diverges, or a rule base with an unstable
-    local model, scores ``inf`` (what a plant model must do, SPEC §5.3)."""
-    scratch, _, install = _scratch_solver(model, data, ridge)
+    local model, scores ``inf`` (what a plant model must do, SPEC §5.3). With ``own`` the
+    rule bases are installed in ``model`` itself (no copy)."""
+    scratch, _, install = _scratch_solver(model, data, ridge, own)
     residual = WindowedResidual(scratch)
     held = long_held_out(data)
 
@@ -299,14 +305,18 @@ def _one_rule_only(s: Settings, resolved: Resolved) -> bool:
     return s.rules == 1 or (s.rules == AUTO and resolved.max_rules < 2)
 
 
-def _held_out_score(model: FractionalTSModel, data: TrainingData, s: Settings) -> ScoreFn:
+def _held_out_score(
+    model: FractionalTSModel, data: TrainingData, s: Settings, own: bool = False
+) -> ScoreFn:
     """The free-run scorer on the tail and one tail earlier (where the data allow): what the
-    rule growth and the antecedents are compared by."""
-    score = free_run_scorer(model, data, s.ridge, s.stable_rules)
+    rule growth and the antecedents are compared by. With ``own`` both install their rule
+    bases in ``model`` itself, each before its run (a caller that scores one rule base at many
+    α, on a model of its own, pays no copies)."""
+    score = free_run_scorer(model, data, s.ridge, s.stable_rules, own=own)
     earlier = data.earlier()
     if earlier is None:
         return score
-    return _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules))
+    return _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules, own=own))
 
 
 def _kept(tried: list[dict]) -> int:

@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from .._io import finite_json
-from ..consequent import _solve_consequents
+from ..consequent import _solve_consequents, _solve_one_rule, _solve_one_rule_batch
 from ..distributed import (
     all_int,
     all_max,
@@ -182,6 +182,7 @@ class LinearFreeRun:
                 past[:, t0:] -= tail
                 self.past[g] = past
         self.span_phi: Tensor | None = None  # the span's φ, where a dense tail reads it
+        self.low: Tensor | None = None  # the span's lags of the rows below its first (_factor)
         self.factor = None if span is None else self._factor(*span)
 
     def _factor(self, na: int, lags: int) -> tuple[int, int, Tensor] | None:
@@ -200,6 +201,12 @@ class LinearFreeRun:
         R = torch.linalg.qr(X, mode="r").R
         if world_size() > 1:  # the factor of every process's rows: R of their stacked Rs
             R = torch.linalg.qr(gather_rows(R), mode="r").R
+        # The rows below k0, every lag of the span behind k0 zeros (times before the recording):
+        # a candidate's own rows there, k >= its k0, read no zero, and are a gather of these.
+        def front(x: Tensor) -> Tensor:
+            return torch.cat([x.new_zeros(x.shape[0], k0, x.shape[-1]), x[:, :k0]], dim=1)
+
+        self.low = lag_regressor(front(self.dy), front(self.du), na, (lags,) * m, (0,) * m)
         # A dense tail's rows are the span's columns of φ: kept (a short recording's, a few
         # hundred kB) so that a candidate's forcing is one column gather, not its own φ.
         self.span_phi = phi if any(self.dense) else None
@@ -222,14 +229,17 @@ class LinearFreeRun:
         span_na, lags, R = self.factor
         if na > span_na or any(b and k + b > lags for b, k in zip(nb, nk)):
             return None
-        cols = self._columns(na, nb, nk) + ([R.shape[-1] - 2] if self.bias else [])
+        lagged = self._columns(na, nb, nk)
+        cols = lagged + ([R.shape[-1] - 2] if self.bias else [])
         k0, first = _k0(na, nb, nk), max(span_na, lags - 1)
-        low = lag_regressor(self.dy[:, :first], self.du[:, :first], na, nb, nk)  # rows k0 … first-1
+        low = self.low[:, k0:first][..., lagged]  # rows k0 … first-1
         low = torch.cat([low, low.new_ones(*low.shape[:-1], int(self.bias))], dim=-1)
         if rank() > 0:  # R is every process's: its rows enter the summed normal equations once
             R = R[:0]
         phi = torch.cat([R[:, cols], low.reshape(-1, len(cols))])
         target = torch.cat([R[:, -1], self.y[:, k0:first, 0].reshape(-1)])
+        if world_size() == 1:
+            return _solve_one_rule(phi, target, ridge=self.ridge)
         return _solve_consequents(
             phi, phi.new_ones(phi.shape[0], 1), target, ridge=self.ridge, bias=False
         )[0]
@@ -308,6 +318,93 @@ class LinearFreeRun:
         forcing = self._forcing(phi, theta, na) + share
         h = _series_inverse(torch.cat([theta.new_ones(1), -_feedback(theta, self.w, na, L)[1:]]), L)
         return _causal_conv_fft(forcing, h)
+
+
+class _GridRuns:
+    """The runs of the α grid scored together: a candidate's least squares and tail runs at
+    every α of the grid in one batch of small solves. A candidate costs its few dozen tensor
+    operations once for the grid, not once per α (on recordings of a few thousand samples the
+    operations' overhead, not their flops, was the search's time). The same numbers as each
+    run's :meth:`LinearFreeRun.rmse`, to rounding.
+
+    Only where every run has its QR factor and dense tails, in one process (``ok``); elsewhere,
+    and for a candidate outside the span (``rmse`` gives ``None``), each run scores its own.
+    """
+
+    def __init__(self, runs: Sequence[LinearFreeRun]) -> None:
+        first = runs[0]
+        self.first = first
+        self.ok = (
+            len(runs) > 1
+            and world_size() == 1
+            and all(first.dense)
+            and all(r.factor is not None for r in runs)
+        )
+        if not self.ok:
+            return
+        self.R = torch.stack([r.factor[2] for r in runs])  # (α, r, P + bias + 1)
+        self.low = torch.stack([r.low for r in runs])  # (α, B, k0, P)
+        self.span_phi = torch.stack([r.span_phi for r in runs])  # (α, B, T - k0, P)
+        self.w = torch.stack([r.w for r in runs])  # (α, T)
+
+    def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> list[float] | None:
+        """The held-out RMSE at every α of the grid (``None``: outside the span)."""
+        run, y = self.first, self.first.y
+        n_alpha = self.w.shape[0]
+        k0 = _k0(na, nb, nk)
+        if run.first_start - k0 < na + sum(nb) + int(run.bias) + 1:
+            return [math.inf] * n_alpha
+        span_na, lags, _ = run.factor
+        if na > span_na or any(b and k + b > lags for b, k in zip(nb, nk)):
+            return None
+        lagged = run._columns(na, nb, nk)
+        cols = lagged + ([self.R.shape[-1] - 2] if run.bias else [])
+        first = max(span_na, lags - 1)
+        low = self.low[:, :, k0:first][..., lagged]
+        low = torch.cat([low, low.new_ones(*low.shape[:-1], int(run.bias))], dim=-1)
+        phi = torch.cat([self.R[..., cols], low.reshape(n_alpha, -1, len(cols))], dim=1)
+        below = y[:, k0:first, 0].reshape(1, -1).expand(n_alpha, -1)
+        theta = _solve_one_rule_batch(
+            phi, torch.cat([self.R[..., -1], below], dim=1), ridge=run.ridge
+        )
+        g = _feedback_batch(theta, self.w, na, y.shape[1] + 1)
+        gains = theta[:, na : na + len(lagged) - na, None]  # the input lags'
+        offset = theta[:, -1, None, None] if run.bias else 0.0
+        start = y.shape[1] - self.span_phi.shape[2]  # the span φ's first sample
+        sq, count = y.new_zeros(n_alpha), 0
+        bad = torch.zeros(n_alpha, dtype=torch.bool, device=y.device)
+        with torch.no_grad():
+            for idx, t0, n in run.groups:
+                rows = self.span_phi[:, idx, t0 - start : n - start][..., lagged[na:]]
+                forcing = (rows @ gains[:, None])[..., 0] + offset  # (α, B, L)
+                y_sim = _dense_run_batch(g, forcing, y[idx, :t0, 0])
+                bad |= ~torch.isfinite(y_sim).flatten(1).all(-1)
+                bad |= ((y_sim - run.centre).abs() > run.bound).flatten(1).any(-1)
+                e = y[idx, t0:n, 0] - y_sim
+                sq, count = sq + e.square().flatten(1).sum(-1), count + e[0].numel()
+        values = (sq / count).sqrt().masked_fill(bad, math.inf).tolist()
+        return [v if math.isfinite(v) else math.inf for v in values]
+
+
+def _feedback_batch(theta: Tensor, w: Tensor, na: int, n: int) -> Tensor:
+    """:func:`_feedback` of every α's θ ``(α, ·)`` and weights ``(α, T)``: ``(α, n)``."""
+    if na == 0:
+        return theta.new_zeros(theta.shape[0], n)
+    padded = torch.cat([w.new_zeros(w.shape[0], na), w[:, : n - 1]], dim=-1)
+    return (padded.unfold(-1, na, 1)[:, :n] @ theta[:, :na].flip(-1)[..., None])[..., 0]
+
+
+def _dense_run_batch(g: Tensor, c: Tensor, past: Tensor) -> Tensor:
+    """:func:`_dense_run` of every α: g ``(α, n)``, c ``(α, B, L)``, past ``(B, t0)``."""
+    t0, L, n = past.shape[-1], c.shape[-1], g.shape[-1]
+    if L == 0:
+        return c
+    windows = g.flip(-1).unfold(-1, t0, 1)[:, n - t0 - L : n - t0]  # (α, L, t0)
+    share = (past @ windows.mT).flip(-1)  # (α, B, L)
+    own = torch.cat([g.new_zeros(g.shape[0], L - 1), -g[:, :L]], dim=-1).unfold(-1, L, 1)
+    return torch.linalg.solve_triangular(
+        own.flip(-1), (c + share).mT, upper=False, unitriangular=True
+    ).mT
 
 
 def _difference(x: Tensor, alpha: Tensor, spectra: dict[int, Tensor]) -> tuple[Tensor, Tensor]:
@@ -410,16 +507,25 @@ def search_structure(
     refined = _RefineRuns(u, y, t0, lengths, ridge, spectra, bias)  # the α refinement's orders
     veto = _Veto(_earlier_split(u, y, t0, lengths), ridge, bias)
 
-    def candidate(na_: int, nb_: tuple[int, ...], nk_: tuple[int, ...], a: float) -> Candidate:
-        run = runs[a] if a in runs else refined(a)
-        c = Candidate(na_, nb_, nk_, float(a), run.rmse(na_, nb_, nk_))
+    batch = _GridRuns([runs[a] for a in alphas])
+
+    def candidate(
+        na_: int, nb_: tuple[int, ...], nk_: tuple[int, ...], a: float, rmse: float | None = None
+    ) -> Candidate:
+        if rmse is None:
+            run = runs[a] if a in runs else refined(a)
+            rmse = run.rmse(na_, nb_, nk_)
+        c = Candidate(na_, nb_, nk_, float(a), rmse)
         if tick is not None:
             tick()
         return c
 
     def evaluate(grid: Iterable[tuple[int, tuple[int, ...], tuple[int, ...]]]) -> None:
-        for a, (na_, nb_, nk_) in itertools.product(alphas, list(grid)):
-            tried.append(candidate(na_, nb_, nk_, a))
+        grid = list(grid)
+        scored = {key: batch.rmse(*key) for key in grid} if batch.ok else {}
+        for (i, a), key in itertools.product(enumerate(alphas), grid):
+            rmse = scored.get(key)
+            tried.append(candidate(*key, a, None if rmse is None else rmse[i]))
 
     evaluate(itertools.product(na_grid, nb_grid, nk_first))
     best = veto.best(tried, settle=True)

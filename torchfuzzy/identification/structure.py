@@ -238,11 +238,7 @@ class LinearFreeRun:
             R = R[:0]
         phi = torch.cat([R[:, cols], low.reshape(-1, len(cols))])
         target = torch.cat([R[:, -1], self.y[:, k0:first, 0].reshape(-1)])
-        if world_size() == 1:
-            return _solve_one_rule(phi, target, ridge=self.ridge)
-        return _solve_consequents(
-            phi, phi.new_ones(phi.shape[0], 1), target, ridge=self.ridge, bias=False
-        )[0]
+        return _one_rule_theta(phi, target, self.ridge)
 
     def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> float:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
@@ -257,10 +253,10 @@ class LinearFreeRun:
             target = y[:, k0:, 0]
             row = torch.arange(phi.shape[1], device=y.device)[None, :]
             fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
-            ones = phi.new_ones(*phi.shape[:-1], 1)
-            theta = _solve_consequents(
-                phi[fit], ones[fit], target[fit], ridge=self.ridge, bias=self.bias
-            )[0]
+            X = phi[fit]
+            if self.bias:
+                X = torch.cat([X, X.new_ones(X.shape[0], 1)], dim=-1)
+            theta = _one_rule_theta(X, target[fit], self.ridge)
         cols = self._columns(na, nb, nk) if phi is None else None
         errors, diverged = [], False
         for g, ((idx, t0, n), dense) in enumerate(zip(self.groups, self.dense)):
@@ -318,6 +314,16 @@ class LinearFreeRun:
         forcing = self._forcing(phi, theta, na) + share
         h = _series_inverse(torch.cat([theta.new_ones(1), -_feedback(theta, self.w, na, L)[1:]]), L)
         return _causal_conv_fft(forcing, h)
+
+
+def _one_rule_theta(phi: Tensor, target: Tensor, ridge: float) -> Tensor:
+    """θ of a one-rule model (a constant term is a column of ``phi``): the lean solve in one
+    process, the general one (its normal equations summed over the processes) in several."""
+    if world_size() == 1:
+        return _solve_one_rule(phi, target, ridge=ridge)
+    return _solve_consequents(
+        phi, phi.new_ones(phi.shape[0], 1), target, ridge=ridge, bias=False
+    )[0]
 
 
 class _GridRuns:

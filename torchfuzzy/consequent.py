@@ -150,38 +150,11 @@ def _normal_equations(
     return A, b, None
 
 
-def _solve_one_rule(phi: Tensor, target: Tensor, *, ridge: float) -> Tensor:
-    """θ ``(p,)`` of one rule whose membership is 1 on every row: :func:`_solve_consequents`
-    bit for bit (the same scaled, ridged Cholesky solve, and its lstsq fallback where that is
-    ill-conditioned), without building the multi-rule design. The structure search solves
-    thousands of such small systems, where the design's bookkeeping was half of each solve.
-
-    ``phi`` ``(rows, p)``, ``target`` ``(rows,)``; one process only (no sum across ranks), no
-    gradient needed.
-    """
-    A, b = phi.T @ phi, phi.T @ target
-    diag = torch.diagonal(A)
-    if bool(diag.max() > 0):
-        # one rule: a column's energy over all rules is its own, so a dead one is scaled by 1
-        d = torch.where(diag > 0, diag, 1.0).sqrt()
-        M = A / (d[:, None] * d[None, :])
-        M.diagonal().add_(ridge)
-        L, info = torch.linalg.cholesky_ex(M)
-        ld = torch.diagonal(L)
-        if bool(info == 0) and bool((ld.min() / ld.max()) ** 2 > 100 * torch.finfo(A.dtype).eps):
-            return torch.cholesky_solve((b / d)[:, None], L)[:, 0] / d
-    return _solve_consequents(
-        phi, phi.new_ones(phi.shape[0], 1), target, ridge=ridge, bias=False
-    )[0]
-
-
-def _solve_one_rule_batch(phi: Tensor, target: Tensor, *, ridge: float) -> Tensor:
-    """:func:`_solve_one_rule` of many systems at once, ``phi`` ``(n, rows, p)``, ``target``
-    ``(n, rows)`` → θ ``(n, p)``: the same scaled, ridged Cholesky solve, batched (to rounding:
-    a batched product may sum in another order); a system where it is ill-conditioned is solved
-    alone by :func:`_solve_one_rule` (its lstsq fallback)."""
-    A = phi.mT @ phi
-    b = (phi.mT @ target[..., None])[..., 0]
+def _scaled_cholesky(A: Tensor, b: Tensor, ridge: float) -> tuple[Tensor, Tensor]:
+    """``(θ, ok)`` of one-rule normal equations A θ = b, ``(..., p, p)`` and ``(..., p)``: each
+    column scaled to a unit diagonal (a dead one by 1: one rule's energy is its own), ridged and
+    solved by Cholesky, as :func:`_solve_consequents` does; ``ok`` ``(...)`` says where that
+    was well conditioned (elsewhere θ is meaningless and the caller falls back)."""
     diag = torch.diagonal(A, dim1=-2, dim2=-1)
     d = torch.where(diag > 0, diag, 1.0).sqrt()
     M = A / (d[..., :, None] * d[..., None, :])
@@ -190,7 +163,32 @@ def _solve_one_rule_batch(phi: Tensor, target: Tensor, *, ridge: float) -> Tenso
     ld = torch.diagonal(L, dim1=-2, dim2=-1)
     eps = torch.finfo(A.dtype).eps
     ok = (info == 0) & (diag.amax(-1) > 0) & ((ld.amin(-1) / ld.amax(-1)) ** 2 > 100 * eps)
-    theta = torch.cholesky_solve((b / d)[..., None], L)[..., 0] / d
+    return torch.cholesky_solve((b / d)[..., None], L)[..., 0] / d, ok
+
+
+def _solve_one_rule(phi: Tensor, target: Tensor, *, ridge: float) -> Tensor:
+    """θ ``(p,)`` of one rule whose membership is 1 on every row: :func:`_solve_consequents`
+    bit for bit (the same scaled, ridged Cholesky solve, and its lstsq fallback where that is
+    ill-conditioned), without building the multi-rule design, whose bookkeeping was a large
+    part of each of the structure search's thousands of small solves.
+
+    ``phi`` ``(rows, p)``, ``target`` ``(rows,)``; one process only (no sum across ranks), no
+    gradient needed.
+    """
+    theta, ok = _scaled_cholesky(phi.T @ phi, phi.T @ target, ridge)
+    if bool(ok):
+        return theta
+    return _solve_consequents(
+        phi, phi.new_ones(phi.shape[0], 1), target, ridge=ridge, bias=False
+    )[0]
+
+
+def _solve_one_rule_batch(phi: Tensor, target: Tensor, *, ridge: float) -> Tensor:
+    """:func:`_solve_one_rule` of many systems at once, ``phi`` ``(n, rows, p)``, ``target``
+    ``(n, rows)`` → θ ``(n, p)``: the same solve, batched (to rounding: a batched product may
+    sum in another order); a system where it is ill-conditioned is solved alone by
+    :func:`_solve_one_rule` (its lstsq fallback)."""
+    theta, ok = _scaled_cholesky(phi.mT @ phi, (phi.mT @ target[..., None])[..., 0], ridge)
     for i in (~ok).nonzero()[:, 0].tolist():  # rare: each alone, with its fallback and warning
         theta[i] = _solve_one_rule(phi[i], target[i], ridge=ridge)
     return theta

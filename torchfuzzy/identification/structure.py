@@ -221,9 +221,12 @@ class LinearFreeRun:
             for lag in range(k, k + b)
         ]
 
-    def _theta(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> Tensor | None:
-        """θ from the span's factor, with the few rows below the span's first row added as
-        they are; ``None`` when the candidate is outside the span."""
+    def _in_span(
+        self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]
+    ) -> tuple[list[int], list[int], int, int] | None:
+        """``(lagged, cols, k0, first)`` of a candidate inside the span: its φ columns of the
+        span's φ, those with the constant's column of the factor, its first row and the span's;
+        ``None`` when it is outside (or there is no factor)."""
         if self.factor is None:
             return None
         span_na, lags, R = self.factor
@@ -231,7 +234,20 @@ class LinearFreeRun:
             return None
         lagged = self._columns(na, nb, nk)
         cols = lagged + ([R.shape[-1] - 2] if self.bias else [])
-        k0, first = _k0(na, nb, nk), max(span_na, lags - 1)
+        return lagged, cols, _k0(na, nb, nk), max(span_na, lags - 1)
+
+    def _too_short(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> bool:
+        """Fewer fitted rows than the candidate has parameters, plus one."""
+        return self.first_start - _k0(na, nb, nk) < na + sum(nb) + int(self.bias) + 1
+
+    def _theta(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> Tensor | None:
+        """θ from the span's factor, with the few rows below the span's first row added as
+        they are; ``None`` when the candidate is outside the span."""
+        inside = self._in_span(na, nb, nk)
+        if inside is None:
+            return None
+        lagged, cols, k0, first = inside
+        R = self.factor[2]
         low = self.low[:, k0:first][..., lagged]  # rows k0 … first-1
         low = torch.cat([low, low.new_ones(*low.shape[:-1], int(self.bias))], dim=-1)
         if rank() > 0:  # R is every process's: its rows enter the summed normal equations once
@@ -244,7 +260,7 @@ class LinearFreeRun:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
         y = self.y
         k0 = _k0(na, nb, nk)
-        if self.first_start - k0 < na + sum(nb) + int(self.bias) + 1:
+        if self._too_short(na, nb, nk):
             return math.inf
         theta = self._theta(na, nb, nk)
         phi = None
@@ -353,19 +369,17 @@ class _GridRuns:
         self.span_phi = torch.stack([r.span_phi for r in runs])  # (α, B, T - k0, P)
         self.w = torch.stack([r.w for r in runs])  # (α, T)
 
+    @torch.no_grad()
     def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> list[float] | None:
         """The held-out RMSE at every α of the grid (``None``: outside the span)."""
         run, y = self.first, self.first.y
         n_alpha = self.w.shape[0]
-        k0 = _k0(na, nb, nk)
-        if run.first_start - k0 < na + sum(nb) + int(run.bias) + 1:
+        if run._too_short(na, nb, nk):
             return [math.inf] * n_alpha
-        span_na, lags, _ = run.factor
-        if na > span_na or any(b and k + b > lags for b, k in zip(nb, nk)):
+        inside = run._in_span(na, nb, nk)
+        if inside is None:
             return None
-        lagged = run._columns(na, nb, nk)
-        cols = lagged + ([self.R.shape[-1] - 2] if run.bias else [])
-        first = max(span_na, lags - 1)
+        lagged, cols, k0, first = inside
         low = self.low[:, :, k0:first][..., lagged]
         low = torch.cat([low, low.new_ones(*low.shape[:-1], int(run.bias))], dim=-1)
         phi = torch.cat([self.R[..., cols], low.reshape(n_alpha, -1, len(cols))], dim=1)
@@ -374,20 +388,19 @@ class _GridRuns:
             phi, torch.cat([self.R[..., -1], below], dim=1), ridge=run.ridge
         )
         g = _feedback_batch(theta, self.w, na, y.shape[1] + 1)
-        gains = theta[:, na : na + len(lagged) - na, None]  # the input lags'
+        gains = theta[:, na : len(lagged), None]  # the input lags'
         offset = theta[:, -1, None, None] if run.bias else 0.0
         start = y.shape[1] - self.span_phi.shape[2]  # the span φ's first sample
         sq, count = y.new_zeros(n_alpha), 0
         bad = torch.zeros(n_alpha, dtype=torch.bool, device=y.device)
-        with torch.no_grad():
-            for idx, t0, n in run.groups:
-                rows = self.span_phi[:, idx, t0 - start : n - start][..., lagged[na:]]
-                forcing = (rows @ gains[:, None])[..., 0] + offset  # (α, B, L)
-                y_sim = _dense_run_batch(g, forcing, y[idx, :t0, 0])
-                bad |= ~torch.isfinite(y_sim).flatten(1).all(-1)
-                bad |= ((y_sim - run.centre).abs() > run.bound).flatten(1).any(-1)
-                e = y[idx, t0:n, 0] - y_sim
-                sq, count = sq + e.square().flatten(1).sum(-1), count + e[0].numel()
+        for idx, t0, n in run.groups:
+            rows = self.span_phi[:, idx, t0 - start : n - start][..., lagged[na:]]
+            forcing = (rows @ gains[:, None])[..., 0] + offset  # (α, B, L)
+            y_sim = _dense_run_batch(g, forcing, y[idx, :t0, 0])
+            bad |= ~torch.isfinite(y_sim).flatten(1).all(-1)
+            bad |= ((y_sim - run.centre).abs() > run.bound).flatten(1).any(-1)
+            e = y[idx, t0:n, 0] - y_sim
+            sq, count = sq + e.square().flatten(1).sum(-1), count + e[0].numel()
         values = (sq / count).sqrt().masked_fill(bad, math.inf).tolist()
         return [v if math.isfinite(v) else math.inf for v in values]
 

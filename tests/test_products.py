@@ -188,3 +188,76 @@ def test_the_setting_takes_auto_yes_no_and_nothing_else():
     assert Settings(output_products=True).output_products is True
     with pytest.raises(TypeError, match=r"output_products must be 'auto', True or False"):
         Settings(output_products="yes")
+
+
+def _profile_case(n_fit: int, bias: bool = True):
+    """The academic example (seed 2, the paper's noise) and a one-rule model with products,
+    standardised on its data, as the products' α profile scores it."""
+    from torchfuzzy.identification.run import TrainingData
+
+    u, y, _ = torchfuzzy.academic_example(400, seed=2)
+    U, Y = u[None, :, None], y[None, :, None]
+    model = FractionalTSModel(
+        1, 2, 2, 1, alpha=0.5, input_features="poly", feature_degree=2, output_products=True,
+        bias=bias,
+    )
+    data = TrainingData(U, Y, n_fit, model.max_lag)
+    model.fit_standardization(U, Y, rows=data.real)
+    return model, data
+
+
+@pytest.mark.parametrize("n_fit", [297, 180])  # one tail earlier too; the tail alone
+def test_the_profiles_alpha_grid_runs_in_one_batch_to_each_alphas_own(n_fit):
+    """The batched held-out scores of the one-rule model equal each α's own (its least squares
+    and its free runs, α by α) to rounding, ``inf`` where a run leaves the divergence bound."""
+    from torchfuzzy.identification.rules import _held_out_score, held_out_scores
+
+    s = Settings()
+    model, data = _profile_case(n_fit)
+    assert (data.earlier() is None) == (n_fit == 180)
+    rule = (torch.zeros(1, model.n_antecedents, dtype=F64), torch.ones(1, dtype=F64))
+    alphas = [0.05, 0.3, 0.6, 0.9, 1.2, 1.45]
+
+    def one_by_one() -> list[float]:
+        out = []
+        for a in alphas:
+            model.alpha = a
+            out.append(_held_out_score(model, data, s, own=True)(*rule))
+        return out
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        own, batched = one_by_one(), held_out_scores(model, data, s, alphas)
+    assert batched is not None and all(math.isfinite(v) for v in own[:4])
+    for a, b in zip(own, batched):
+        assert (math.isinf(a) and math.isinf(b)) or math.isclose(a, b, rel_tol=1e-9)
+    # an output range that every run leaves: inf everywhere, both ways
+    model.y_range.copy_(torch.tensor([0.0, 1e-6], dtype=F64))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        own, batched = one_by_one(), held_out_scores(model, data, s, alphas)
+    assert all(math.isinf(v) for v in own) and all(math.isinf(v) for v in batched)
+
+
+def test_the_batched_profile_applies_to_one_experiment_only():
+    from torchfuzzy.identification.rules import held_out_scores
+    from torchfuzzy.identification.run import TrainingData
+
+    model, data = _profile_case(297)
+    two = TrainingData(data.u.expand(2, -1, -1), data.y.expand(2, -1, -1), 297, model.max_lag)
+    assert held_out_scores(model, two, Settings(), [0.3, 0.6]) is None
+
+
+@pytest.mark.parametrize("bias", [True, False])
+def test_a_one_rule_base_is_solved_the_lean_way_bit_for_bit(bias):
+    """The rule search's one-rule solve skips the multi-rule design: the same θ, bit for bit."""
+    from torchfuzzy.consequent import _solve_consequents
+    from torchfuzzy.identification.rules import _scratch_solver
+
+    model, data = _profile_case(297, bias=bias)
+    scratch, phi, install = _scratch_solver(model, data, 1e-8)
+    mu = install(torch.zeros(1, model.n_antecedents, dtype=F64), torch.ones(1, dtype=F64))
+    fit = data.fit
+    target = data.y[:, model.max_lag :, 0]
+    general = _solve_consequents(phi[fit], mu[fit], target[fit], ridge=1e-8, bias=bias)
+    assert torch.equal(scratch.consequent.theta.detach(), general)

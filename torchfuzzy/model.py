@@ -42,7 +42,7 @@ from .features import InputFeatures
 from .fractional import GLDifference
 from .regressors import lag_products, lag_regressor, max_lag, output_pairs, regressor_names
 from .scheduler import GaussianScheduler
-from .simulate import SimulationDivergedError, free_run
+from .simulate import DIVERGENCE_FACTOR, SimulationDivergedError, free_run
 
 __all__ = [
     "FractionalTSModel",
@@ -647,7 +647,7 @@ class FractionalTSModel(nn.Module):
         y_init: Tensor | None = None,
         u_init: Tensor | None = None,
         *,
-        divergence_factor: float | None = 100.0,
+        divergence_factor: float | None = DIVERGENCE_FACTOR,
         block_size: int | None = None,
     ) -> Tensor:
         """Free-run simulation (parallel model): φ is built from the model's own outputs.

@@ -76,13 +76,17 @@ class SimulationDivergedError(RuntimeError):
         )
 
 
+# simulate's default: ŷ may leave the training output range's centre by 100 half-widths.
+DIVERGENCE_FACTOR = 100.0
+
+
 def free_run(
     model: FractionalTSModel,
     u: Tensor,
     *,
     y_init: Tensor,
     u_init: Tensor,
-    divergence_factor: float | None = 100.0,
+    divergence_factor: float | None = DIVERGENCE_FACTOR,
     block_size: int | None = None,
     check: bool = True,
 ) -> Tensor:

@@ -36,7 +36,7 @@ from typing import Any
 import torch
 
 from .orders import ORDER_MARGIN, Fitted, entry, rule_score, rules_compared
-from .rules import _held_out_score, _plain
+from .rules import _held_out_score, _plain, held_out_scores
 from .settings import AUTO, Settings
 from .structure import Structure, alpha_grid, golden_section
 
@@ -200,16 +200,25 @@ class _Profile:
         if s.alpha0 != AUTO or not s.learn_alpha:
             self.grid = [structure.alpha0]
         self.best = (math.inf, structure.alpha0)
-        for a in self.grid:
-            self(a)
+        # the grid's runs in one batch where they can be, else α by α
+        scores = held_out_scores(self.model, self.data, s, self.grid)
+        if scores is None:
+            for a in self.grid:
+                self(a)
+        else:
+            for a, score in zip(self.grid, scores):
+                self._keep(a, score)
 
     @torch.no_grad()
     def __call__(self, alpha: float) -> float:
         self.model.alpha = alpha
         score = _held_out_score(self.model, self.data, self.s, own=True)(*self.rule)
+        self._keep(alpha, score)
+        return score
+
+    def _keep(self, alpha: float, score: float) -> None:
         if score < self.best[0]:
             self.best = (score, float(alpha))
-        return score
 
     def refine(self) -> None:
         """Golden-section search of α between the grid neighbours of the best grid point."""

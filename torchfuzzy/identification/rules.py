@@ -15,15 +15,17 @@ from __future__ import annotations
 import copy
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
 
+from .._recursion import default_block, recursion
 from ..clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidates
-from ..consequent import _solve_consequents
-from ..distributed import all_int, mean_square, row_mean
+from ..consequent import _solve_consequents, _solve_one_rule
+from ..distributed import all_int, mean_square, row_mean, world_size
 from ..model import FractionalTSModel, SimulationDivergedError
+from ..simulate import DIVERGENCE_FACTOR, _divergence_bound, _gl_weights, _step_terms
 from .guard import local_models_stable
 from .history import FitHistory
 from .run import TrainingData
@@ -54,13 +56,24 @@ def _scratch_solver(
     def install(centers: Tensor, widths: Tensor) -> Tensor:
         scratch.set_rules(centers, widths)
         mu = scratch.scheduler(Z_all)
-        theta = _solve_consequents(
-            phi[fit], mu[fit], target[..., 0][fit], ridge=ridge, bias=scratch.bias
-        )
+        if centers.shape[0] == 1 and world_size() == 1:  # every membership is 1: the lean solve
+            theta = _one_rule_solve(scratch, phi[fit], target[..., 0][fit], ridge)
+        else:
+            theta = _solve_consequents(
+                phi[fit], mu[fit], target[..., 0][fit], ridge=ridge, bias=scratch.bias
+            )
         scratch.consequent.load_solution(theta)
         return mu
 
     return scratch, phi, install
+
+
+def _one_rule_solve(model: FractionalTSModel, phi: Tensor, target: Tensor, ridge: float) -> Tensor:
+    """θ ``(1, p)`` of a one-rule model on rows ``phi``: :func:`_solve_consequents` with unit
+    memberships bit for bit, without the multi-rule design (one process)."""
+    if model.bias:
+        phi = torch.cat([phi, phi.new_ones(phi.shape[0], 1)], dim=1)
+    return _solve_one_rule(phi, target, ridge=ridge)[None]
 
 
 def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
@@ -317,6 +330,63 @@ def _held_out_score(
     if earlier is None:
         return score
     return _both_tails(score, free_run_scorer(model, earlier, s.ridge, s.stable_rules, own=own))
+
+
+def held_out_scores(
+    model: FractionalTSModel, data: TrainingData, s: Settings, alphas: Sequence[float]
+) -> list[float] | None:
+    """:func:`_held_out_score` of the one-rule model at each α of ``alphas``, its free runs
+    (the tail, and one tail earlier) all in one batch of the recursion: a run's cost is its
+    per-step calls, which a batch of runs shares. The same scores as each α's own, to rounding;
+    ``None`` where it does not apply (no output lag to recur on, not one experiment, not one
+    process, or long data, whose held-out runs are windows). Leaves the model at the last α
+    with the θ of its last split."""
+    if not model.na or data.u.shape[0] != 1 or world_size() > 1 or long_held_out(data):
+        return None
+    splits = [data] if (earlier := data.earlier()) is None else [data, earlier]
+    like = data.y
+    model.set_rules(like.new_zeros(1, model.n_antecedents), like.new_ones(1))
+    per_split = [_tail_runs(model, d, s.ridge, alphas) for d in splits]
+    return [sum(scores) / len(scores) for scores in zip(*per_split)]
+
+
+@torch.no_grad()
+def _tail_runs(
+    model: FractionalTSModel, data: TrainingData, ridge: float, alphas: Sequence[float]
+) -> list[float]:
+    """The one-rule model's held-out tail MSE at each α (``inf`` where the run diverges): θ by
+    least squares on the fitted rows, then the tail run free after its measured past."""
+    t0, T = data.starts[0], data.lengths[0]
+    u, y = data.u[:, :T], data.y[:, :T]
+    scheduler, consequent = model._require_rules()
+    target = data.y[:, model.max_lag :, 0][data.fit]
+    offsets, steps, weights = [], [], []
+    for alpha in alphas:
+        model.alpha = alpha
+        phi = model._regressors(u, y)
+        consequent.load_solution(_one_rule_solve(model, phi[data.fit], target, ridge))
+        weights.append(_gl_weights(model, T, y.dtype))
+        # the tail's input columns: the GL sums of the run start at the first sample, as φ's
+        phi_u = phi[:, t0 - model.max_lag :, model.na : model.n_lagged]
+        step, offset = _step_terms(model, scheduler, consequent, phi_u)
+        steps.append(step.reshape(-1, step.shape[-1]))
+        offsets.append(offset)
+    n = len(alphas)
+    runs = recursion(
+        torch.cat(offsets),
+        torch.stack(steps),
+        y[:, :t0, 0].expand(n, t0),
+        torch.stack(weights),
+        1,
+        default_block(T),
+        slots=steps[0].shape[0] // model.na - 1,
+    )[:, t0:]
+    centre, bound = _divergence_bound(model.y_range, DIVERGENCE_FACTOR)
+    bad = ~torch.isfinite(runs)
+    if math.isfinite(bound):
+        bad |= (runs - centre).abs() > bound
+    mse = (y[:, t0:, 0] - runs).square().mean(-1)
+    return [math.inf if b else float(m) for b, m in zip(bad.any(-1).tolist(), mse)]
 
 
 def _kept(tried: list[dict]) -> int:

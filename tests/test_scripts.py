@@ -444,3 +444,18 @@ def test_bench_units_quick(tmp_path, robot_arm_path):
     assert len(fits) == 4 and all(math.isfinite(f) for f in fits)
     assert default["spread"] <= 1e-6 * max(1.0, abs(fits[0])), fits
     assert "| robot_arm | fuzzy (default) |" in (out / "results.md").read_text()
+
+
+def test_alpha_spread_tiny(tmp_path):
+    """Two seeds: every setting reported; where the class holds the system exactly and nothing
+    perturbs it (no noise, around the units' zero where it rests) α̂ is the true order."""
+    out = tmp_path / "spread"
+    results = load_script("alpha_spread").main(["--seeds", "1-2", "--n", "300",
+                                               "--out", str(out)])
+    assert set(results) == {"paper noise / mean", "paper noise / none", "no noise / mean",
+                            "no noise / none"}
+    exact = results["no noise / none"]
+    assert exact["n_seeds"] == 2 and exact["within"] == 2
+    assert all(abs(a - 0.6) < 1e-4 for a in exact["alpha"].values())
+    assert json.loads((out / "metrics.json").read_text())["results"] == results
+    assert "no noise" in (out / "results.txt").read_text()

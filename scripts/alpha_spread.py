@@ -1,0 +1,129 @@
+"""How precisely can α be recovered on the academic example at all? The spread of α̂ over seeds
+when the model class holds the system exactly, which no structure search can beat.
+
+The fit is ``identify`` given the system's own structure (na = nb = 2, delay 1, the u² input
+feature, the output product, one rule, no constant; SPEC §5.1), on the first half of each
+seed's 1000 samples, with the paper's output noise (variance 0.01) and without, around the
+training means (the default operating point) and around the units' zero (where the system
+rests). Issue 11 asks |α̂ − 0.6| <= 0.03 on each of seeds 1–5 with the noise and <= 0.01
+without: this says how often the best possible estimate meets that.
+
+    python scripts/alpha_spread.py [--seeds 1-20] [--n 1000] [--out runs/alpha_spread]
+
+Writes OUT/metrics.json (every α̂, and per setting its mean, standard deviation, the count
+within the tolerance, seeds 1–5 alone) and OUT/results.txt (the printed table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+import warnings
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+import torchfuzzy
+
+TRUE_ALPHA = 0.6
+# The system's own structure as identify settings (one rule: the consequents are the system).
+TRUE_STRUCTURE = {"na": 2, "nb": 2, "nk": 1, "rules": 1, "input_features": "poly",
+                  "feature_degree": 2, "output_products": True, "bias": False}
+# (noise variance, issue 11's tolerance on |α̂ - 0.6|)
+NOISE = {"paper noise": (0.01, 0.03), "no noise": (0.0, 0.01)}
+OFFSETS = ("mean", "none")
+ISSUE_SEEDS = (1, 2, 3, 4, 5)
+
+
+def seeds_arg(text: str) -> list[int]:
+    """``"1-20"`` or ``"1,4,7"``."""
+    if "-" in text:
+        lo, hi = (int(p) for p in text.split("-", 1))
+        return list(range(lo, hi + 1))
+    return [int(p) for p in text.split(",")]
+
+
+def estimate(seed: int, n: int, noise_var: float, offset: str) -> float | None:
+    """α̂ of the true structure on the first half; ``None`` where the seed's input drives the
+    system out of its basin within ``n`` samples (``academic_example`` refuses it)."""
+    try:
+        u, y, _ = torchfuzzy.academic_example(n, seed, noise_var)
+    except ValueError:
+        return None
+    half = n // 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, _ = torchfuzzy.identify(u[:half], y[:half], offset=offset, progress=False,
+                                       **TRUE_STRUCTURE)
+    return float(model.alpha.detach())
+
+
+def summary(alphas: dict[int, float | None], tolerance: float) -> dict:
+    kept = {s: a for s, a in alphas.items() if a is not None}
+    values = list(kept.values())
+    within = [s for s, a in kept.items() if abs(a - TRUE_ALPHA) <= tolerance]
+    issue = {s: kept.get(s) for s in ISSUE_SEEDS if s in alphas}
+    return {
+        "alpha": {str(s): a for s, a in alphas.items()},
+        "n_seeds": len(values),
+        "mean": statistics.mean(values) if values else None,
+        "sd": statistics.stdev(values) if len(values) > 1 else None,
+        "tolerance": tolerance,
+        "within": len(within),
+        "issue_seeds": {str(s): a for s, a in issue.items()},
+        "issue_seeds_within": sum(
+            a is not None and abs(a - TRUE_ALPHA) <= tolerance for a in issue.values()
+        ),
+    }
+
+
+def table(results: dict) -> str:
+    lines = ["| noise | operating point | seeds | mean α̂ | sd | within tol. | seeds 1–5 (within) |",
+             "|---|---|---|---|---|---|---|"]
+    for key, r in results.items():
+        noise, offset = key.split(" / ")
+        issue = ", ".join("—" if a is None else f"{a:.3f}" for a in r["issue_seeds"].values())
+        sd = "—" if r["sd"] is None else f"{r['sd']:.4f}"
+        mean = "—" if r["mean"] is None else f"{r['mean']:.4f}"
+        lines.append(
+            f"| {noise} | {offset} | {r['n_seeds']} | {mean} | {sd} | {r['within']}/"
+            f"{r['n_seeds']} (±{r['tolerance']}) | {issue} ({r['issue_seeds_within']}/"
+            f"{len(r['issue_seeds'])}) |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=seeds_arg, default=seeds_arg("1-20"))
+    p.add_argument("--n", type=int, default=1000, help="samples per seed (half train)")
+    p.add_argument("--out", type=Path, default=Path("runs/alpha_spread"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    started = time.perf_counter()
+    results = {}
+    for name, (noise_var, tolerance) in NOISE.items():
+        for offset in OFFSETS:
+            alphas = {s: estimate(s, args.n, noise_var, offset) for s in args.seeds}
+            results[f"{name} / {offset}"] = summary(alphas, tolerance)
+            print(f"{name}, offset={offset}: done", flush=True)
+    text = table(results)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta = {"command": "python scripts/alpha_spread.py", "argv": argv,
+            "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
+            "torch": torch.__version__, "seconds": time.perf_counter() - started,
+            "structure": TRUE_STRUCTURE, "n": args.n}
+    (args.out / "metrics.json").write_text(json.dumps({"meta": meta, "results": results},
+                                                      indent=2))
+    (args.out / "results.txt").write_text(text + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -21,6 +21,7 @@ from torchfuzzy import (
     identify,
     read_scalars,
 )
+from torchfuzzy.identification import simulation
 from torchfuzzy.identification.objective import FreeRunResidual
 from torchfuzzy.optim import residual_jacobian
 
@@ -34,17 +35,20 @@ from .ident_helpers import (
 
 
 def test_lm_cost_never_increases_within_a_stage(full_fit):
+    """Within each pass of a stage (a damped retry starts again from the stage's start)."""
     _, history = full_fit
     for stage in FOCUSES:
         recs = [r for r in history.records if r["stage"] == stage]
         assert recs[0]["iteration"] == 0 and len(recs) >= 3, stage
-        costs = [r["cost"] for r in recs]
-        assert all(math.isfinite(c) for c in costs)
-        assert all(b <= a for a, b in itertools.pairwise(costs)), (stage, costs)
-        accepted = [r["cost"] for r in recs[1:] if r["accepted"]]
-        assert len(accepted) >= 2
-        assert all(b < a for a, b in itertools.pairwise(accepted)), (stage, accepted)
-        assert costs[-1] < costs[0]
+        for attempt in sorted({r["attempt"] for r in recs[1:]}):
+            passed = [recs[0]] + [r for r in recs[1:] if r["attempt"] == attempt]
+            costs = [r["cost"] for r in passed]
+            assert all(math.isfinite(c) for c in costs)
+            assert all(b <= a for a, b in itertools.pairwise(costs)), (stage, costs)
+            accepted = [r["cost"] for r in passed[1:] if r["accepted"]]
+            assert all(b < a for a, b in itertools.pairwise(accepted)), (stage, accepted)
+        assert sum(bool(r["accepted"]) for r in recs[1:]) >= 2
+        assert recs[-1]["cost"] < recs[0]["cost"]
 
 
 def test_determinism_two_fits_are_bit_identical(data, full_fit):
@@ -120,7 +124,10 @@ def test_autograd_jacobian_matches_central_differences(data):
 # -- never NaN -----------------------------------------------------------------------------------
 def test_diverging_trial_points_are_rejected_and_the_model_stays_finite(data, monkeypatch):
     """Every other LM trial point of the free-run stage diverges (an all-inf residual, what
-    _FreeRunResidual returns on SimulationDivergedError): LM must reject them and go on."""
+    _FreeRunResidual returns on SimulationDivergedError): LM must reject them and go on. (No
+    damped retry: the injected faults follow the count of calls, so a retry's start, which
+    pass 0 found finite, could be made to diverge.)"""
+    monkeypatch.setattr(simulation, "RETRY_DAMPING", None)
     original = FreeRunResidual.forward
     calls = {"trial": 0, "diverged": 0}
 

@@ -110,3 +110,70 @@ def test_option_names_are_checked_and_listed(data):
             identify(*data, **SMALL, rules=1, **{key: "sgd"})
     with pytest.raises(ValueError, match=r"unknown focus 'both'.*'prediction', 'simulation'"):
         identify(*data, **SMALL, rules=1, focus="both")
+
+
+class _Scalar(torch.nn.Module):
+    """One parameter p: fitted residual p - 1 (LM's undamped step jumps there), held-out
+    residual p - 0.3 (only a short step from 0 lowers it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.p = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
+
+    def forward(self, target: float) -> torch.Tensor:
+        return (self.p - target)[None]
+
+
+def _optimise_scalar(retry_damping, solver="lm"):
+    from types import SimpleNamespace
+
+    from torchfuzzy.identification.solvers import optimise
+
+    records = []
+    run = SimpleNamespace(
+        s=Settings(patience=2, rel_tol=0.0, lr=0.5),
+        history=SimpleNamespace(records=records),
+        record=lambda stage, it, cost, hold, extra, state: records.append(
+            {"stage": stage, "iteration": it, "holdout": hold, **extra}
+        ),
+    )
+    module = _Scalar()
+    obj = objective.Objective(module, (1.0,), slice(None), (0.3,), slice(None))
+    optimise(run, "simulation", solver, obj, ["p"], 6, None, retry_damping=retry_damping)
+    return float(module.p.detach()), records
+
+
+def test_a_stage_whose_steps_all_raise_the_held_out_cost_retries_damped():
+    """LM's first step (λ = 1e-2) goes to p ≈ 0.99, past what the held-out rows bear (their
+    optimum is 0.3): without a retry the start is kept; with one, the pass from the start at
+    λ = 1 steps to 1/(1 + λ) = 0.5 and beyond, and the best held-out iterate, 0.5, is kept
+    (Marquardt's scaling: the step is the Gauss–Newton one over 1 + λ)."""
+    p, records = _optimise_scalar(None)
+    assert p == 0.0 and all(r["holdout"] >= records[0]["holdout"] for r in records)
+    p, records = _optimise_scalar(1.0)
+    assert math.isclose(p, 0.5, rel_tol=1e-12)
+    iterations = [r["iteration"] for r in records]
+    assert iterations == list(range(len(records)))  # the retry's records go on counting
+    retry = next(i for i, r in enumerate(records) if r.get("lam") == 1.0)
+    assert all(r["holdout"] >= records[0]["holdout"] for r in records[:retry])
+    assert records[retry]["holdout"] < records[0]["holdout"]
+    # the torch optimisers take no retry
+    _, records = _optimise_scalar(1.0, solver="adam")
+    assert all("lam" not in r for r in records)
+
+
+@pytest.mark.parametrize("iteration", [2, 3])  # the first pass's last, the retry's first
+def test_a_fit_resumes_bit_identically_across_the_damped_retry(data, tmp_path, iteration):
+    settings = {**SMALL, "rules": 1, "focus": "simulation", "max_iter": 4, "sim_max_iter": 6,
+                "patience": 2}
+    model, history = identify(*data, **settings)
+    lams = [r.get("lam") for r in history.records if r["stage"] == "simulation"]
+    assert lams[3] == 1.0 and lams[1] < 1.0  # the retry starts at iteration 3
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(*data, **settings, checkpoint=ckpt, callback=interrupt_at("simulation",
+                                                                            iteration))
+    resumed, resumed_history = identify(*data, resume=ckpt, progress=False)
+    assert trace(resumed_history) == trace(history)
+    assert resumed_history.stop_reasons == history.stop_reasons
+    assert_same_state(model, resumed)

@@ -8,6 +8,8 @@ Stage state schema (``stage_state``), by solver:
 
 - Levenberg–Marquardt: ``{"lm": LMState.to_dict(), "early_stop": EarlyStop.state()}``;
 - torch optimisers: ``{"optimizer": state_dict, "iteration", "previous", "early_stop", "done"}``;
+- both with ``"attempt"`` and ``"offset"``: the pass of a stage that retried damped
+  (``solvers.optimise``) and the iterations recorded before it;
 - ``None``: the stage has not started.
 """
 

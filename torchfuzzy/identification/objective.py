@@ -263,13 +263,16 @@ class EarlyStop:
         self.best = holdout
         self.best_params = params.detach().clone()
         self.misses = 0
+        self.improved = False  # whether any iterate beat the starting point
         if state is not None:
             self.best, self.misses = float(state["best"]), int(state["misses"])
             self.best_params = state["best_params"].to(params)
+            self.improved = bool(state.get("improved", True))  # older checkpoints: no retry
 
     def update(self, params: Tensor, holdout: float) -> bool:
         if holdout < self.best:
             self.best, self.best_params, self.misses = holdout, params.detach().clone(), 0
+            self.improved = True
         else:
             self.misses += 1
         return self.misses >= self.patience
@@ -279,7 +282,8 @@ class EarlyStop:
         return self.misses >= self.patience
 
     def state(self) -> dict:
-        return {"best": self.best, "misses": self.misses, "best_params": self.best_params.cpu()}
+        return {"best": self.best, "misses": self.misses, "best_params": self.best_params.cpu(),
+                "improved": self.improved}
 
 
 def nonlinear_names(learn_alpha: bool, learn_centers: bool) -> list[str]:

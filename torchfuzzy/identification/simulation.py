@@ -67,6 +67,12 @@ WINDOW_BLOCK = 128
 
 Window = tuple[int, int]
 
+# Where none of the stage's iterates lowers the held-out free-run error, it starts again with
+# Levenberg–Marquardt's damping at this (its default start, 1e-2, after two rejected steps):
+# LM's first steps, judged by the fitted rows alone, overshoot what the held-out rows bear
+# (the pH recording: the fitted cost 0.78 → 0.60 in one step, the held-out one 0.46 → 0.55).
+RETRY_DAMPING = 1.0
+
 
 def auto_window(s: Settings, data: TrainingData) -> int | None:
     """The window length the stage fits on (``None``: one run over the training data)."""
@@ -260,7 +266,10 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
         f"model.{n}"
         for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")
     ]
-    return optimise(run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state)
+    return optimise(
+        run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state,
+        retry_damping=RETRY_DAMPING,
+    )
 
 
 def _windowed_objective(

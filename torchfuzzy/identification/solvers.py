@@ -47,6 +47,16 @@ class _Stage:
     packer: Packer
     stopper: EarlyStop
     refresh: Callable[[], None] | None
+    # a damped retry (optimise's retry_damping): LM's starting λ, the pass's number, and the
+    # iterations the stage recorded before it (its records go on counting from there)
+    damping: float | None = None
+    attempt: int = 0
+    offset: int = 0
+
+    def state(self, **solver_state: object) -> dict:
+        """What a checkpoint taken now needs to resume this pass."""
+        return {**solver_state, "early_stop": self.stopper.state(), "attempt": self.attempt,
+                "offset": self.offset}
 
     def observe(self, p: Tensor, fitted: Tensor | None = None) -> tuple[float, float, bool]:
         """Costs at ``p`` and whether the held-out stop fires (``fitted``: the objective's
@@ -96,15 +106,16 @@ class LevenbergMarquardt(Solver):
             packer.load(st.params)
             stage.run.record(
                 stage.name,
-                st.iteration,
+                stage.offset + st.iteration,
                 cost,
                 hold,
-                {"lam": last["lam"], "accepted": last["accepted"]},
-                lambda: {"lm": st.to_dict(), "early_stop": stage.stopper.state()},
+                {"lam": last["lam"], "accepted": last["accepted"], "attempt": stage.attempt},
+                lambda: stage.state(lm=st.to_dict()),
             )
             return stop
 
         state = None if stage_state is None else LMState.from_dict(stage_state["lm"], like=p0)
+        damping = {} if stage.damping is None else {"lam": stage.damping}
         return levenberg_marquardt(
             fn,
             p0,
@@ -115,6 +126,7 @@ class LevenbergMarquardt(Solver):
             state=state,
             callback=callback,
             evaluate=evaluate,
+            **damping,
         ).reason
 
 
@@ -178,13 +190,9 @@ class TorchOptimiser(Solver):
                 cost,
                 hold,
                 {},
-                lambda it=it, done=done, previous=previous: {
-                    "optimizer": opt.state_dict(),
-                    "iteration": it + 1,
-                    "previous": previous,
-                    "early_stop": stage.stopper.state(),
-                    "done": done,
-                },
+                lambda it=it, done=done, previous=previous: stage.state(
+                    optimizer=opt.state_dict(), iteration=it + 1, previous=previous, done=done
+                ),
             )
             if done is not None:
                 return done
@@ -225,11 +233,18 @@ def optimise(
     max_iter: int,
     stage_state: dict | None,
     refresh: Callable[[], None] | None = None,
+    *,
+    retry_damping: float | None = None,
 ) -> str:
     """Minimise the mean square of the objective's fit residuals over the named parameters.
 
     The parameters with the lowest held-out cost are kept (loaded into the model on return),
     and the stage ends after ``patience`` iterations without a new best.
+
+    With ``retry_damping`` (Levenberg–Marquardt only), a stage none of whose iterates lowered
+    the held-out cost runs once more from its start with LM's damping starting there: its
+    steps were too long for the held-out rows (they lowered the fitted cost and raised the
+    held-out one), and a damped path takes shorter ones. Its records go on counting.
 
     Returns:
         Why the stage stopped (a constant of :mod:`.objective`, or the solver's own).
@@ -237,21 +252,35 @@ def optimise(
     packer = Packer(objective.residual, names)
     p0 = packer.flat()
     cost0, hold0 = objective.costs()
-    stopper = EarlyStop(
-        run.s.patience, p0, hold0, None if stage_state is None else stage_state["early_stop"]
-    )
+    state = stage_state or {}
+    dampings = [None] if retry_damping is None or solver != "lm" else [None, retry_damping]
+    attempt, offset = int(state.get("attempt", 0)), int(state.get("offset", 0))
+    stopper = EarlyStop(run.s.patience, p0, hold0, state.get("early_stop"))
+    reason = None
     if stage_state is None:  # the starting point, so that traces begin at alpha0
         run.record(stage, 0, cost0, hold0, {}, lambda: None)
     else:
-        # A checkpoint written on the iteration that ended the stage resumes to the same end.
-        done = (stage_state.get("lm") or {}).get("done") or stage_state.get("done")
-        if done is None and stopper.exhausted:
-            done = CALLBACK
-        if done is not None:
-            packer.load(stopper.best_params)
-            return HOLDOUT_STAGNATION if done == CALLBACK else done
-    reason = SOLVERS[solver](
-        _Stage(run, stage, objective, packer, stopper, refresh), max_iter, stage_state
-    )
+        # A checkpoint written on the iteration that ended a pass resumes to the same end.
+        reason = (state.get("lm") or {}).get("done") or state.get("done")
+        if reason is None and stopper.exhausted:
+            reason = CALLBACK
+    while True:
+        if reason is None:
+            reason = SOLVERS[solver](
+                _Stage(run, stage, objective, packer, stopper, refresh, dampings[attempt],
+                       attempt, offset),
+                max_iter,
+                stage_state,
+            )
+        if stopper.improved or attempt + 1 >= len(dampings):
+            break
+        # every iterate raised the held-out cost: from the start again, damped
+        attempt, offset, reason, stage_state = attempt + 1, _last_iteration(run, stage), None, None
+        packer.load(stopper.best_params)
+        stopper = EarlyStop(run.s.patience, stopper.best_params, stopper.best)
     packer.load(stopper.best_params)
     return HOLDOUT_STAGNATION if reason == CALLBACK else reason
+
+
+def _last_iteration(run: Run, stage: str) -> int:
+    return max(r["iteration"] for r in run.history.records if r["stage"] == stage)

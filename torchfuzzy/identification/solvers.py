@@ -242,9 +242,11 @@ def optimise(
     and the stage ends after ``patience`` iterations without a new best.
 
     With ``retry_damping`` (Levenberg–Marquardt only), a stage none of whose iterates lowered
-    the held-out cost runs once more from its start with LM's damping starting there: its
-    steps were too long for the held-out rows (they lowered the fitted cost and raised the
-    held-out one), and a damped path takes shorter ones. Its records go on counting.
+    the held-out cost runs once more from its start, LM's damping λ starting at
+    ``retry_damping`` instead of its default: its steps were too long for the held-out rows
+    (they lowered the fitted cost and raised the held-out one), and a damped path takes
+    shorter ones. The second pass may take ``max_iter`` iterations too; its records go on
+    counting.
 
     Returns:
         Why the stage stopped (a constant of :mod:`.objective`, or the solver's own).
@@ -283,4 +285,5 @@ def optimise(
 
 
 def _last_iteration(run: Run, stage: str) -> int:
+    """The last iteration ``stage`` recorded (where a retry's records go on from)."""
     return max(r["iteration"] for r in run.history.records if r["stage"] == stage)

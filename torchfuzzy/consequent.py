@@ -166,21 +166,25 @@ def _scaled_cholesky(A: Tensor, b: Tensor, ridge: float) -> tuple[Tensor, Tensor
     return torch.cholesky_solve((b / d)[..., None], L)[..., 0] / d, ok
 
 
-def _solve_one_rule(phi: Tensor, target: Tensor, *, ridge: float) -> Tensor:
+def _solve_one_rule(phi: Tensor, target: Tensor, *, ridge: float, bias: bool = False) -> Tensor:
     """θ ``(p,)`` of one rule whose membership is 1 on every row: :func:`_solve_consequents`
     bit for bit (the same scaled, ridged Cholesky solve, and its lstsq fallback where that is
     ill-conditioned), without building the multi-rule design, whose bookkeeping was a large
-    part of each of the structure search's thousands of small solves.
+    part of each of the structure search's thousands of small solves. In several processes it
+    is the general solve (the normal equations summed over them).
 
-    ``phi`` ``(rows, p)``, ``target`` ``(rows,)``; one process only (no sum across ranks), no
-    gradient needed.
+    ``phi`` ``(rows, p)``, ``target`` ``(rows,)``; ``bias`` appends the constant's column of
+    ones (θ's last entry); no gradient needed.
     """
+    if bias:
+        phi = torch.cat([phi, phi.new_ones(phi.shape[0], 1)], dim=-1)
+    ones = phi.new_ones(phi.shape[0], 1)
+    if world_size() > 1:
+        return _solve_consequents(phi, ones, target, ridge=ridge, bias=False)[0]
     theta, ok = _scaled_cholesky(phi.T @ phi, phi.T @ target, ridge)
     if bool(ok):
         return theta
-    return _solve_consequents(
-        phi, phi.new_ones(phi.shape[0], 1), target, ridge=ridge, bias=False
-    )[0]
+    return _solve_consequents(phi, ones, target, ridge=ridge, bias=False)[0]
 
 
 def _solve_one_rule_batch(phi: Tensor, target: Tensor, *, ridge: float) -> Tensor:

@@ -398,11 +398,18 @@ def _window(lags: list[Tensor], slots: int) -> Tensor:
     return torch.stack(columns, dim=1)
 
 
+def _out_of_bound(y: Tensor, centre: float, bound: float) -> Tensor:
+    """Where ŷ diverged, elementwise: non-finite, or farther than ``bound`` from ``centre``
+    (:func:`_divergence_bound`)."""
+    bad = ~torch.isfinite(y)
+    if math.isfinite(bound):
+        bad |= (y - centre).abs() > bound
+    return bad
+
+
 def _raise_if_diverged(y_blk: Tensor, offset: int, centre: float, bound: float) -> None:
     with torch.no_grad():
-        bad = ~torch.isfinite(y_blk)
-        if math.isfinite(bound):
-            bad |= (y_blk - centre).abs() > bound
+        bad = _out_of_bound(y_blk, centre, bound)
         if not bool(bad.any()):
             return
         t_bad = bad.any(0).nonzero()[0, 0]

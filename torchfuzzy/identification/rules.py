@@ -25,7 +25,13 @@ from ..clustering import SKFCM, fcm, fuzzy_widths, kmeans, satisfactory_candidat
 from ..consequent import _solve_consequents, _solve_one_rule
 from ..distributed import all_int, mean_square, row_mean, world_size
 from ..model import FractionalTSModel, SimulationDivergedError
-from ..simulate import DIVERGENCE_FACTOR, _divergence_bound, _gl_weights, _step_terms
+from ..simulate import (
+    DIVERGENCE_FACTOR,
+    _divergence_bound,
+    _gl_weights,
+    _out_of_bound,
+    _step_terms,
+)
 from .guard import local_models_stable
 from .history import FitHistory
 from .run import TrainingData
@@ -56,8 +62,10 @@ def _scratch_solver(
     def install(centers: Tensor, widths: Tensor) -> Tensor:
         scratch.set_rules(centers, widths)
         mu = scratch.scheduler(Z_all)
-        if centers.shape[0] == 1 and world_size() == 1:  # every membership is 1: the lean solve
-            theta = _one_rule_solve(scratch, phi[fit], target[..., 0][fit], ridge)
+        if centers.shape[0] == 1:  # every membership is 1: the lean solve
+            theta = _solve_one_rule(
+                phi[fit], target[..., 0][fit], ridge=ridge, bias=scratch.bias
+            )[None]
         else:
             theta = _solve_consequents(
                 phi[fit], mu[fit], target[..., 0][fit], ridge=ridge, bias=scratch.bias
@@ -66,14 +74,6 @@ def _scratch_solver(
         return mu
 
     return scratch, phi, install
-
-
-def _one_rule_solve(model: FractionalTSModel, phi: Tensor, target: Tensor, ridge: float) -> Tensor:
-    """θ ``(1, p)`` of a one-rule model on rows ``phi``: :func:`_solve_consequents` with unit
-    memberships bit for bit, without the multi-rule design (one process)."""
-    if model.bias:
-        phi = torch.cat([phi, phi.new_ones(phi.shape[0], 1)], dim=1)
-    return _solve_one_rule(phi, target, ridge=ridge)[None]
 
 
 def one_step_scorer(model: FractionalTSModel, data: TrainingData, ridge: float) -> ScoreFn:
@@ -364,7 +364,8 @@ def _tail_runs(
     for alpha in alphas:
         model.alpha = alpha
         phi = model._regressors(u, y)
-        consequent.load_solution(_one_rule_solve(model, phi[data.fit], target, ridge))
+        theta = _solve_one_rule(phi[data.fit], target, ridge=ridge, bias=model.bias)
+        consequent.load_solution(theta[None])
         weights.append(_gl_weights(model, T, y.dtype))
         # the tail's input columns: the GL sums of the run start at the first sample, as φ's
         phi_u = phi[:, t0 - model.max_lag :, model.na : model.n_lagged]
@@ -381,10 +382,7 @@ def _tail_runs(
         default_block(T),
         slots=steps[0].shape[0] // model.na - 1,
     )[:, t0:]
-    centre, bound = _divergence_bound(model.y_range, DIVERGENCE_FACTOR)
-    bad = ~torch.isfinite(runs)
-    if math.isfinite(bound):
-        bad |= (runs - centre).abs() > bound
+    bad = _out_of_bound(runs, *_divergence_bound(model.y_range, DIVERGENCE_FACTOR))
     mse = (y[:, t0:, 0] - runs).square().mean(-1)
     return [math.inf if b else float(m) for b, m in zip(bad.any(-1).tolist(), mse)]
 

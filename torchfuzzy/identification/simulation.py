@@ -31,6 +31,7 @@ from ..simulate import (
     SimulationDivergedError,
     _divergence_bound,
     _gl_weights,
+    _out_of_bound,
     _recursion_run,
     _step_terms,
 )
@@ -208,9 +209,7 @@ class _OfAlpha(torch.autograd.Function):
 
 @torch.no_grad()
 def _raise_if_diverged(y_hat: Tensor, centre: float, bound: float) -> None:
-    bad = ~torch.isfinite(y_hat)
-    if math.isfinite(bound):
-        bad |= (y_hat - centre).abs() > bound
+    bad = _out_of_bound(y_hat, centre, bound)
     if bool(bad.any()):
         window, step = (int(i) for i in bad.nonzero()[0])
         raise SimulationDivergedError(step, window, float(y_hat[window, step]), bound)

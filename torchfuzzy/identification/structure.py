@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from .._io import finite_json
-from ..consequent import _solve_consequents, _solve_one_rule, _solve_one_rule_batch
+from ..consequent import _solve_one_rule, _solve_one_rule_batch
 from ..distributed import (
     all_int,
     all_max,
@@ -254,7 +254,7 @@ class LinearFreeRun:
             R = R[:0]
         phi = torch.cat([R[:, cols], low.reshape(-1, len(cols))])
         target = torch.cat([R[:, -1], self.y[:, k0:first, 0].reshape(-1)])
-        return _one_rule_theta(phi, target, self.ridge)
+        return _solve_one_rule(phi, target, ridge=self.ridge)
 
     def rmse(self, na: int, nb: tuple[int, ...], nk: tuple[int, ...]) -> float:
         """Fit by LS on the rows before ``t0``, free-run the tail, return the RMSE there."""
@@ -269,10 +269,7 @@ class LinearFreeRun:
             target = y[:, k0:, 0]
             row = torch.arange(phi.shape[1], device=y.device)[None, :]
             fit = row < torch.tensor(self.starts, device=y.device)[:, None] - k0
-            X = phi[fit]
-            if self.bias:
-                X = torch.cat([X, X.new_ones(X.shape[0], 1)], dim=-1)
-            theta = _one_rule_theta(X, target[fit], self.ridge)
+            theta = _solve_one_rule(phi[fit], target[fit], ridge=self.ridge, bias=self.bias)
         cols = self._columns(na, nb, nk) if phi is None else None
         errors, diverged = [], False
         for g, ((idx, t0, n), dense) in enumerate(zip(self.groups, self.dense)):
@@ -330,16 +327,6 @@ class LinearFreeRun:
         forcing = self._forcing(phi, theta, na) + share
         h = _series_inverse(torch.cat([theta.new_ones(1), -_feedback(theta, self.w, na, L)[1:]]), L)
         return _causal_conv_fft(forcing, h)
-
-
-def _one_rule_theta(phi: Tensor, target: Tensor, ridge: float) -> Tensor:
-    """θ of a one-rule model (a constant term is a column of ``phi``): the lean solve in one
-    process, the general one (its normal equations summed over the processes) in several."""
-    if world_size() == 1:
-        return _solve_one_rule(phi, target, ridge=ridge)
-    return _solve_consequents(
-        phi, phi.new_ones(phi.shape[0], 1), target, ridge=ridge, bias=False
-    )[0]
 
 
 class _GridRuns:

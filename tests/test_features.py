@@ -227,3 +227,65 @@ def test_feature_sets_settings():
     with pytest.raises(ValueError, match=r"feature_sets must be 'auto' or an integer >= 2"):
         Settings(feature_sets="many")
 
+
+
+def _bases_compared(monkeypatch, rmse):
+    """``_structure_and_offset`` with a stub search whose held-out RMSE is ``rmse[basis]``, or
+    ``rmse[sets]`` for a partition of that many sets: the kept structure and every search run
+    as ``(basis, sets)``."""
+    from torchfuzzy.identification import pipeline
+    from torchfuzzy.identification.structure import Structure
+
+    asked = []
+
+    def search(s, u, y, t0, lengths, basis, tick=None, *, score_fixed=False, sets=None):
+        sets = sets or pipeline._sets(s)[0]
+        asked.append((basis, sets if basis == "partition" else None))
+        score = rmse[sets] if basis == "partition" else rmse[basis]
+        return Structure(2, (2,), (1,), 0.5, {"best": {"rmse": score}}, features=basis,
+                         feature_sets=sets if basis == "partition" else None)
+
+    monkeypatch.setattr(pipeline, "_search", search)
+    u = torch.linspace(-1.0, 1.0, 200, dtype=F64).sin()[None, :, None]
+    s = Settings(input_features="auto", offset="mean", bias=False)
+    _, _, structure, plain, coarser = pipeline._structure_and_offset(s, u, u.cos(), None, None,
+                                                                     None)
+    return structure, plain, coarser, asked
+
+
+@pytest.mark.parametrize(
+    ("three_sets", "kept", "finer_searched"),
+    [
+        (0.99, ("partition", 7), True),  # below the cubic within the margin: it competes at 7
+        (1.01, ("poly", None), False),  # above the cubic: the cubic stays, nothing more is run
+        (0.97, ("partition", 7), True),  # 3 % below: kept outright, then refined as always
+    ],
+)
+def test_a_partition_tied_with_the_cubic_competes_at_its_best_set_count(
+    monkeypatch, three_sets, kept, finer_searched
+):
+    """A saturation's two kinks need five or seven sets: where three sets already score below
+    the cubic but within FEATURE_MARGIN, the partition's finer set counts are searched before
+    the tie is decided (the known-truth saturating Hammerstein, seed 2, kept the cubic at
+    1.5 % and lost 15 points of test fit). Without that step the cubic wins the tie."""
+    rmse = {None: 1.0, "poly": 0.5, 3: 0.5 * three_sets, 5: 0.3, 7: 0.2}
+    structure, plain, coarser, asked = _bases_compared(monkeypatch, rmse)
+    assert (structure.features, structure.feature_sets) == kept
+    assert plain is not None and plain.features is None  # the rules still compare it with none
+    assert (("partition", 5) in asked) == finer_searched
+    if kept[0] == "partition":  # the coarser partitions it replaced, nearest first
+        assert [c.feature_sets for c in coarser] == [5, 3]
+        assert [t["sets"] for t in structure.report["partition_sets"]] == [3, 5, 7]
+        assert asked.count(("partition", 5)) == 1  # refined once, not again after the loop
+    else:
+        assert coarser == []
+
+
+def test_a_tied_partition_whose_finer_sets_do_not_pay_leaves_the_cubic(monkeypatch):
+    rmse = {None: 1.0, "poly": 0.5, 3: 0.495, 5: 0.494, 7: 0.493}
+    structure, _, coarser, asked = _bases_compared(monkeypatch, rmse)
+    assert structure.features == "poly" and coarser == []
+    assert ("partition", 7) in asked  # they were tried
+    bases = structure.report["bases"]
+    assert [(t["sets"], t["rmse"]) for t in bases[-1]["finer_sets"]] == [
+        (3, 0.495), (5, 0.494), (7, 0.493)]  # none beat three sets by 2 %, nor the cubic

@@ -412,6 +412,7 @@ def _structure_and_offset(
         if fixed:
             structure = _search(s, u - u0, y - y0, t0, lengths, first, tick, score_fixed=True)
         screened = None  # the polynomial's verdict: does the gain vary with the level?
+        settled = None  # each set count's RMSE, once the partition's were compared
         if s.input_features == "auto":
             bases.append({"features": "none", "rmse": _plain(_rmse(structure))})
         for basis in BASES if s.input_features == "auto" else ():
@@ -431,27 +432,32 @@ def _structure_and_offset(
             better = _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure)
             if basis == SCREEN_BASIS:
                 screened = better
+            elif (
+                not better
+                and structure.features == SCREEN_BASIS
+                and _rmse(candidate) < _rmse(structure)
+                and len(_sets(s)) > 1
+            ):
+                # The partition's fewest sets already score below the cubic, within the
+                # margin: undecided at three sets, so the partition competes at its best set
+                # count (a saturation's two kinks need five or seven: the known-truth seed 2
+                # kept the cubic at 1.5 % and got 73.9 % on the test part, 88.6 % with seven
+                # sets). Where it then pays, its set counts are settled.
+                refined, finer_than, tried = _finer_partitions(
+                    s, candidate, u - u0, y - y0, t0, lengths, tick
+                )
+                bases[-1]["finer_sets"] = tried
+                if _rmse(refined) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
+                    better, candidate, coarser, settled = True, refined, finer_than, tried
             if better:
                 structure, plain = candidate, plain or structure
         if structure.features == "partition":
-            # Finer partitions at the kept orders and delays (α profiled again), each kept only
-            # if it pays: searching the orders anew for each cost as much again and, on the
-            # known-truth tanh Hammerstein, chose worse ones (BENCHMARKS.md).
-            at = dataclasses.replace(s, na=structure.na, nb=structure.nb, nk=structure.nk)
-            tried = [{"sets": structure.feature_sets, "rmse": _plain(_rmse(structure))}]
-            for sets in _sets(s)[1:]:
-                try:
-                    candidate = _search(
-                        at, u - u0, y - y0, t0, lengths, "partition", tick,
-                        score_fixed=True, sets=sets,
-                    )
-                except ValueError:  # finer than the data allow, and so is any finer one
-                    break
-                tried.append({"sets": sets, "rmse": _plain(_rmse(candidate))})
-                if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
-                    structure, coarser = candidate, [structure, *coarser]
-            if len(tried) > 1 and structure.report is not None:
-                structure.report["partition_sets"] = tried
+            if settled is None:
+                structure, coarser, settled = _finer_partitions(
+                    s, structure, u - u0, y - y0, t0, lengths, tick
+                )
+            if len(settled) > 1 and structure.report is not None:
+                structure.report["partition_sets"] = settled
     if s.output_products is True:  # asked for: every structure compared has them
         structure = dataclasses.replace(structure, products=True)
         plain = None if plain is None else dataclasses.replace(plain, products=True)
@@ -549,6 +555,36 @@ def _search(
 # FEATURE_MARGIN. Three sets bend the gain once across the range; a saturation or a dead zone
 # has two kinks, which five or seven place.
 AUTO_FEATURE_SETS = (3, 5, 7)
+
+
+def _finer_partitions(
+    s: Settings,
+    structure: Structure,
+    u: Tensor,
+    y: Tensor,
+    t0: int | list[int],
+    lengths: tuple[int, ...] | None,
+    tick: Callable[[], None] | None,
+) -> tuple[Structure, list[Structure], list[dict]]:
+    """The finer partitions of ``_sets(s)`` at the orders and delays of ``structure`` (a
+    partition of the fewest sets; α profiled again), each kept only if it lowers the held-out
+    RMSE of the best so far by ``FEATURE_MARGIN``: ``(the best, the partitions it replaced,
+    nearest first, each set count's RMSE)``. Searching the orders anew for each cost as much
+    again and, on the known-truth tanh Hammerstein, chose worse ones (BENCHMARKS.md)."""
+    at = dataclasses.replace(s, na=structure.na, nb=structure.nb, nk=structure.nk)
+    tried = [{"sets": structure.feature_sets, "rmse": _plain(_rmse(structure))}]
+    coarser: list[Structure] = []
+    for sets in _sets(s)[1:]:
+        try:
+            candidate = _search(
+                at, u, y, t0, lengths, "partition", tick, score_fixed=True, sets=sets
+            )
+        except ValueError:  # finer than the data allow, and so is any finer one
+            break
+        tried.append({"sets": sets, "rmse": _plain(_rmse(candidate))})
+        if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
+            structure, coarser = candidate, [structure, *coarser]
+    return structure, coarser, tried
 
 
 def _sets(s: Settings) -> tuple[int, ...]:

@@ -322,8 +322,9 @@ class Settings:
         Int(2, auto=True),
         "structure",
         "number of sets of input_features='partition'; 'auto' starts at 3 and, where the "
-        "structure search keeps the partition, tries 5 and then 7 at its orders (those the "
-        "data allow), each kept only if it lowers the held-out free-run error by 2 %",
+        "structure search keeps the partition (or, with input_features='auto', where 3 sets "
+        "score below the cubic by less than the margin), tries 5 and then 7 at its orders "
+        "(those the data allow), each kept only if it lowers the held-out free-run error by 2 %",
     )
     output_products: bool | str = _setting(
         AUTO,

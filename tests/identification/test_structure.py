@@ -448,3 +448,30 @@ def test_a_candidate_that_diverges_one_tail_earlier_is_out(monkeypatch):
     _scripted_runs(monkeypatch, {1: 1.0, 2: 0.5}, {1: 1.0, 2: math.inf}, tail_start=130)
     best, tried = search_structure(u, y, 130, **kw)
     assert best.na == 2 and all(c.earlier is None for c in tried)
+
+
+def test_alpha_bracket_reaches_the_upper_bound_beyond_the_grid():
+    from torchfuzzy.identification.structure import alpha_bracket
+
+    grid = [0.1, 0.2, 0.3]
+    assert alpha_bracket(grid, 0.2, (0.0, 0.5)) == (0.1, 0.3)
+    assert alpha_bracket(grid, 0.1, (0.0, 0.5)) == (0.1, 0.2)  # the first point: the bound's
+    assert alpha_bracket(grid, 0.3, None) == (0.2, 0.3)
+    lo, hi = alpha_bracket(grid, 0.3, (0.0, 0.5))
+    assert lo == 0.2 and hi == pytest.approx(0.5 - 5e-7, abs=1e-15)
+
+
+def test_an_order_between_the_grids_last_point_and_the_bound_is_found():
+    """The grid stops at 14/15 of alpha_bounds: with bounds (0, 0.75) its last point is 0.7,
+    and a true α of 0.73 was out of the refinement's reach (it stopped at 0.7, reported at the
+    grid's end)."""
+    u, y = fractional_arx(400, 0.73, (-0.4, 0.1), (0.5, 0.25))
+    u, y = u[None, :, None], y[None, :, None]
+    s = Settings(na=2, nb=2, nk=1, alpha_bounds=(0.0, 0.75))
+    assert alpha_grid(s.alpha_bounds)[-1] == pytest.approx(0.7)
+    found = choose_structure(s, u, y, 300)
+    assert found.alpha0 == pytest.approx(0.73, abs=2e-3)
+    assert found.report["best"]["rmse"] < 1e-3 and not found.report["alpha_at_grid_end"]
+    # where the held-out RMSE still falls at the bound, the report says so
+    edge = choose_structure(Settings(na=2, nb=2, nk=1, alpha_bounds=(0.0, 0.72)), u, y, 300)
+    assert edge.alpha0 > 0.71 and edge.report["alpha_at_grid_end"]

@@ -38,7 +38,7 @@ import torch
 from .orders import ORDER_MARGIN, Fitted, entry, rule_score, rules_compared
 from .rules import _held_out_score, _plain, held_out_scores
 from .settings import AUTO, Settings
-from .structure import Structure, alpha_grid, golden_section
+from .structure import Structure, alpha_bracket, alpha_grid, golden_section
 
 __all__ = ["PRODUCTS_MARGIN", "applies", "compare_products"]
 
@@ -221,8 +221,7 @@ class _Profile:
             self.best = (score, float(alpha))
 
     def refine(self) -> None:
-        """Golden-section search of α between the grid neighbours of the best grid point."""
+        """Golden-section search of α around the best grid point (:func:`alpha_bracket`)."""
         if len(self.grid) < 2 or not math.isfinite(self.best[0]):
             return
-        i = self.grid.index(self.best[1])
-        golden_section(self, self.grid[max(i - 1, 0)], self.grid[min(i + 1, len(self.grid) - 1)])
+        golden_section(self, *alpha_bracket(self.grid, self.best[1], self.s.alpha_bounds))

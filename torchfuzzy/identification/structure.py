@@ -480,13 +480,16 @@ def search_structure(
     refine: int = 10,
     tick: Callable[[], None] | None = None,
     bias: bool = False,
+    alpha_bounds: tuple[float, float] | None = None,
 ) -> tuple[Candidate, list[Candidate]]:
     """The structure with the lowest held-out free-run RMSE; ``None`` entries are searched.
 
     Orders are searched first (na, nb ∈ 1..max_order, one nb shared by the inputs, the delay
     fixed at 1 or as given), then the delays (nk ∈ 0..max_delay, shared) at the best orders,
     each at every α of ``alphas``; then α is refined by golden section between its grid
-    neighbours for the ``refine`` best structures. Fixed entries stay as given. Of the
+    neighbours for the ``refine`` best structures (from the grid's last point up to the upper
+    bound of ``alpha_bounds`` where given: :func:`alpha_bracket`). Fixed entries stay as given.
+    Of the
     candidates within ``PARSIMONY`` of the lowest RMSE, the one with the fewest parameters wins.
 
     ``tick`` is called after every candidate (a progress bar); with ``bias`` every candidate
@@ -549,7 +552,7 @@ def search_structure(
             if len(tops) == refine:
                 break
         for c in tops:
-            tried.extend(_refine_alpha(c, sorted(alphas), candidate))
+            tried.extend(_refine_alpha(c, sorted(alphas), candidate, alpha_bounds))
     if math.isfinite(best.rmse):
         best = _parsimonious(list(itertools.takewhile(_near(best), veto.ranked(tried))))
     return veto.report(best), veto.report_all(tried)
@@ -683,11 +686,10 @@ def _refine_alpha(
     start: Candidate,
     grid: list[float],
     candidate: Callable[[int, tuple[int, ...], tuple[int, ...], float], Candidate],
+    bounds: tuple[float, float] | None = None,
 ) -> list[Candidate]:
-    """Golden-section search of α between the grid neighbours of ``start``'s α."""
-    i = grid.index(start.alpha)
-    lo = grid[i - 1] if i > 0 else grid[0]
-    hi = grid[i + 1] if i + 1 < len(grid) else grid[-1]
+    """Golden-section search of α in :func:`alpha_bracket` of ``start``'s α."""
+    lo, hi = alpha_bracket(grid, start.alpha, bounds)
     out: list[Candidate] = []
 
     def cost(a: float) -> float:
@@ -697,6 +699,22 @@ def _refine_alpha(
 
     golden_section(cost, lo, hi)
     return out
+
+
+def alpha_bracket(
+    grid: Sequence[float], alpha: float, bounds: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """Where α is refined around the grid point ``alpha``: between its grid neighbours, and
+    from the grid's last point up to the upper bound of ``bounds`` (less the 1e-6 of the
+    interval that the grid's first point keeps from the lower one). The grid stops at 14/15 of
+    the interval, so without it an order above its last point was out of reach: flutter's
+    held-out RMSE fell all the way to that point (1.4 of (0, 1.5)) and is lowest at 1.414."""
+    i = list(grid).index(alpha)
+    lo = grid[i - 1] if i > 0 else grid[0]
+    hi = grid[i + 1] if i + 1 < len(grid) else grid[-1]
+    if i + 1 == len(grid) and bounds is not None and len(grid) > 1:
+        hi = max(hi, bounds[1] - 1e-6 * (bounds[1] - bounds[0]))
+    return lo, hi
 
 
 def golden_section(cost: Callable[[float], float], lo: float, hi: float) -> None:
@@ -871,6 +889,7 @@ def choose_structure(
         ridge=s.ridge,
         tick=tick,
         bias=bias,
+        alpha_bounds=s.alpha_bounds,
     )
     if not math.isfinite(best.rmse):
         raise ValueError(
@@ -879,12 +898,15 @@ def choose_structure(
             "the output?), give the orders (na, nb, nk) yourself, or use more training data"
         )
     step = alphas[1] - alphas[0] if len(alphas) > 1 else 0.0
-    at_bound = s.alpha0 == "auto" and min(
-        abs(best.alpha - alphas[0]), abs(best.alpha - alphas[-1])
-    ) <= 0.05 * step
     profile = sorted(
         (c.to_dict() for c in tried if (c.na, c.nb, c.nk) == (best.na, best.nb, best.nk)),
         key=lambda c: c["alpha"],
+    )
+    # At the grid's first point, or at or beyond its last where nothing tried above was better:
+    # the held-out RMSE is still falling towards a bound of alpha_bounds.
+    at_bound = s.alpha0 == "auto" and (
+        abs(best.alpha - alphas[0]) <= 0.05 * step
+        or best.alpha >= max(alphas[-1], profile[-1]["alpha"])
     )
     report = {
         "best": best.to_dict(),

@@ -16,10 +16,11 @@ Methods:
                  state by least squares on the last 50 measured samples before the free run
     fuzzy        torchfuzzy.identify with its defaults, whatever they are when this runs
     fuzzy_1rule  identify(..., rules=1): the one-rule fractional ARX of the same orders
-    fuzzy_plain  identify(..., input_features="none", output_products=False): the defaults with
-                 the paper's φ and linear consequents, without the input features before Δ^α
-                 and the output products that the default keeps only where the held-out free
-                 run says they help (issue 11); its fit time is their baseline
+    fuzzy_plain  identify(..., input_features="none", output_products=False,
+                 input_products=False): the defaults with the paper's φ and linear consequents,
+                 without the input features before Δ^α and the output and input products that
+                 the default keeps only where the held-out free run says they help (issue 11);
+                 its fit time is their baseline
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -95,8 +96,8 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
 METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain")
-# fuzzy_plain: the paper's φ (no input features) and linear consequents (no output products)
-PLAIN = {"input_features": "none", "output_products": False}
+# fuzzy_plain: the paper's φ (no input features) and linear consequents (no products)
+PLAIN = {"input_features": "none", "output_products": False, "input_products": False}
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
 PEER_PACKAGES = {"frols_deg1": "sysidentpy", "frols_deg2": "sysidentpy", "n4sid": "nfoursid"}
 DIVERGENCE_FACTOR = 100.0
@@ -403,6 +404,8 @@ def run_fuzzy(
         row["choice"]["constant"] = True
     if model.output_products:  # output_products="auto" kept them
         row["choice"]["products"] = True
+    if model.input_products:  # input_products="auto" kept them
+        row["choice"]["input_products"] = True
     if model.n_antecedents < model.n_lagged:  # antecedent="auto" kept other than all of φ
         row["choice"]["antecedent"] = ",".join(model.regressor_names[i] for i in model.antecedent)
     try:

@@ -13,10 +13,14 @@ import torch
 
 import torchfuzzy
 from torchfuzzy import FractionalTSModel, identify
-from torchfuzzy import simulate as sim
-from torchfuzzy.export import FreeRunSimulator, OneStepPredictor
 from torchfuzzy.identification.settings import Settings
 from torchfuzzy.regressors import lag_products, output_pairs
+
+from .product_checks import (
+    assert_kernel_gradients_are_the_loops,
+    assert_saved_loaded_and_exported_alike,
+    random_rule_base,
+)
 
 F64 = torch.float64
 
@@ -58,7 +62,7 @@ def test_products_follow_the_lags_and_never_schedule_the_rules():
     assert model.n_lagged == 6 and model.n_regressors == 12
     assert model.regressor_names[6:8] == ["Δy(k-1)·Δy(k-1)", "Δy(k-1)·Δy(k-2)"]
     assert model.antecedent == tuple(range(6))  # every lag column, no product
-    with pytest.raises(ValueError, match=r"φ's 6 columns of lags \(output products never"):
+    with pytest.raises(ValueError, match=r"φ's 6 columns of lags \(products never"):
         model.set_antecedent([0, 7])
     phi = torch.randn(2, 5, 6, dtype=F64)
     products = lag_products(phi, 3)
@@ -67,18 +71,7 @@ def test_products_follow_the_lags_and_never_schedule_the_rules():
 
 
 def _fitted(seed: int = 0) -> tuple[FractionalTSModel, torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    model = FractionalTSModel(1, 2, 2, alpha=0.7, bias=True, output_products=True)
-    u = torch.randn(2, 120, 1, generator=g, dtype=F64)
-    y = 0.3 * torch.randn(2, 120, 1, generator=g, dtype=F64)
-    model.fit_standardization(u, y)
-    model.set_rules(
-        torch.randn(3, model.n_antecedents, generator=g, dtype=F64),
-        torch.rand(3, generator=g, dtype=F64) + 1.0,
-    )
-    with torch.no_grad():
-        model.consequent.theta.normal_(0.0, 0.15, generator=g)
-    return model, u, y
+    return random_rule_base(seed, output_products=True)
 
 
 def test_the_rule_table_has_the_product_columns():
@@ -95,37 +88,15 @@ def test_the_rule_table_has_the_product_columns():
 
 def test_save_load_and_export_keep_the_products(tmp_path):
     model, u, y = _fitted(1)
-    model.save(tmp_path / "m.pt")
-    loaded = FractionalTSModel.load(tmp_path / "m.pt")
-    assert loaded.output_products and loaded.n_regressors == model.n_regressors
-    with torch.no_grad():
-        torch.testing.assert_close(loaded.simulate(u), model.simulate(u), rtol=0, atol=0)
-        torch.testing.assert_close(loaded(u, y), model(u, y), rtol=0, atol=0)
-        torch.testing.assert_close(OneStepPredictor(model)(u, y), model(u, y))
-        warm = model.max_lag + 4
-        torch.testing.assert_close(
-            FreeRunSimulator(model)(u[:, warm:], y[:, :warm], u[:, :warm]),
-            model.simulate(u[:, warm:], y_init=y[:, :warm], u_init=u[:, :warm]),
-        )
+    loaded = assert_saved_loaded_and_exported_alike(model, u, y, tmp_path / "m.pt")
+    assert loaded.output_products
 
 
 def test_the_kernels_gradients_are_the_recorded_loops(monkeypatch):
-    """With products, model.simulate's gradients (α, widths, θ, u) from the recursion's adjoint
-    are those of autograd's record of the step-by-step loop."""
+    """With products, model.simulate's gradients from the recursion's adjoint are those of
+    autograd's record of the step-by-step loop."""
     model, u, _ = _fitted(2)
-    u = u.clone().requires_grad_()
-
-    def grads():
-        model.zero_grad(set_to_none=True)
-        u.grad = None
-        model.simulate(u).square().sum().backward()
-        return [model.gl.raw_alpha.grad, model.scheduler.raw_widths.grad,
-                model.consequent.theta.grad, u.grad]
-
-    kernel = grads()
-    monkeypatch.setattr(sim, "_RECURSION", False)
-    for got, want in zip(kernel, grads()):
-        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+    assert_kernel_gradients_are_the_loops(model, u, monkeypatch)
 
 
 def test_identification_recovers_alpha_and_the_product_on_the_academic_system():
@@ -144,8 +115,8 @@ def test_identification_recovers_alpha_and_the_product_on_the_academic_system():
 
 def test_auto_keeps_products_where_the_plant_has_them_and_refuses_them_where_not():
     """``output_products="auto"`` (the default): the academic example (seed 2, the paper's
-    noise) keeps them, and its α comes within 0.03 of the truth; a linear fractional ARX does
-    not keep them."""
+    noise) keeps them, and its α comes within 0.03 of the truth; a linear fractional ARX keeps
+    neither these nor the input products (``input_products="auto"``)."""
     u, y, _ = torchfuzzy.academic_example(1000, seed=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -159,8 +130,9 @@ def test_auto_keeps_products_where_the_plant_has_them_and_refuses_them_where_not
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model, history = identify(u[:, None], y[:, None], input_features="none", progress=False)
-    assert not model.output_products
+    assert not model.output_products and not model.input_products
     assert history.structure["output_products"]["kept"] is False
+    assert history.structure["input_products"]["kept"] is False
 
 
 def test_auto_compares_no_products_around_the_units_zero():
@@ -172,8 +144,9 @@ def test_auto_compares_no_products_around_the_units_zero():
         warnings.simplefilter("ignore")
         model, history = identify(u[:500, None], y[:500, None], offset="none", max_order=3,
                                   progress=False)
-    assert not model.output_products
+    assert not model.output_products and not model.input_products
     assert "output_products" not in history.structure
+    assert "input_products" not in history.structure
     # a structure given whole (orders, delay, α0) has no search report to say so: the same
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -593,6 +593,8 @@ def _fit(args: argparse.Namespace) -> int:
     features = "" if kept_basis in (None, "none") else f", input features {kept_basis}"
     if st.get("output_products"):
         features += ", output products"
+    if st.get("input_products"):
+        features += ", input products"
     print(
         f"structure na={st['na']} nb={st['nb']} nk={st['nk']}{features}, operating point "
         f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "

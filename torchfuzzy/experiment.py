@@ -140,6 +140,7 @@ def _baselines(
         guard=False,  # a plain least-squares ARX, on the raw inputs
         input_features="none",
         output_products=False,
+        input_products=False,
         # around the same operating point as the fuzzy model
         operating_point=(model.u_offset, model.y_offset),
     )
@@ -152,6 +153,7 @@ def _baselines(
     # the model's own input features, not a fresh 'auto' choice the fixed orders cannot make
     keep["input_features"] = "none" if model.features is None else model.features.basis
     keep["output_products"] = False  # an ARX: linear consequents
+    keep["input_products"] = False
     if model.features is not None and model.features.basis == "partition":
         keep["feature_sets"] = model.features.sets
     # The one-rule fit takes about as long as the fuzzy one: a terminal shows its progress too.
@@ -508,6 +510,7 @@ def _beside(
             "bias": model.bias,
             "input_features": None if model.features is None else model.features.basis,
             "output_products": model.output_products,
+            "input_products": model.input_products,
         },
         **metrics,
     }
@@ -539,6 +542,7 @@ def _fit_details(model: FractionalTSModel, history: FitHistory, settings: dict) 
             "antecedent": [model.regressor_names[i] for i in model.antecedent],
             "antecedent_search": history.antecedents,
             "output_products": model.output_products,
+            "input_products": model.input_products,
             "operating_point": {
                 "u0": model.u_offset.tolist(),
                 "y0": float(model.y_offset[0]),
@@ -695,6 +699,7 @@ PAPER_SETTINGS: dict[str, Any] = {
     "guard": False,
     "input_features": "none",  # the paper's φ
     "output_products": False,  # and its linear consequents
+    "input_products": False,
 }
 ACADEMIC_SETTINGS: dict[str, Any] = {"na": 3, "nb": 3, **PAPER_SETTINGS}
 QUICK_SETTINGS: dict[str, Any] = {"max_iter": 2, "sim_max_iter": 1, "max_rules": 4}

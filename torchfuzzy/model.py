@@ -40,7 +40,15 @@ from .consequent import DEFAULT_RIDGE, TSConsequent, _solve_consequents, solve_c
 from .distributed import all_int, all_max, all_min, row_mean, world_size
 from .features import InputFeatures
 from .fractional import GLDifference
-from .regressors import lag_products, lag_regressor, max_lag, output_pairs, regressor_names
+from .regressors import (
+    input_lag_products,
+    input_pairs,
+    lag_products,
+    lag_regressor,
+    max_lag,
+    output_pairs,
+    regressor_names,
+)
 from .scheduler import GaussianScheduler
 from .simulate import DIVERGENCE_FACTOR, SimulationDivergedError, free_run
 
@@ -78,6 +86,10 @@ class RuleBase:
         p: ``(n_rules, na (na + 1) / 2)`` with output products, else ``None``; … + Σ p_lij
             Δ^α y(k-i) Δ^α y(k-j) (i <= j), in the sign of b.
         p_names: their labels (``p_l1_l2``: the product of the lags 1 and 2).
+        q: ``(n_rules, Σ nb (nb + 1) / 2)`` with input products, else ``None``; … + Σ q_lij
+            Δ^α u(k-i) Δ^α u(k-j), each input's (or feature's) own lags, in the sign of b.
+        q_names: their labels (``q_l1_l2``, ``q2_l1_l2`` with several inputs, ``q[u^2]_l1_l2``
+            with features: the lags as b's names count them).
     """
 
     centers: Tensor
@@ -93,6 +105,8 @@ class RuleBase:
     antecedent: tuple[str, ...] = ()
     p: Tensor | None = None
     p_names: tuple[str, ...] = ()
+    q: Tensor | None = None
+    q_names: tuple[str, ...] = ()
 
     @property
     def n_rules(self) -> int:
@@ -104,6 +118,9 @@ class RuleBase:
         if self.p is not None:
             names += self.p_names
             blocks.append(self.p)
+        if self.q is not None:
+            names += self.q_names
+            blocks.append(self.q)
         if self.bias is not None:
             names.append("c_l")
             blocks.append(self.bias[:, None])
@@ -158,6 +175,10 @@ class FractionalTSModel(nn.Module):
             1 <= i <= j <= na (the last columns of φ, after the lags; never in the antecedent):
             a bilinear feedback such as the academic example's a2 Δ^α y(k-2) Δ^α y(k-1), which
             linear consequents reach only through many rules.
+        input_products: the consequents also take the products Δ^α u(k-i) Δ^α u(k-j) of each
+            input's (or feature's) own lags, i <= j (after the output products; never in the
+            antecedent): a static nonlinearity *after* Δ^α, such as the academic example's
+            other reading, (Δ^α u)². They are functions of the input alone: nothing feeds back.
 
     Attributes:
         gl: the :class:`GLDifference` holding α.
@@ -196,6 +217,7 @@ class FractionalTSModel(nn.Module):
         feature_degree: int = 3,
         feature_sets: int = 3,
         output_products: bool = False,
+        input_products: bool = False,
     ) -> None:
         super().__init__()
         self.n_inputs = check_int(n_inputs, "n_inputs", 1)
@@ -214,10 +236,16 @@ class FractionalTSModel(nn.Module):
         p = 1 if self.features is None else self.features.per_input
         self._channel_nb = tuple(b for b in self.nb for _ in range(p))
         self._channel_nk = tuple(k for k in self.nk for _ in range(p))
-        # φ: the lags (the antecedent's columns), then the output products (consequents only).
+        # φ: the lags (the antecedent's columns), then the output products and the input
+        # products (consequents only).
         self.output_products = bool(output_products)
+        self.input_products = bool(input_products)
         self.n_lagged = self.na + sum(self._channel_nb)
-        self.n_regressors = self.n_lagged + len(output_pairs(self.na, self.output_products))
+        self.n_regressors = (
+            self.n_lagged
+            + len(output_pairs(self.na, self.output_products))
+            + len(input_pairs(self._channel_nb, self.input_products))
+        )
         self.antecedent = self._antecedent_columns(antecedent)
         self.bias = bool(bias)
         self.per_dimension_width = bool(per_dimension_width)
@@ -287,10 +315,11 @@ class FractionalTSModel(nn.Module):
             or not all(0 <= i < self.n_lagged for i in columns)
         ):
             names = self.regressor_names[: self.n_lagged]
-            products = " of lags (output products never schedule the rules)"
+            products = " of lags (products never schedule the rules)"
             raise ValueError(
                 f"antecedent must be distinct indices of φ's {self.n_lagged} columns"
-                f"{products if self.output_products else ''} (0 … {self.n_lagged - 1}: "
+                f"{products if self.n_regressors > self.n_lagged else ''} "
+                f"(0 … {self.n_lagged - 1}: "
                 f"{names}), got {antecedent!r}"
             )
         return columns
@@ -303,6 +332,7 @@ class FractionalTSModel(nn.Module):
             self._channel_nk,
             labels=self._channel_labels(),
             products=self.output_products,
+            input_products=self.input_products,
         )
 
     def _channel_labels(self) -> list[str]:
@@ -348,6 +378,7 @@ class FractionalTSModel(nn.Module):
                 }
             ),
             **({"output_products": True} if self.output_products else {}),
+            **({"input_products": True} if self.input_products else {}),
         }
 
     @property
@@ -510,10 +541,18 @@ class FractionalTSModel(nn.Module):
         )
 
     def _with_products(self, phi: Tensor) -> Tensor:
-        """φ's lag columns followed, with output products, by theirs."""
-        if not self.output_products:
-            return phi
-        return torch.cat([phi, lag_products(phi, self.na)], dim=-1)
+        """φ's lag columns followed by the output products' and the input products', where the
+        model has them."""
+        blocks = [phi]
+        if self.output_products:
+            blocks.append(lag_products(phi, self.na))
+        if self.input_products:
+            blocks.append(self._input_products(phi[..., self.na : self.n_lagged]))
+        return torch.cat(blocks, dim=-1) if len(blocks) > 1 else phi
+
+    def _input_products(self, phi_u: Tensor) -> Tensor:
+        """The input products' columns from φ's input columns ``phi_u`` ``(..., Σ nb)``."""
+        return input_lag_products(phi_u, self._channel_nb)
 
     def _standardise(self, phi: Tensor) -> Tensor:
         z = phi[..., list(self.antecedent)]
@@ -740,7 +779,9 @@ class FractionalTSModel(nn.Module):
         theta = consequent.theta.detach()
         a = -theta[:, : self.na]
         b = theta[:, self.na : self.n_lagged]
-        products = theta[:, self.n_lagged : self.n_regressors] if self.output_products else None
+        n_p = len(output_pairs(self.na, self.output_products))
+        products = theta[:, self.n_lagged : self.n_lagged + n_p] if self.output_products else None
+        inputs = theta[:, self.n_lagged + n_p : self.n_regressors] if self.input_products else None
         if self.n_inputs == 1 and self.features is None:
             b_names = tuple(f"b_l{j}" for j in range(1, self.nb[0] + 1))
         elif self.features is None:
@@ -767,6 +808,16 @@ class FractionalTSModel(nn.Module):
             antecedent=tuple(self.regressor_names[i] for i in self.antecedent),
             p=None if products is None else products.clone(),
             p_names=tuple(f"p_l{i}_l{j}" for i, j in output_pairs(self.na, self.output_products)),
+            q=None if inputs is None else inputs.clone(),
+            q_names=self._input_product_names(b_names),
+        )
+
+    def _input_product_names(self, b_names: tuple[str, ...]) -> tuple[str, ...]:
+        """``q…_li_lj`` from b's names ``b…_li`` (the same prefix per channel and lag count)."""
+        pairs = input_pairs(self._channel_nb, self.input_products)
+        stem = [name.rsplit("_l", 1) for name in b_names]
+        return tuple(
+            f"q{stem[a][0][1:]}_l{stem[a][1]}_l{stem[b][1]}" for a, b in pairs
         )
 
     # -- persistence ----------------------------------------------------------------------------

@@ -24,6 +24,8 @@ from .functional import _alpha_tensor, _gl_difference
 
 __all__ = [
     "fractional_regressor",
+    "input_lag_products",
+    "input_pairs",
     "lag_products",
     "lag_regressor",
     "max_lag",
@@ -65,11 +67,13 @@ def regressor_names(
     n_inputs: int = 1,
     labels: Sequence[str] | None = None,
     products: bool = False,
+    input_products: bool = False,
 ) -> list[str]:
     """Labels of φ's columns, e.g. ``["Δy(k-1)", …, "Δu1(k-1)", …]``, in φ's order.
 
     ``labels`` names the input channels (e.g. input features ``["u", "u^2"]``); their number
-    sets ``n_inputs``. With ``products`` the output products follow (``"Δy(k-1)·Δy(k-2)"``).
+    sets ``n_inputs``. With ``products`` the output products follow (``"Δy(k-1)·Δy(k-2)"``),
+    then with ``input_products`` the input lags' (``"Δu(k-1)·Δu(k-2)"``).
     """
     if labels is not None:
         n_inputs = len(labels)
@@ -79,13 +83,37 @@ def regressor_names(
     names = [f"Δy(k-{i})" for i in range(1, na_ + 1)]
     for label, b, k in zip(labels, nb_, nk_):
         names += [f"Δ{label}(k-{lag})" if lag else f"Δ{label}(k)" for lag in range(k, k + b)]
-    return names + [f"Δy(k-{i})·Δy(k-{j})" for i, j in output_pairs(na_, products)]
+    lagged = names[na_:]
+    names += [f"Δy(k-{i})·Δy(k-{j})" for i, j in output_pairs(na_, products)]
+    return names + [f"{lagged[a]}·{lagged[b]}" for a, b in input_pairs(nb_, input_products)]
 
 
 def output_pairs(na: int, products: bool = True) -> list[tuple[int, int]]:
     """The output lags ``(i, j)``, 1 <= i <= j <= na, whose product Δ^α y(k-i) Δ^α y(k-j) is a
     column of φ with output products, in φ's order (``[]`` without them)."""
     return [(i, j) for i in range(1, na + 1) for j in range(i, na + 1)] if products else []
+
+
+def input_pairs(nb: Sequence[int], products: bool = True) -> list[tuple[int, int]]:
+    """The input lags ``(a, b)``, a <= b, whose product is a column of φ with input products, as
+    indices into φ's input columns (``nb`` lags per channel, one channel after the other): the
+    pairs of each channel's own lags, in φ's order (``[]`` without them)."""
+    if not products:
+        return []
+    out, start = [], 0
+    for n in nb:
+        out += [(start + a, start + b) for a in range(n) for b in range(a, n)]
+        start += n
+    return out
+
+
+def input_lag_products(phi_u: Tensor, nb: Sequence[int]) -> Tensor:
+    """The products of φ's input columns ``phi_u`` (``(..., Σ nb)``) in :func:`input_pairs`'
+    order, ``(..., Σ nb (nb + 1) / 2)``: functions of the input alone, so they never feed back
+    (the academic example's other reading, (Δ^α u)², is such a term)."""
+    pairs = input_pairs(nb)
+    a, b = zip(*pairs) if pairs else ((), ())
+    return phi_u[..., list(a)] * phi_u[..., list(b)]
 
 
 def lag_products(phi: Tensor, na: int) -> Tensor:

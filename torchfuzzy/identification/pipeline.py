@@ -27,7 +27,7 @@ from .guard import Guard
 from .history import FitHistory
 from .orders import SMALL_ORDER, compare_orders
 from .prediction import prediction_stage
-from .products import compare_products
+from .products import INPUT, OUTPUT, compare_products
 from .recordings import sample_mask, stack_recordings
 from .rules import _plain, initialise
 from .run import Run, TrainingData
@@ -170,6 +170,17 @@ def identify(
             return model, data, resolved
 
         if ckpt is None:
+            searched_small: dict[tuple, list[Structure]] = {}
+
+            def smaller(st: Structure) -> list[Structure]:
+                """:func:`_smaller_structures` of ``st``, searched once per delays, basis and
+                constant (the orders' and both products' comparisons ask for the same ones)."""
+                key = (st.nk, st.features, st.feature_sets, st.bias)
+                if key not in searched_small:
+                    searched_small[key] = _smaller_structures(s, u_t, y_t, lengths, st)
+                fields = {"products": st.products, "input_products": st.input_products}
+                return [dataclasses.replace(c, **fields) for c in searched_small[key]]
+
             with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
 
                 def initialised(st: Structure) -> tuple:
@@ -188,7 +199,7 @@ def identify(
                         s,
                         st,
                         fitted,
-                        lambda: _smaller_structures(s, u_t, y_t, lengths, st),
+                        lambda: smaller(st),
                         initialised,
                     )
                     if orders is not None and report is not None:
@@ -200,16 +211,16 @@ def identify(
                 structure, fitted, searched = compare_basis(
                     s, rule_base(structure), plain, rule_base, coarser
                 )
-                structure, fitted, searched = compare_products(
-                    s,
-                    (structure, fitted, searched),
-                    lambda st: _smaller_structures(s, u_t, y_t, lengths, st)
-                    if s.na == AUTO and s.nb == AUTO
-                    else [],
-                    prepare,
-                    rule_base,
-                    around_zero=around == "none",
-                )
+                def small_with_products(st: Structure) -> list[Structure]:
+                    return smaller(st) if s.na == AUTO and s.nb == AUTO else []
+
+                result = (structure, fitted, searched)
+                for kind in (OUTPUT, INPUT):  # the output products, then the inputs'
+                    result = compare_products(
+                        s, result, small_with_products, prepare, rule_base,
+                        around_zero=around == "none", kind=kind,
+                    )
+                structure, fitted, searched = result
             model, data, resolved, history = fitted
             history.structure = searched
             stage, stage_state = next(iter(STAGES)), None
@@ -295,6 +306,7 @@ def _build(
         feature_degree=s.feature_degree,
         feature_sets=structure.feature_sets or _sets(s)[0],
         output_products=structure.products,
+        input_products=structure.input_products,
     )
 
 
@@ -379,6 +391,7 @@ def _structure_and_offset(
             features=ms.get("input_features"), bias=bool(ms["bias"]),
             feature_sets=ms.get("feature_sets"),
             products=bool(ms.get("output_products", False)),
+            input_products=bool(ms.get("input_products", False)),
         ), None, []
     t0, real = _held_out_starts(s, u, lengths)
     offsets = ["mean", "none"] if s.offset == "auto" and given is None else [s.offset]
@@ -458,10 +471,13 @@ def _structure_and_offset(
                 )
             if len(settled) > 1 and structure.report is not None:
                 structure.report["partition_sets"] = settled
-    if s.output_products is True:  # asked for: every structure compared has them
-        structure = dataclasses.replace(structure, products=True)
-        plain = None if plain is None else dataclasses.replace(plain, products=True)
-        coarser = [dataclasses.replace(st, products=True) for st in coarser]
+    # asked for: every structure compared has them
+    forced = {"products": s.output_products is True, "input_products": s.input_products is True}
+    forced = {field: True for field, on in forced.items() if on}
+    if forced:
+        structure = dataclasses.replace(structure, **forced)
+        plain = None if plain is None else dataclasses.replace(plain, **forced)
+        coarser = [dataclasses.replace(st, **forced) for st in coarser]
     reports = [st.report for st in (structure, plain, *coarser) if st is not None and st.report]
     for report in reports:
         if bases:
@@ -510,7 +526,7 @@ def _smaller_structures(
     return [
         Structure(c["na"], tuple(c["nb"]), tuple(c["nk"]), c["alpha"],
                   features=winner.features, bias=winner.bias, feature_sets=winner.feature_sets,
-                  products=winner.products)
+                  products=winner.products, input_products=winner.input_products)
         for c in searched.report["ranking"]
     ]
 

@@ -24,6 +24,11 @@ and one tail earlier).
 Only around an operating point (the training means, or a given one; not where ``offset="auto"``
 kept the units' zero), and not for long recordings (``simulation.AUTO_MIN_ROWS``), for the
 reason :mod:`.orders` gives.
+
+The input lags' products (``input_products``: Δ^α u(k-i) Δ^α u(k-j) of each input's own lags,
+a static nonlinearity after Δ^α, such as the academic example's other reading, (Δ^α u)²) are
+compared the same way (:data:`INPUT`), after the output products, on the rule base those left:
+the linear search cannot score them either (its φ has no column for them).
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ from .rules import _held_out_score, _plain, held_out_scores
 from .settings import AUTO, Settings
 from .structure import Structure, alpha_bracket, alpha_grid, golden_section
 
-__all__ = ["PRODUCTS_MARGIN", "applies", "compare_products"]
+__all__ = ["INPUT", "OUTPUT", "PRODUCTS_MARGIN", "Kind", "applies", "compare_products"]
 
 # The products must lower the held-out score of the kept rule base by this fraction, as smaller
 # orders, the other constant and a basis must.
@@ -48,15 +53,44 @@ PRODUCTS_MARGIN = ORDER_MARGIN
 
 # (structure, its rule base, the structure report with what was compared)
 Result = tuple[Structure, Fitted, "dict | None"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Kind:
+    """Which products are compared: the :class:`Structure` field that gives them to a
+    structure, the setting (and report key) that asks for them, whether a structure has the
+    lags they multiply, and how the screen at the kept orders decides: on refined profiles
+    (else the grid's, each refined only once the screen passes), and whether the one-rule
+    model with them must also score below the kept rule base."""
+
+    field: str
+    setting: str
+    has_lags: Callable[[Structure], bool]
+    refined_screen: bool = True
+    beat_rules: bool = False
+
+
+OUTPUT = Kind("products", "output_products", lambda st: st.na > 0)
+# The input lags' products never feed back, so they cost a richer forcing, not a bilinear
+# feedback; the same comparison decides them, after the output products'. Their screen is
+# cheaper, for the comparison's cost (BENCHMARKS.md): the grid's profiles (on the DaISy
+# recordings the two golden sections of a dozen free runs each were its time, and where they
+# pay, the outside reading and pH, they pay by far more than the margin), and one rule with
+# them must already beat the kept rule base. A static nonlinearity after Δ^α is global, not
+# local to a rule: on the outside reading one rule with them scored half the kept rule base's
+# held-out score or less; on pH and the fractional NARX, where it scored above it, their rule
+# bases lost, and pH's 13 s fit took 4–7 s more to find that out.
+INPUT = Kind("input_products", "input_products", lambda st: sum(st.nb) > 0, False, True)
 # (model, data, resolved) of a structure, before its rule base
 Prepared = tuple[Any, Any, Any]
 
 
-def applies(s: Settings, data: Any = None) -> bool:
-    """Whether the products are compared: ``output_products="auto"``, the rule count grown on
-    the held-out free run (whose score decides), and no recording of ``data`` (a
-    ``TrainingData``) long enough for windowed held-out runs."""
-    return rules_compared(s, data) and s.output_products == AUTO
+def applies(s: Settings, data: Any = None, kind: Kind = OUTPUT) -> bool:
+    """Whether the products are compared: their setting (``output_products`` or
+    ``input_products``) is ``"auto"``, the rule count grown on the held-out free run (whose
+    score decides), and no recording of ``data`` (a ``TrainingData``) long enough for windowed
+    held-out runs."""
+    return rules_compared(s, data) and getattr(s, kind.setting) == AUTO
 
 
 def compare_products(
@@ -67,9 +101,10 @@ def compare_products(
     rule_base: Callable[[Structure], Result],
     *,
     around_zero: bool = False,
+    kind: Kind = OUTPUT,
 ) -> Result:
     """The kept rule base (``result``) against the rule base of the best structure with output
-    products.
+    products (``kind=INPUT``: with input products, the same way).
 
     Args:
         s: the settings.
@@ -80,15 +115,21 @@ def compare_products(
         rule_base: grows and schedules a structure's rule base, as the kept one's was.
         around_zero: the fit works around the units' zero (``offset="none"``, or ``"auto"``
             kept it): nothing is compared.
+        kind: :data:`OUTPUT` or :data:`INPUT`.
 
     Returns:
         The kept ``(structure, fitted, report)``; where the products were compared, ``report``
-        has ``output_products``: ``{"at_kept_orders": {"with", "without"}, "profiled": [...],
+        has ``output_products`` (or ``input_products``): ``{"at_kept_orders": {"with",
+        "without"}, "profiled": [...],
         "without_products": the best one's orders without them, "tried": [kept, with
         products], "kept": bool}`` (scores ``None`` where a run diverged).
     """
     structure, fitted, report = result
-    if structure.products or structure.na == 0 or not applies(s, fitted[1]):
+    if (
+        getattr(structure, kind.field)
+        or not kind.has_lags(structure)
+        or not applies(s, fitted[1], kind)
+    ):
         return result
     if around_zero:
         # Around the units' zero (offset="auto" kept it) a product of two levels is mostly the
@@ -99,7 +140,7 @@ def compare_products(
 
     def profile(c: Structure, products: bool, refined: bool = True) -> _Profile | None:
         try:
-            out = _Profile(dataclasses.replace(c, products=products), prepare, s)
+            out = _Profile(dataclasses.replace(c, **{kind.field: products}), prepare, s)
         except ValueError:  # too few rows for these orders with the products
             return None
         if refined:
@@ -111,12 +152,20 @@ def compare_products(
     # First at the kept orders, with and without them: where they do not pay there, the other
     # structures are not profiled (on the DaISy recordings they paid nowhere, and this costs a
     # quarter of profiling every small structure).
-    at_kept = profile(structure, True), profile(structure, False)
+    at_kept = (profile(structure, True, kind.refined_screen),
+               profile(structure, False, kind.refined_screen))
     if at_kept[0] is None or at_kept[1] is None:
         return result
     screen = {"with": _plain(at_kept[0].best[0]), "without": _plain(at_kept[1].best[0])}
     profiles, linear = [at_kept[0]], at_kept[1]
-    if _pays(at_kept[0], at_kept[1]):
+    pays = _pays(at_kept[0], at_kept[1])
+    if kind.beat_rules:
+        screen["rule_base"] = _plain(kept_score)
+        pays = pays and at_kept[0].best[0] < kept_score
+    if pays and not kind.refined_screen:  # from here on as with a refined screen
+        for p in at_kept:
+            p.refine()
+    if pays:
         try:
             small = candidates(structure)
         except ValueError:  # every small structure diverges on the held-out tail
@@ -124,7 +173,7 @@ def compare_products(
         keys = {(structure.na, structure.nb, structure.nk)}
         others = []
         for c in small:
-            if c.na and (c.na, c.nb, c.nk) not in keys:
+            if kind.has_lags(c) and (c.na, c.nb, c.nk) not in keys:
                 keys.add((c.na, c.nb, c.nk))
                 other = profile(c, True, refined=False)
                 others += [] if other is None else [other]
@@ -142,7 +191,7 @@ def compare_products(
         # also gained).
         linear = profile(best.structure, False) or best
     rival = None
-    if _pays(best, linear):
+    if pays and _pays(best, linear):  # never where the screen refused them
         try:
             rival = rule_base(dataclasses.replace(best.structure, alpha0=best.best[1]))
         except ValueError:  # too few rows for its rule base
@@ -159,9 +208,9 @@ def compare_products(
         "without_products": {**_key(linear.structure), "alpha0": linear.best[1],
                              "score": _plain(linear.best[0])},
         "tried": tried,
-        "kept": kept[0].products,
+        "kept": getattr(kept[0], kind.field),
     }
-    return kept[0], kept[1], {**(kept[2] or report or {}), "output_products": compared}
+    return kept[0], kept[1], {**(kept[2] or report or {}), kind.setting: compared}
 
 
 def _pays(with_products: _Profile, without: _Profile) -> bool:

@@ -338,6 +338,14 @@ class Settings:
         "rules='auto', an operating point (not the units' zero) and no recording of more than "
         "16384 fitted rows; otherwise no products)",
     )
+    input_products: bool | str = _setting(
+        AUTO,
+        Flag(auto=True),
+        "structure",
+        "the products Δ^α u(k-i) Δ^α u(k-j) of each input's (or feature's) own lags in every "
+        "rule's consequent (a static nonlinearity after Δ^α, such as (Δ^α u)²; nothing feeds "
+        "back); 'auto' compares them after the output products, as those are compared",
+    )
     max_order: int = _setting(10, Int(1), "structure", "largest na and nb an 'auto' search tries")
     max_delay: int = _setting(3, Int(0), "structure", "largest delay an 'auto' nk search tries")
     alpha0: float | str = _setting(

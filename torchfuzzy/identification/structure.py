@@ -782,7 +782,8 @@ def alpha_grid(bounds: tuple[float, float]) -> list[float]:
 class Structure:
     """Orders, delays (per input), the starting α, the input-feature basis (``None``: the
     paper's φ) and its number of partition sets (``None``: the settings' own), whether the
-    rules have a constant term and output products, with how they were chosen."""
+    rules have a constant term, output products and input products, with how they were
+    chosen."""
 
     na: int
     nb: tuple[int, ...]
@@ -793,6 +794,7 @@ class Structure:
     bias: bool = False
     feature_sets: int | None = None
     products: bool = False
+    input_products: bool = False
 
 
 def _check_length(

@@ -80,7 +80,10 @@ OUTPUT = Kind("products", "output_products", lambda st: st.na > 0)
 # local to a rule: on the outside reading one rule with them scored half the kept rule base's
 # held-out score or less; on pH and the fractional NARX, where it scored above it, their rule
 # bases lost, and pH's 13 s fit took 4–7 s more to find that out.
-INPUT = Kind("input_products", "input_products", lambda st: sum(st.nb) > 0, False, True)
+INPUT = Kind(
+    "input_products", "input_products", lambda st: sum(st.nb) > 0,
+    refined_screen=False, beat_rules=True,
+)
 # (model, data, resolved) of a structure, before its rule base
 Prepared = tuple[Any, Any, Any]
 
@@ -120,9 +123,9 @@ def compare_products(
     Returns:
         The kept ``(structure, fitted, report)``; where the products were compared, ``report``
         has ``output_products`` (or ``input_products``): ``{"at_kept_orders": {"with",
-        "without"}, "profiled": [...],
-        "without_products": the best one's orders without them, "tried": [kept, with
-        products], "kept": bool}`` (scores ``None`` where a run diverged).
+        "without"} (and, for the input products, "rule_base", the kept one's score),
+        "profiled": [...], "without_products": the best one's orders without them, "tried":
+        [kept, with products], "kept": bool}`` (scores ``None`` where a run diverged).
     """
     structure, fitted, report = result
     if (

@@ -165,7 +165,7 @@ def test_the_setting_takes_auto_yes_no_and_nothing_else():
 def test_input_products_get_no_rule_base_where_one_rule_with_them_loses_to_the_rules():
     """The fractional NARX is nonlinear in Δ^α y(k-1), not in the input: at its kept orders one
     rule with input products beats one rule without (the products stand in for rules there) but
-    scores above the kept rule base, so no rule base is grown with them (on pH that saved 4–7 s
+    scores above the kept rule base, so no rule base is grown with them (on pH that saved 3–7 s
     of a 13 s fit, and its rule base had lost)."""
     u, y, _ = torchfuzzy.fractional_narx(1000, alpha=0.5, excitation="filtered_noise",
                                          noise=0.01, seed=1)

@@ -554,6 +554,12 @@ class FractionalTSModel(nn.Module):
         """The input products' columns from φ's input columns ``phi_u`` ``(..., Σ nb)``."""
         return input_lag_products(phi_u, self._channel_nb)
 
+    def _product_slices(self) -> tuple[slice, slice]:
+        """φ's (and θ's) columns of the output products and of the input products (empty
+        slices where the model has none): after the lags, in that order."""
+        stop = self.n_lagged + len(output_pairs(self.na, self.output_products))
+        return slice(self.n_lagged, stop), slice(stop, self.n_regressors)
+
     def _standardise(self, phi: Tensor) -> Tensor:
         z = phi[..., list(self.antecedent)]
         return (z - self.z_mean.to(phi.dtype)) / self.z_std.to(phi.dtype)
@@ -779,9 +785,9 @@ class FractionalTSModel(nn.Module):
         theta = consequent.theta.detach()
         a = -theta[:, : self.na]
         b = theta[:, self.na : self.n_lagged]
-        n_p = len(output_pairs(self.na, self.output_products))
-        products = theta[:, self.n_lagged : self.n_lagged + n_p] if self.output_products else None
-        inputs = theta[:, self.n_lagged + n_p : self.n_regressors] if self.input_products else None
+        outputs_at, inputs_at = self._product_slices()
+        products = theta[:, outputs_at] if self.output_products else None
+        inputs = theta[:, inputs_at] if self.input_products else None
         if self.n_inputs == 1 and self.features is None:
             b_names = tuple(f"b_l{j}" for j in range(1, self.nb[0] + 1))
         elif self.features is None:

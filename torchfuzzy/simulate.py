@@ -41,7 +41,7 @@ from torch import Tensor
 
 from ._recursion import default_block, recursion
 from .functional import _next_fast_len
-from .regressors import input_pairs, lag_regressor, output_pairs
+from .regressors import lag_regressor, output_pairs
 from .scheduler import _log_memberships, _log_memberships_quadratic
 
 if TYPE_CHECKING:
@@ -219,8 +219,7 @@ def _step_terms(
     theta = consequent.theta.to(phi_u.dtype)
     y_u = phi_u @ theta[:, na : model.n_lagged].T
     if model.input_products:  # functions of the input alone: part of the forcing
-        n_q = len(input_pairs(model._channel_nb))
-        q = theta[:, model.n_regressors - n_q : model.n_regressors]
+        q = theta[:, model._product_slices()[1]]
         y_u = y_u + model._input_products(phi_u) @ q.T
     if model.bias:
         y_u = y_u + theta[:, -1]

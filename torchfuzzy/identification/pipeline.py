@@ -472,8 +472,8 @@ def _structure_and_offset(
             if len(settled) > 1 and structure.report is not None:
                 structure.report["partition_sets"] = settled
     # asked for: every structure compared has them
-    forced = {"products": s.output_products is True, "input_products": s.input_products is True}
-    forced = {field: True for field, on in forced.items() if on}
+    asked = (("products", s.output_products), ("input_products", s.input_products))
+    forced = {field: True for field, setting in asked if setting is True}
     if forced:
         structure = dataclasses.replace(structure, **forced)
         plain = None if plain is None else dataclasses.replace(plain, **forced)

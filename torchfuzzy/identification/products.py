@@ -79,7 +79,7 @@ OUTPUT = Kind("products", "output_products", lambda st: st.na > 0)
 # them must already beat the kept rule base. A static nonlinearity after Δ^α is global, not
 # local to a rule: on the outside reading one rule with them scored half the kept rule base's
 # held-out score or less; on pH and the fractional NARX, where it scored above it, their rule
-# bases lost, and pH's 13 s fit took 4–7 s more to find that out.
+# bases lost, and pH's 13 s fit took 3–7 s more to find that out.
 INPUT = Kind(
     "input_products", "input_products", lambda st: sum(st.nb) > 0,
     refined_screen=False, beat_rules=True,

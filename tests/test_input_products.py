@@ -122,14 +122,15 @@ def test_gradcheck_through_the_input_products():
 
 
 def test_identification_recovers_alpha_and_the_squares_on_the_outside_reading():
-    """Noise-free, the true orders, one rule, both products, around the system's own rest:
-    from α0 = 0.5 the fit reaches α within 0.01 of 0.6 and the square's coefficient
-    p2 b1 = 0.2 as a consequent. (With α0="auto" the start is the linear search's, which has
-    no products and picks α ≈ 0, where the order's sigmoid is flat.)"""
+    """Noise-free, the true orders, one rule, both products asked for, around the system's own
+    rest, α0 by the default ("auto"): the fit reaches α within 0.01 of 0.6 and the square's
+    coefficient p2 b1 = 0.2 as a consequent. (The start is profiled with the products: the
+    linear search's α, which has no product columns, was 1.5e-6 here, where the order's sigmoid
+    is flat, and LM stayed there.)"""
     u, y, _ = torchfuzzy.academic_example(1000, seed=1, noise_var=0.0, square="outside")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model, _ = identify(u[:500, None], y[:500, None], na=2, nb=2, nk=1, alpha0=0.5,
+        model, _ = identify(u[:500, None], y[:500, None], na=2, nb=2, nk=1,
                             bias=False, offset="none", rules=1, input_features="none",
                             output_products=True, input_products=True, progress=False)
     assert abs(float(model.alpha.detach()) - 0.6) <= 0.01

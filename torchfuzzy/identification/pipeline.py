@@ -27,7 +27,7 @@ from .guard import Guard
 from .history import FitHistory
 from .orders import SMALL_ORDER, compare_orders
 from .prediction import prediction_stage
-from .products import INPUT, OUTPUT, compare_products
+from .products import INPUT, OUTPUT, compare_products, start_alpha
 from .recordings import sample_mask, stack_recordings
 from .rules import _plain, initialise
 from .run import Run, TrainingData
@@ -208,6 +208,12 @@ def identify(
                         report = {**(report or {}), "constant_with_rules": constant}
                     return st, fitted, report
 
+                # products asked for by their setting: α from their own profile
+                structure, *others = (
+                    None if st is None else start_alpha(st, prepare, s)
+                    for st in (structure, plain, *coarser)
+                )
+                plain, coarser = others[0], others[1:]
                 structure, fitted, searched = compare_basis(
                     s, rule_base(structure), plain, rule_base, coarser
                 )

@@ -45,7 +45,9 @@ from .rules import _held_out_score, _plain, held_out_scores
 from .settings import AUTO, Settings
 from .structure import Structure, alpha_bracket, alpha_grid, golden_section
 
-__all__ = ["INPUT", "OUTPUT", "PRODUCTS_MARGIN", "Kind", "applies", "compare_products"]
+__all__ = [
+    "INPUT", "OUTPUT", "PRODUCTS_MARGIN", "Kind", "applies", "compare_products", "start_alpha",
+]
 
 # The products must lower the held-out score of the kept rule base by this fraction, as smaller
 # orders, the other constant and a basis must.
@@ -214,6 +216,36 @@ def compare_products(
         "kept": getattr(kept[0], kind.field),
     }
     return kept[0], kept[1], {**(kept[2] or report or {}), kind.setting: compared}
+
+
+def start_alpha(
+    structure: Structure, prepare: Callable[[Structure], Prepared], s: Settings
+) -> Structure:
+    """``structure`` with its α start profiled for its one-rule model with the products it has.
+
+    A structure given the products by their setting (``True``) comes from the linear search,
+    whose α has no product columns and can lie where the products' model has no basin: on the
+    noise-free outside reading of the academic example it was 1.5e-6, where the order's sigmoid
+    is flat, and LM stayed there. So α starts where the one-rule model with them scores best,
+    as the rival of ``"auto"`` does (the report, where there is one, gets
+    ``alpha0_with_products``); a fixed ``alpha0``, a fixed α, or a profile that diverges
+    everywhere leaves the structure as it is."""
+    if not (structure.products or structure.input_products):
+        return structure
+    if s.alpha0 != AUTO or not s.learn_alpha:
+        return structure
+    try:
+        profile = _Profile(structure, prepare, s)
+    except ValueError:  # too few rows for these orders with the products: the fit says so
+        return structure
+    profile.refine()
+    if not math.isfinite(profile.best[0]):
+        return structure
+    score, alpha = profile.best
+    report = structure.report and {
+        **structure.report, "alpha0_with_products": {"alpha0": alpha, "score": _plain(score)}
+    }
+    return dataclasses.replace(structure, alpha0=alpha, report=report)
 
 
 def _pays(with_products: _Profile, without: _Profile) -> bool:

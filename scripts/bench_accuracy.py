@@ -33,7 +33,9 @@ noise-free output (``fit_noise_free``), and each case gives its noise ceiling: t
 noise-free output itself against the measured test part, which no model can be expected to beat
 (with output noise of 1 % of the variance it is about 90 %).
 The peers (the ``bench`` extra) are skipped, with a row that says so, when not installed.
-Everything runs on one thread (see THREADS).
+Everything runs on one thread (see THREADS), after a warm-up run of every method on a short
+known system (``warm_up``; its seconds in ``meta``), so that no case's fit time carries what the
+process pays once.
 
     python scripts/bench_accuracy.py [--data DIR] [--out runs/bench_accuracy] [--only NAME ...]
         [--methods NAME ...] [--seeds 1 2 3] [--repeat N] [--quick]
@@ -481,6 +483,19 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def warm_up(methods: Sequence[str]) -> float:
+    """Run every method once on a short known system under the quick grid, unscored, and return
+    the seconds it took: what a process pays once (imports that torch and the peers make on
+    first use: torch.func's Jacobians pull in sympy, about 2 s) then counts against no case, so
+    a case's fit time does not depend on whether it runs first."""
+    t0 = time.perf_counter()
+    u, y, y0 = torchfuzzy.fractional_hammerstein(QUICK["synthetic_n"], alpha=0.5, seed=0)
+    case = Case("warm_up", "synthetic", u.numpy()[:, None], y.numpy(), {}, y0.numpy())
+    for method in methods:
+        run_method(method, case, QUICK)
+    return time.perf_counter() - t0
+
+
 def merge_repeats(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """One row from a method's repeated runs of a case: the first run's scores, the median
     fit time, every run's time, and whether the runs agree (same status and test scores)."""
@@ -674,6 +689,7 @@ def run(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentPars
         if not cases:
             parser.error(f"--only {' '.join(args.only)} matches no case")
 
+    meta["warm_up_seconds"] = warm_up(args.methods)
     results = []
     for i, case in enumerate(cases, 1):
         n_train = split_half(len(case.y))

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 import pytest
@@ -117,8 +118,10 @@ def test_bench_gl_tiny(tmp_path):
 QUICK_CASE = "hammerstein_tanh_a0.3_steps_s1"
 
 
-def _run_bench_accuracy(tmp_path: Path, methods: list[str]) -> tuple[dict, str]:
-    bench = load_script("bench_accuracy")
+def _run_bench_accuracy(
+    tmp_path: Path, methods: list[str], bench: Any = None
+) -> tuple[dict, str]:
+    bench = bench or load_script("bench_accuracy")
     out = tmp_path / "accuracy"
     returned = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--methods", *methods,
                            "--data", str(tmp_path / "no_recordings"), "--out", str(out)])
@@ -169,6 +172,26 @@ def test_bench_accuracy_quick_numpy_and_fuzzy(tmp_path, capsys):
     for row in rows.values():
         if row["status"] == "ok":
             assert row["fit_noise_free"] <= 100.0 and row["rmse_noise_free"] > 0.0
+
+
+def test_bench_accuracy_warms_every_method_up_before_the_first_case(tmp_path, monkeypatch):
+    """What a process pays once (torch.func's first Jacobian imports sympy) is paid by a warm-up
+    run of each method, so the first case's fit time is not inflated by it; the warm-up is not
+    a row of the results."""
+    bench = load_script("bench_accuracy")
+    calls = []
+    real = bench.run_method
+
+    def recorded(method, case, grid):
+        calls.append((case.name, method))
+        return real(method, case, grid)
+
+    monkeypatch.setattr(bench, "run_method", recorded)
+    doc, _ = _run_bench_accuracy(tmp_path, ["arx", "fuzzy_1rule"], bench)
+    assert calls == [("warm_up", "arx"), ("warm_up", "fuzzy_1rule"),
+                     (QUICK_CASE, "arx"), (QUICK_CASE, "fuzzy_1rule")]
+    assert [c["name"] for c in doc["cases"]] == [QUICK_CASE]
+    assert doc["meta"]["warm_up_seconds"] > 0.0
 
 
 def test_bench_accuracy_repeat_times_every_method_in_rounds(tmp_path):

@@ -11,6 +11,7 @@ from torchfuzzy import FractionalTSModel, identify
 from torchfuzzy.identification.guard import (
     Guard,
     holdout_free_run_cost,
+    impulse_responses,
     local_models_stable,
 )
 from torchfuzzy.identification.run import TrainingData
@@ -30,6 +31,25 @@ def test_local_stability_matches_the_integer_order_oracle():
     assert local_models_stable(_one_rule(-0.9, 1e-6))
     assert not local_models_stable(_one_rule(1.05, 1e-6))
     assert not local_models_stable(_one_rule(-1.2, 1e-6))
+
+
+def test_the_impulse_responses_are_the_recursions():
+    """h(k) = Σ_{d=1..k} g(d) h(k-d), h(0) = 1: θ^k for g = θ at lag 1 (the analytic oracle),
+    and the recursion itself, step by step, for dense random g of several rules at once and a
+    length that is not a power of two."""
+    n = 300
+    g = torch.zeros(2, n, dtype=torch.float64)
+    g[0, 1], g[1, 1] = 0.9, -1.1
+    k = torch.arange(n, dtype=torch.float64)
+    expected = torch.stack([0.9**k, (-1.1) ** k])
+    torch.testing.assert_close(impulse_responses(g), expected, rtol=1e-10, atol=1e-12)
+    gen = torch.Generator().manual_seed(0)
+    g = torch.randn(3, n, dtype=torch.float64, generator=gen) / torch.arange(1.0, n + 1) ** 2
+    h = torch.zeros(3, n, dtype=torch.float64)
+    h[:, 0] = 1.0
+    for j in range(1, n):
+        h[:, j] = (g[:, 1 : j + 1] * h[:, :j].flip(-1)).sum(-1)
+    torch.testing.assert_close(impulse_responses(g), h, rtol=1e-9, atol=1e-9 * h.abs().max())
 
 
 def test_local_stability_of_a_fractional_rule():

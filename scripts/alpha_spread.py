@@ -6,9 +6,13 @@ feature, the output product, one rule, no constant; SPEC §5.1), on the first ha
 seed's 1000 samples, with the paper's output noise (variance 0.01) and without, around the
 training means (the default operating point) and around the units' zero (where the system
 rests). Issue 11 asks |α̂ − 0.6| <= 0.03 on each of seeds 1–5 with the noise and <= 0.01
-without: this says how often the best possible estimate meets that.
+without: this says how often the best possible estimate meets that. With ``--structure
+default`` the fit is ``identify`` with its defaults instead (structure, basis, products, rules
+and operating point all chosen on the training part), the same seeds with and without noise:
+what a user gets.
 
-    python scripts/alpha_spread.py [--seeds 1-20] [--n 1000] [--out runs/alpha_spread]
+    python scripts/alpha_spread.py [--seeds 1-20] [--n 1000] [--structure true|default]
+        [--out runs/alpha_spread]
 
 Writes OUT/metrics.json (every α̂, and per setting its mean, standard deviation, the count
 within the tolerance, seeds 1–5 alone) and OUT/results.txt (the printed table).
@@ -20,6 +24,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import time
 import warnings
 from datetime import datetime, timezone
@@ -36,6 +41,9 @@ TRUE_STRUCTURE = {"na": 2, "nb": 2, "nk": 1, "rules": 1, "input_features": "poly
 # (noise variance, issue 11's tolerance on |α̂ - 0.6|)
 NOISE = {"paper noise": (0.01, 0.03), "no noise": (0.0, 0.01)}
 OFFSETS = ("mean", "none")
+# --structure: the settings of each fit, and the operating points it is run around ("auto":
+# identify's own choice)
+STRUCTURES = {"true": (TRUE_STRUCTURE, OFFSETS), "default": ({}, ("auto",))}
 ISSUE_SEEDS = (1, 2, 3, 4, 5)
 
 
@@ -47,9 +55,12 @@ def seeds_arg(text: str) -> list[int]:
     return [int(p) for p in text.split(",")]
 
 
-def estimate(seed: int, n: int, noise_var: float, offset: str) -> float | None:
-    """α̂ of the true structure on the first half; ``None`` where the seed's input drives the
-    system out of its basin within ``n`` samples (``academic_example`` refuses it)."""
+def estimate(
+    seed: int, n: int, noise_var: float, offset: str, settings: dict = TRUE_STRUCTURE
+) -> float | None:
+    """α̂ of ``identify(..., **settings)`` on the first half; ``None`` where the seed's input
+    drives the system out of its basin within ``n`` samples (``academic_example`` refuses
+    it)."""
     try:
         u, y, _ = torchfuzzy.academic_example(n, seed, noise_var)
     except ValueError:
@@ -58,7 +69,7 @@ def estimate(seed: int, n: int, noise_var: float, offset: str) -> float | None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model, _ = torchfuzzy.identify(u[:half], y[:half], offset=offset, progress=False,
-                                       **TRUE_STRUCTURE)
+                                       **settings)
     return float(model.alpha.detach())
 
 
@@ -101,24 +112,28 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=seeds_arg, default=seeds_arg("1-20"))
     p.add_argument("--n", type=int, default=1000, help="samples per seed (half train)")
+    p.add_argument("--structure", choices=sorted(STRUCTURES), default="true",
+                   help="the system's own structure, or identify's defaults (module docstring)")
     p.add_argument("--out", type=Path, default=Path("runs/alpha_spread"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     started = time.perf_counter()
+    settings, offsets = STRUCTURES[args.structure]
     results = {}
     for name, (noise_var, tolerance) in NOISE.items():
-        for offset in OFFSETS:
-            alphas = {s: estimate(s, args.n, noise_var, offset) for s in args.seeds}
+        for offset in offsets:
+            alphas = {s: estimate(s, args.n, noise_var, offset, settings) for s in args.seeds}
             results[f"{name} / {offset}"] = summary(alphas, tolerance)
             print(f"{name}, offset={offset}: done", flush=True)
     text = table(results)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
-    meta = {"command": "python scripts/alpha_spread.py", "argv": argv,
+    meta = {"command": "python scripts/alpha_spread.py",
+            "argv": sys.argv[1:] if argv is None else argv,
             "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
             "torch": torch.__version__, "seconds": time.perf_counter() - started,
-            "structure": TRUE_STRUCTURE, "n": args.n}
+            "structure": settings if settings else "identify's defaults", "n": args.n}
     (args.out / "metrics.json").write_text(json.dumps({"meta": meta, "results": results},
                                                       indent=2))
     (args.out / "results.txt").write_text(text + "\n")

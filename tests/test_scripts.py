@@ -8,11 +8,12 @@ import math
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
+from types import ModuleType, SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from torchfuzzy.cli import main
 
@@ -482,3 +483,25 @@ def test_alpha_spread_tiny(tmp_path):
     assert all(abs(a - 0.6) < 1e-4 for a in exact["alpha"].values())
     assert json.loads((out / "metrics.json").read_text())["results"] == results
     assert "no noise" in (out / "results.txt").read_text()
+
+
+def test_alpha_spread_of_the_default_pipeline_passes_identify_nothing(tmp_path, monkeypatch):
+    """--structure default: identify with its own defaults (the operating point its own "auto"),
+    once per seed and noise level, and the report says so."""
+    script = load_script("alpha_spread")
+    calls = []
+
+    def identify(u, y, **settings):
+        calls.append(settings)
+        return SimpleNamespace(alpha=torch.tensor(0.6 + 0.001 * len(calls))), None
+
+    monkeypatch.setattr(script.torchfuzzy, "identify", identify)
+    out = tmp_path / "spread"
+    results = script.main(["--structure", "default", "--seeds", "1-2", "--n", "200",
+                           "--out", str(out)])
+    assert calls == [{"offset": "auto", "progress": False}] * 4
+    assert set(results) == {"paper noise / auto", "no noise / auto"}
+    assert results["paper noise / auto"]["within"] == 2  # 0.601, 0.602 within 0.03
+    assert results["no noise / auto"]["within"] == 2  # 0.603, 0.604 within 0.01
+    meta = json.loads((out / "metrics.json").read_text())["meta"]
+    assert meta["structure"] == "identify's defaults"

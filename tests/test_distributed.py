@@ -28,8 +28,9 @@ pytestmark = pytest.mark.skipif(
 
 SMALL = {"max_order": 2, "max_delay": 1, "max_iter": 4, "sim_max_iter": 3, "progress": False}
 CONFIGS = {
-    # LM with variable projection, a fixed rule base, the simulation stage on full runs
-    "lm": {"rules": 3, "guard": False},
+    # LM with variable projection, a fixed rule base, the simulation stage on full runs, output
+    # products asked for (their α start profiled on every process's recordings)
+    "lm": {"rules": 3, "guard": False, "output_products": True},
     # rule growth, input features, the guard, torch optimisers, windowed free runs
     "optimisers": {"input_features": "auto", "solver": "lbfgs", "sim_solver": "adam",
                    "sim_window": 64},

@@ -5,6 +5,7 @@ refusing them where it does not."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -13,7 +14,9 @@ import torch
 
 import torchfuzzy
 from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy.identification.pipeline import _every_small
 from torchfuzzy.identification.settings import Settings
+from torchfuzzy.identification.structure import Structure
 from torchfuzzy.regressors import lag_products, output_pairs
 
 from .product_checks import (
@@ -133,6 +136,33 @@ def test_auto_keeps_products_where_the_plant_has_them_and_refuses_them_where_not
     assert not model.output_products and not model.input_products
     assert history.structure["output_products"]["kept"] is False
     assert history.structure["input_products"]["kept"] is False
+
+
+def test_the_products_profile_every_small_structure():
+    """The linear search cannot score the products, so its ranking is no filter for them: on
+    the academic example's seed 3 the system's own na = nb = 2 was not among its five best
+    small structures. Every structure of orders up to SMALL_ORDER is profiled with them (the
+    ranking first), and with the system's orders α comes within 0.03 of the truth (0.640 when
+    only the ranking was)."""
+    u, y, _ = torchfuzzy.academic_example(1000, seed=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, history = identify(u[:500, None], y[:500, None], progress=False)
+    profiled = {(p["na"], tuple(p["nb"])) for p in history.structure["output_products"]["profiled"]}
+    assert {(a, (b,)) for a in (1, 2, 3) for b in (1, 2, 3)} <= profiled
+    assert (model.na, model.nb) == (2, (2,)) and model.output_products
+    assert abs(float(model.alpha.detach()) - 0.6) <= 0.03
+
+
+def test_every_small_structure_comes_after_the_ranking_without_repeats():
+    st = Structure(4, (6, 6), (1, 0), 0.5, {"x": 1}, features="poly", bias=True, products=True)
+    ranked = [dataclasses.replace(st, na=2, nb=(3, 3), report=None)]
+    every = _every_small(st, ranked)
+    assert every[0] is ranked[0] and len(every) == 9
+    assert {(c.na, c.nb) for c in every} == {(a, (b, b)) for a in (1, 2, 3) for b in (1, 2, 3)}
+    assert [c.na + c.nb[0] for c in every[1:]] == sorted(c.na + c.nb[0] for c in every[1:])
+    assert all(c.nk == (1, 0) and c.features == "poly" and c.bias and c.products
+               and c.report is None for c in every[1:])
 
 
 def test_auto_compares_no_products_around_the_units_zero():

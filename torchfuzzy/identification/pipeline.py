@@ -218,7 +218,13 @@ def identify(
                     s, rule_base(structure), plain, rule_base, coarser
                 )
                 def small_with_products(st: Structure) -> list[Structure]:
-                    return smaller(st) if s.na == AUTO and s.nb == AUTO else []
+                    if s.na != AUTO or s.nb != AUTO:
+                        return []
+                    try:
+                        ranked = smaller(st)
+                    except ValueError:  # every small structure diverges without the products
+                        ranked = []
+                    return _every_small(st, ranked)
 
                 result = (structure, fitted, searched)
                 for kind in (OUTPUT, INPUT):  # the output products, then the inputs'
@@ -517,6 +523,22 @@ SCREEN_BASIS = "poly"
 # that model is the same in any units, the units' zero depends on where they put it, and a
 # constant is one more parameter, so a near-tie goes to the former.
 OFFSET_MARGIN = 0.02
+
+
+def _every_small(st: Structure, ranked: list[Structure]) -> list[Structure]:
+    """Every structure of orders up to ``SMALL_ORDER`` at ``st``'s delays, basis, constant and
+    products, those of ``ranked`` (the linear search's best) first, the rest fewest lags first.
+    The products' comparison profiles them all: the linear search cannot score the products,
+    so its five best are no filter for them (on the academic example's seed 3 the system's own
+    na = nb = 2 was not among them)."""
+    listed = {(c.na, c.nb) for c in ranked}
+    orders = range(1, SMALL_ORDER + 1)
+    rest = [
+        dataclasses.replace(st, na=a, nb=(b,) * len(st.nb), report=None)
+        for a, b in sorted(itertools.product(orders, orders), key=sum)
+        if (a, (b,) * len(st.nb)) not in listed
+    ]
+    return ranked + rest
 
 
 def _smaller_structures(

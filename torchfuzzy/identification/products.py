@@ -114,8 +114,9 @@ def compare_products(
     Args:
         s: the settings.
         result: ``(structure, fitted, report)`` of the kept rule base.
-        candidates: the small structures to give the products, best first by the linear search
-            (called only where the products are compared).
+        candidates: the small structures to give the products (the pipeline's: every one of
+            orders up to ``SMALL_ORDER``, the linear search's best first), called only where the
+            screen at the kept orders passes.
         prepare: builds a structure's model and data (without rules).
         rule_base: grows and schedules a structure's rule base, as the kept one's was.
         around_zero: the fit works around the units' zero (``offset="none"``, or ``"auto"``

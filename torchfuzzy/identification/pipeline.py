@@ -184,6 +184,7 @@ def identify(
             with _phase(show and s.rules == "auto", "rule search", "rule counts") as tick:
 
                 def initialised(st: Structure) -> tuple:
+                    st = start_alpha(st, prepare, s)  # products asked for: their own α start
                     model, data, resolved = prepare(st)
                     torch.manual_seed(s.seed)  # each structure's rule search from one state
                     return model, data, resolved, initialise(model, data, s, resolved, tick)
@@ -208,12 +209,6 @@ def identify(
                         report = {**(report or {}), "constant_with_rules": constant}
                     return st, fitted, report
 
-                # products asked for by their setting: α from their own profile
-                structure, *others = (
-                    None if st is None else start_alpha(st, prepare, s)
-                    for st in (structure, plain, *coarser)
-                )
-                plain, coarser = others[0], others[1:]
                 structure, fitted, searched = compare_basis(
                     s, rule_base(structure), plain, rule_base, coarser
                 )

@@ -222,18 +222,21 @@ def compare_products(
 def start_alpha(
     structure: Structure, prepare: Callable[[Structure], Prepared], s: Settings
 ) -> Structure:
-    """``structure`` with its α start profiled for its one-rule model with the products it has.
+    """``structure`` with its α start profiled for its one-rule model with the products it has,
+    where their setting asks for them (``True``).
 
-    A structure given the products by their setting (``True``) comes from the linear search,
-    whose α has no product columns and can lie where the products' model has no basin: on the
-    noise-free outside reading of the academic example it was 1.5e-6, where the order's sigmoid
-    is flat, and LM stayed there. So α starts where the one-rule model with them scores best,
-    as the rival of ``"auto"`` does (the report, where there is one, gets
-    ``alpha0_with_products``); a fixed ``alpha0``, a fixed α, or a profile that diverges
-    everywhere leaves the structure as it is."""
-    if not (structure.products or structure.input_products):
-        return structure
-    if s.alpha0 != AUTO or not s.learn_alpha:
+    Such a structure comes from the linear search, whose α has no product columns and can lie
+    where the products' model has no basin: on the noise-free outside reading of the academic
+    example it was 1.5e-6, where the order's sigmoid is flat, and LM stayed there. So α starts
+    where the one-rule model with them scores best, as the rival of ``"auto"`` does (which
+    comes with that start, so is left alone). The pipeline calls it for every structure it
+    grows a rule base for: the kept one, the bases', the other constant's and the smaller
+    orders'. A fixed ``alpha0``, a fixed α, or a profile that diverges everywhere leaves the
+    structure as it is."""
+    asked = (structure.products and s.output_products is True) or (
+        structure.input_products and s.input_products is True
+    )
+    if not asked or s.alpha0 != AUTO or not s.learn_alpha:
         return structure
     try:
         profile = _Profile(structure, prepare, s)
@@ -242,11 +245,7 @@ def start_alpha(
     profile.refine()
     if not math.isfinite(profile.best[0]):
         return structure
-    score, alpha = profile.best
-    report = structure.report and {
-        **structure.report, "alpha0_with_products": {"alpha0": alpha, "score": _plain(score)}
-    }
-    return dataclasses.replace(structure, alpha0=alpha, report=report)
+    return dataclasses.replace(structure, alpha0=profile.best[1])
 
 
 def _pays(with_products: _Profile, without: _Profile) -> bool:

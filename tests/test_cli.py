@@ -65,6 +65,9 @@ def test_fit_writes_every_result(fitted: Path, data_csv: Path) -> None:
     assert [p.name for p in fitted.parent.iterdir()] == ["run"], "no staging folder, no lock"
     metrics = json.loads((fitted / "metrics.json").read_text())
     assert metrics["n_rules"] == 2 and 0 < metrics["alpha"] < 1.5
+    spread = metrics["alpha_uncertainty"]  # on the training part
+    assert spread["alpha"] == metrics["alpha"] and spread["n_rows"] == N // 2 - 2
+    assert (spread["se"] > 0 and spread["reason"] is None) or spread["reason"]
     assert metrics["n_train"] == N // 2 and metrics["n_test"] == N - N // 2
     for part in ("train", "test"):
         for mode in ("prediction", "simulation"):
@@ -91,6 +94,8 @@ def test_fit_prints_the_summary(data_csv: Path, tmp_path: Path,
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["n_train"] == round(0.6 * N)
     assert not (out / "io.png").exists() and "baselines" not in metrics
+    se = metrics["alpha_uncertainty"]["se"]
+    assert se is None or f"α̂ = {metrics['alpha']:.4f} ± {se:.4f} (standard error)" in text
 
 
 def test_fit_refuses_to_overwrite_without_force(

@@ -72,6 +72,7 @@ def _summary(model: tf.FractionalTSModel, history) -> dict:
         "records": [(r["stage"], r["cost"], r["holdout"], r["alpha"]) for r in history.records],
         "structure": history.structure,
         "guard": history.guard,
+        "alpha_uncertainty": history.alpha_uncertainty,
     }
 
 
@@ -103,6 +104,7 @@ def _assert_same_fit(one: dict, other: dict) -> None:
         assert all(_close(a, b) for a, b in zip(v1, v2)), (s1, v1, v2)
     assert _structures_close(one["structure"], other["structure"])
     assert _structures_close(one["guard"], other["guard"])
+    assert _structures_close(one["alpha_uncertainty"], other["alpha_uncertainty"])
 
 
 def _structures_close(a, b) -> bool:

@@ -44,9 +44,11 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "identification": (
         "FOCUSES",
         "SOLVERS",
+        "AlphaUncertainty",
         "FitHistory",
         "FractionalTSRegressor",
         "Settings",
+        "alpha_uncertainty",
         "identify",
     ),
     "metrics": ("error_range", "fit_percent", "mse", "report", "rmse"),

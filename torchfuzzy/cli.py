@@ -477,6 +477,13 @@ def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
 
 
 # -- commands --------------------------------------------------------------------------------
+def _alpha_text(result: dict) -> str:
+    """α̂ with its standard error on the training data where the fit gave one."""
+    se = (result.get("alpha_uncertainty") or {}).get("se")
+    text = f"α̂ = {result['alpha']:.4f}"
+    return text if se is None else f"{text} ± {se:.4f} (standard error)"
+
+
 def _tensorboard_hint(out: Path) -> None:
     print(f"TensorBoard: tensorboard --logdir {shlex.quote(str(out / 'tensorboard'))}")
 
@@ -498,7 +505,7 @@ def _demo(args: argparse.Namespace) -> int:
     )
     print(format_summary(result))
     print(
-        f"α̂ = {result['alpha']:.4f} (true 0.6), {result['n_rules']} rules, fit in "
+        f"{_alpha_text(result)} (true 0.6), {result['n_rules']} rules, fit in "
         f"{result['fit_seconds']:.2f} s ({time.perf_counter() - started:.1f} s in all, with "
         f"the baselines and figures); results in {args.out}/"
     )
@@ -598,7 +605,7 @@ def _fit(args: argparse.Namespace) -> int:
     print(
         f"structure na={st['na']} nb={st['nb']} nk={st['nk']}{features}, operating point "
         f"u0={[round(v, 6) for v in st['operating_point']['u0']]} "
-        f"y0={st['operating_point']['y0']:.6g}; α̂ = {result['alpha']:.4f}, "
+        f"y0={st['operating_point']['y0']:.6g}; {_alpha_text(result)}, "
         f"{result['n_rules']} rules, fit in {result['fit_seconds']:.2f} s "
         f"({time.perf_counter() - started:.1f} s in all{extras}); "
         f"results in {out}/"
@@ -764,7 +771,7 @@ def _fit_recordings(args: argparse.Namespace, device: str, started: float) -> in
             shown = "diverged" if rec["simulation"].get("diverged") else _number(fit, ".2f")
             print(f"{part:<10} {rec['name']}: free-run fit {shown} %")
     print(
-        f"α̂ = {result['alpha']:.4f}, {result['n_rules']} rules, fit in "
+        f"{_alpha_text(result)}, {result['n_rules']} rules, fit in "
         f"{result['fit_seconds']:.2f} s ({time.perf_counter() - started:.1f} s in all); "
         f"results in {args.out}/"
     )

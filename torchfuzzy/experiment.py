@@ -550,6 +550,8 @@ def _fit_details(model: FractionalTSModel, history: FitHistory, settings: dict) 
             "search": history.structure,
         },
         "guard": history.guard,
+        # how closely the training data determine α̂ (standard error, 95 % interval)
+        "alpha_uncertainty": history.alpha_uncertainty,
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()},
         "machine": _machine(),
     }

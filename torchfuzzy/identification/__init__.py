@@ -10,7 +10,8 @@ The pipeline reads as its stages, one file each:
 - :mod:`.solvers` (``SOLVERS``), :mod:`.objective` (residuals, stop reasons), :mod:`.run`
   (records, logging, progress), :mod:`.checkpoint` (save and resume);
 - :mod:`.pipeline` — :func:`identify`, which composes them (``STAGES``);
-- :mod:`.alpha_start` — the α profile; :mod:`.estimator` — the scikit-learn style wrapper.
+- :mod:`.alpha_start` — the α profile; :mod:`.uncertainty` — α's standard error;
+  :mod:`.estimator` — the scikit-learn style wrapper.
 """
 
 from __future__ import annotations
@@ -21,14 +22,17 @@ from .history import FitHistory
 from .pipeline import STAGES, identify
 from .settings import FOCUSES, Settings
 from .solvers import SOLVERS
+from .uncertainty import AlphaUncertainty, alpha_uncertainty
 
 __all__ = [
     "FOCUSES",
     "SOLVERS",
     "STAGES",
+    "AlphaUncertainty",
     "FitHistory",
     "FractionalTSRegressor",
     "Settings",
     "alpha_profile",
+    "alpha_uncertainty",
     "identify",
 ]

@@ -28,6 +28,9 @@ class FitHistory:
         antecedents: with ``antecedent="auto"``, each candidate's φ ``columns``, their
             ``names``, its ``n_rules`` and held-out ``score`` (empty where one rule was all
             the data allowed, or the antecedent was given).
+        alpha_uncertainty: α's standard error and 95 % interval on the training data
+            (:class:`~torchfuzzy.identification.uncertainty.AlphaUncertainty` as a dict:
+            ``alpha``, ``se``, ``ci95``, ``n_rows``, ``n_parameters``, ``rms``, ``reason``).
     """
 
     records: list[dict] = field(default_factory=list)
@@ -39,6 +42,7 @@ class FitHistory:
     structure: dict | None = None
     guard: dict | None = None
     antecedents: list[dict] = field(default_factory=list)
+    alpha_uncertainty: dict | None = None
 
     def alpha_trace(self) -> list[float]:
         """α after each iteration, all stages in order."""

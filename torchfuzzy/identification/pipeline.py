@@ -34,6 +34,7 @@ from .run import Run, TrainingData
 from .settings import AUTO, Settings, settings_doc
 from .simulation import simulation_stage
 from .structure import Structure, choose_structure
+from .uncertainty import uncertainty_of
 
 __all__ = ["STAGES", "Stage", "identify"]
 
@@ -124,7 +125,9 @@ def identify(
     {settings}
 
         Returns:
-            ``(model, history)``: the fitted :class:`FractionalTSModel` and a :class:`FitHistory`.
+            ``(model, history)``: the fitted :class:`FractionalTSModel` and a :class:`FitHistory`,
+            whose ``alpha_uncertainty`` says how closely the training data determine α̂ (its
+            standard error and 95 % interval, :mod:`.uncertainty`).
 
         Raises:
             TypeError, ValueError: bad data (NaN, mismatched shapes, too short; naming the
@@ -259,6 +262,10 @@ def identify(
             guard_state = None if ckpt is None else ckpt.get("guard")
             run.guard = Guard(model, data, s.ridge, guard_state, stable_rules=s.stable_rules)
         model = _run_stages(run, data, stage, stage_state)
+        # on the training data, in the deviations the whole fit ran in
+        history.alpha_uncertainty = uncertainty_of(
+            model, data.u, data.y, data.lengths, s.learn_alpha
+        ).to_dict()
         history.fit_seconds = run.elapsed()
         model.set_operating_point(u0, y0)
         model.zero_grad(set_to_none=True)

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchfuzzy import FOCUSES, SOLVERS, identify
-from torchfuzzy.identification import STAGES, objective
+from torchfuzzy.identification import STAGES, objective, refit
 from torchfuzzy.identification.rules import SCORERS
 from torchfuzzy.identification.run import TrainingData
 from torchfuzzy.identification.settings import FOCUSES as DECLARED_FOCUSES
@@ -22,14 +22,14 @@ STOP_REASONS = {
     getattr(objective, name)
     for name in objective.__all__
     if name.isupper() and isinstance(getattr(objective, name), str)
-} | {"lam_max", "nonfinite_jacobian"}  # Levenberg–Marquardt's own
+} | {"lam_max", "nonfinite_jacobian", refit.UNSTABLE}  # LM's own, and a refused refit's
 
 
 def test_registries_and_declared_choices_agree():
     assert tuple(SOLVERS) == SOLVER_NAMES
     assert all(isinstance(s, Solver) for s in SOLVERS.values())
     assert FOCUSES == DECLARED_FOCUSES
-    assert list(STAGES) == ["prediction", "simulation"]
+    assert list(STAGES) == ["prediction", "simulation", "refit"]
 
 
 # Solver settings that make every solver take real steps on the small problem.
@@ -44,9 +44,10 @@ def test_every_solver_runs_every_stage_and_lowers_its_cost(data, solver, stage):
     key = "solver" if stage == "prediction" else "sim_solver"
     settings = {**SMALL, "rules": 2, "rel_tol": 0.0, "patience": 100, **SOLVER_SETTINGS[solver]}
     settings.update(
-        {key: solver, "max_iter": 4, "sim_max_iter": 3, "focus": "simulation"}
-        if stage == "simulation"
-        else {key: solver, "max_iter": 4, "focus": "prediction"}
+        {key: solver, "max_iter": 4, "focus": "prediction"}
+        if stage == "prediction"
+        else {key: solver, "max_iter": 4, "sim_max_iter": 3, "focus": "simulation",
+              "refit": stage == "refit"}
     )
     model, history = identify(*data, **settings)
     recs = [r for r in history.records if r["stage"] == stage]

@@ -7,6 +7,7 @@ The pipeline reads as its stages, one file each:
 - :mod:`.prediction` — α and widths on the one-step cost (LM with variable projection, or a
   torch optimiser alternating with LS);
 - :mod:`.simulation` — α, widths and θ on the free-run error;
+- :mod:`.refit` — the same on every training row, to convergence (``refit=True``);
 - :mod:`.solvers` (``SOLVERS``), :mod:`.objective` (residuals, stop reasons), :mod:`.run`
   (records, logging, progress), :mod:`.checkpoint` (save and resume);
 - :mod:`.pipeline` — :func:`identify`, which composes them (``STAGES``);

@@ -29,6 +29,7 @@ from .orders import SMALL_ORDER, compare_orders
 from .prediction import prediction_stage
 from .products import INPUT, OUTPUT, compare_products, start_alpha
 from .recordings import sample_mask, stack_recordings
+from .refit import refit_stage
 from .rules import _plain, initialise
 from .run import Run, TrainingData
 from .settings import AUTO, Settings, settings_doc
@@ -42,11 +43,13 @@ __all__ = ["STAGES", "Stage", "identify"]
 @dataclass(frozen=True)
 class Stage:
     """A stage of the pipeline: ``run(run, data, stage_state) -> stop reason``, whether the
-    settings enable it, and its iteration cap (for the progress bar)."""
+    settings enable it, its iteration cap (for the progress bar), and whether the guard keeps
+    it only where it lowers the held-out free-run error (the refit fits those rows itself)."""
 
     run: Callable[[Run, TrainingData, dict | None], str]
     enabled: Callable[[Settings], bool]
     iterations: Callable[[Settings], int]
+    guarded: bool = True
 
 
 # In order. A checkpoint names the stage to run next; each stage's reason goes into
@@ -57,6 +60,12 @@ STAGES: dict[str, Stage] = {
         simulation_stage,
         lambda s: s.focus == "simulation" and s.sim_max_iter > 0,
         lambda s: s.sim_max_iter,
+    ),
+    "refit": Stage(
+        refit_stage,
+        lambda s: s.refit and s.sim_max_iter > 0,
+        lambda s: s.sim_max_iter,
+        guarded=False,
     ),
 }
 
@@ -85,9 +94,10 @@ def identify(
         the rules (SKFCM centres, widths and, with ``rules="auto"``, the count scored on a held-out
         tail of the training rows); θ by weighted global least squares (eq 20); then the stages of
         ``STAGES`` that the settings enable — the prediction stage (α and widths on the one-step
-        cost, eqs 21–24) and, with ``focus="simulation"``, the simulation stage (α, widths and θ on
-        the free-run error). Every stage accepts only finite steps and keeps the iterate with the
-        best held-out cost, so the returned model is never NaN.
+        cost, eqs 21–24), with ``focus="simulation"`` the simulation stage (α, widths and θ on
+        the free-run error) and, with ``refit=True``, the refit (the same on every training row,
+        to convergence: :mod:`.refit`). Every stage accepts only finite steps and keeps the
+        iterate with the best held-out cost, so the returned model is never NaN.
 
         Several recordings: give ``u`` as a list of ``(u, y)`` pairs (and no ``y``), each
         ``(time, n_inputs)``/``(time,)`` or ``(1, time, ·)`` and of any length. Each is its own
@@ -283,10 +293,11 @@ def _run_stages(
         for i in range(names.index(stage) if stage in STAGES else len(names), len(names)):
             name, st = names[i], STAGES[names[i]]
             if st.enabled(s):
-                if guard is not None and stage_state is None:  # not when resuming mid-stage
+                guarded = guard is not None and st.guarded
+                if guarded and stage_state is None:  # not when resuming mid-stage
                     guard.before(model)
                 history.stop_reasons[name] = st.run(run, data, stage_state)
-                if guard is not None:
+                if guarded:
                     guard.after(name, model)
             stage_state = None
             run.save(names[i + 1] if i + 1 < len(names) else DONE, None)

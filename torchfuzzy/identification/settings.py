@@ -442,6 +442,17 @@ class Settings:
     sim_max_iter: int = _setting(
         30, Int(0), "simulation", "iteration cap of the simulation stage"
     )
+    refit: bool = _setting(
+        False,
+        Flag(),
+        "simulation",
+        "after every choice, refine α, the widths and θ on the free-run error of all the "
+        "training rows, fitted and held out, until Levenberg–Marquardt converges (the "
+        "output-error estimate: on a known structure α's spread halves, and its standard error "
+        "then describes it); refused where a local model turns unstable or the held-out error "
+        "rises. Nothing held out judges it, so it is off by default: for a known structure and "
+        "an order to estimate",
+    )
     sim_window: int | str | None = _setting(
         AUTO,
         Int(2, optional=True, auto=True),

@@ -9,13 +9,19 @@ rests). Issue 11 asks |α̂ − 0.6| <= 0.03 on each of seeds 1–5 with the noi
 without: this says how often the best possible estimate meets that. With ``--structure
 default`` the fit is ``identify`` with its defaults instead (structure, basis, products, rules
 and operating point all chosen on the training part), the same seeds with and without noise:
-what a user gets.
+what a user gets. ``--refit`` adds ``refit=True`` to either: α, widths and θ refined at the end
+on the free-run error of every training row (the output-error estimate).
 
     python scripts/alpha_spread.py [--seeds 1-20] [--n 1000] [--structure true|default]
-        [--out runs/alpha_spread]
+        [--refit] [--out runs/alpha_spread]
 
-Writes OUT/metrics.json (every α̂, and per setting its mean, standard deviation, the count
-within the tolerance, seeds 1–5 alone) and OUT/results.txt (the printed table).
+Each fit also reports α̂'s standard error on its training half (``history.alpha_uncertainty``):
+per setting the table gives their mean beside the spread of α̂, and how many 95 % intervals hold
+the true order, which says whether the reported error can be trusted.
+
+Writes OUT/metrics.json (every α̂ and standard error, and per setting the mean, standard
+deviation, mean standard error, the intervals that hold 0.6, the count within the tolerance,
+seeds 1–5 alone) and OUT/results.txt (the printed table).
 """
 
 from __future__ import annotations
@@ -57,10 +63,10 @@ def seeds_arg(text: str) -> list[int]:
 
 def estimate(
     seed: int, n: int, noise_var: float, offset: str, settings: dict = TRUE_STRUCTURE
-) -> float | None:
-    """α̂ of ``identify(..., **settings)`` on the first half; ``None`` where the seed's input
-    drives the system out of its basin within ``n`` samples (``academic_example`` refuses
-    it)."""
+) -> tuple[float, dict] | None:
+    """α̂ of ``identify(..., **settings)`` on the first half and its standard error there
+    (``history.alpha_uncertainty``); ``None`` where the seed's input drives the system out of
+    its basin within ``n`` samples (``academic_example`` refuses it)."""
     try:
         u, y, _ = torchfuzzy.academic_example(n, seed, noise_var)
     except ValueError:
@@ -68,16 +74,22 @@ def estimate(
     half = n // 2
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model, _ = torchfuzzy.identify(u[:half], y[:half], offset=offset, progress=False,
-                                       **settings)
-    return float(model.alpha.detach())
+        model, history = torchfuzzy.identify(u[:half], y[:half], offset=offset, progress=False,
+                                             **settings)
+    return float(model.alpha.detach()), history.alpha_uncertainty
 
 
-def summary(alphas: dict[int, float | None], tolerance: float) -> dict:
+def summary(fits: dict[int, tuple[float, dict] | None], tolerance: float) -> dict:
+    """Per setting: every α̂, their mean and standard deviation, how many lie within the
+    tolerance; the mean standard error the fits reported, and how many 95 % intervals hold
+    the true order (where the class holds the system, the sd and the mean standard error
+    should agree, and about 95 % should)."""
+    alphas = {s: None if f is None else f[0] for s, f in fits.items()}
     kept = {s: a for s, a in alphas.items() if a is not None}
     values = list(kept.values())
     within = [s for s, a in kept.items() if abs(a - TRUE_ALPHA) <= tolerance]
     issue = {s: kept.get(s) for s in ISSUE_SEEDS if s in alphas}
+    spreads = [f[1] for f in fits.values() if f is not None and f[1]["se"] is not None]
     return {
         "alpha": {str(s): a for s, a in alphas.items()},
         "n_seeds": len(values),
@@ -89,19 +101,26 @@ def summary(alphas: dict[int, float | None], tolerance: float) -> dict:
         "issue_seeds_within": sum(
             a is not None and abs(a - TRUE_ALPHA) <= tolerance for a in issue.values()
         ),
+        "se": {str(s): None if f is None else f[1]["se"] for s, f in fits.items()},
+        "mean_se": statistics.mean(f["se"] for f in spreads) if spreads else None,
+        "n_se": len(spreads),
+        "covered": sum(f["ci95"][0] <= TRUE_ALPHA <= f["ci95"][1] for f in spreads),
     }
 
 
 def table(results: dict) -> str:
-    lines = ["| noise | operating point | seeds | mean α̂ | sd | within tol. | seeds 1–5 (within) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| noise | operating point | seeds | mean α̂ | sd | mean se | 95 % holds 0.6 | "
+             "within tol. | seeds 1–5 (within) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for key, r in results.items():
         noise, offset = key.split(" / ")
         issue = ", ".join("—" if a is None else f"{a:.3f}" for a in r["issue_seeds"].values())
         sd = "—" if r["sd"] is None else f"{r['sd']:.4f}"
         mean = "—" if r["mean"] is None else f"{r['mean']:.4f}"
+        se = "—" if r["mean_se"] is None else f"{r['mean_se']:.4f}"
         lines.append(
-            f"| {noise} | {offset} | {r['n_seeds']} | {mean} | {sd} | {r['within']}/"
+            f"| {noise} | {offset} | {r['n_seeds']} | {mean} | {sd} | {se} | "
+            f"{r['covered']}/{r['n_se']} | {r['within']}/"
             f"{r['n_seeds']} (±{r['tolerance']}) | {issue} ({r['issue_seeds_within']}/"
             f"{len(r['issue_seeds'])}) |"
         )
@@ -114,16 +133,20 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--n", type=int, default=1000, help="samples per seed (half train)")
     p.add_argument("--structure", choices=sorted(STRUCTURES), default="true",
                    help="the system's own structure, or identify's defaults (module docstring)")
+    p.add_argument("--refit", action="store_true",
+                   help="identify(..., refit=True): the output-error estimate on every row")
     p.add_argument("--out", type=Path, default=Path("runs/alpha_spread"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     started = time.perf_counter()
     settings, offsets = STRUCTURES[args.structure]
+    if args.refit:
+        settings = {**settings, "refit": True}
     results = {}
     for name, (noise_var, tolerance) in NOISE.items():
         for offset in offsets:
-            alphas = {s: estimate(s, args.n, noise_var, offset, settings) for s in args.seeds}
-            results[f"{name} / {offset}"] = summary(alphas, tolerance)
+            fits = {s: estimate(s, args.n, noise_var, offset, settings) for s in args.seeds}
+            results[f"{name} / {offset}"] = summary(fits, tolerance)
             print(f"{name}, offset={offset}: done", flush=True)
     text = table(results)
     print(text)
@@ -133,7 +156,8 @@ def main(argv: list[str] | None = None) -> dict:
             "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
             "torch": torch.__version__, "seconds": time.perf_counter() - started,
-            "structure": settings if settings else "identify's defaults", "n": args.n}
+            "structure": STRUCTURES[args.structure][0] or "identify's defaults",
+            "refit": args.refit, "n": args.n}
     (args.out / "metrics.json").write_text(json.dumps({"meta": meta, "results": results},
                                                       indent=2))
     (args.out / "results.txt").write_text(text + "\n")

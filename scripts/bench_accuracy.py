@@ -21,6 +21,9 @@ Methods:
                  without the input features before Δ^α and the output and input products that
                  the default keeps only where the held-out free run says they help (issue 11);
                  its fit time is their baseline
+    fuzzy_refit  identify(..., refit=True): the defaults, then α, widths and θ refined on the
+                 free-run error of every training row (the output-error estimate, opt-in:
+                 nothing held out judges it)
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -31,7 +34,9 @@ non-finite or |ŷ - c| > 100 r, c and r the centre and half-width of the trainin
 For the known systems (the academic example and the suite) every row is also scored against the
 noise-free output (``fit_noise_free``), and each case gives its noise ceiling: the fit % of the
 noise-free output itself against the measured test part, which no model can be expected to beat
-(with output noise of 1 % of the variance it is about 90 %).
+(with output noise of 1 % of the variance it is about 90 %). A fuzzy row gives α̂'s standard error
+on the training part (``alpha_se``, ``alpha_ci95``) and, for a known system, whether the 95 %
+interval holds the true order (``true_alpha_in_ci95``).
 The peers (the ``bench`` extra) are skipped, with a row that says so, when not installed.
 Everything runs on one thread (see THREADS), after a warm-up run of every method on a short
 known system (``warm_up``; its seconds in ``meta``), so that no case's fit time carries what the
@@ -97,7 +102,8 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "flutter": ((0,), 1),
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
-METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain")
+METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain",
+           "fuzzy_refit")
 # fuzzy_plain: the paper's φ (no input features) and linear consequents (no products)
 PLAIN = {"input_features": "none", "output_products": False, "input_products": False}
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
@@ -393,9 +399,11 @@ def run_fuzzy(
     """
     u_tr, y_tr = torch.from_numpy(u_train), torch.from_numpy(y_train)
     t0 = time.perf_counter()
-    model, _history = torchfuzzy.identify(u_tr, y_tr, progress=False, **settings)
+    model, history = torchfuzzy.identify(u_tr, y_tr, progress=False, **settings)
     seconds = time.perf_counter() - t0
+    spread = history.alpha_uncertainty or {}  # α's standard error on the training part
     row: dict[str, Any] = {"fit_seconds": seconds, "alpha": float(model.alpha.detach()),
+                           "alpha_se": spread.get("se"), "alpha_ci95": spread.get("ci95"),
                            "rules": model.n_rules, "choice": {"na": model.na, "nb": model.nb,
                                                           "nk": model.nk}}
     if model.features is not None:
@@ -457,6 +465,8 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
                 out = run_fuzzy(u_tr, y_tr, u_te, **grid["fuzzy"])
             elif method == "fuzzy_plain":
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], **PLAIN})
+            elif method == "fuzzy_refit":
+                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "refit": True})
             else:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "rules": 1})
         except Exception as err:  # one method's failure is its row, never the whole benchmark
@@ -480,6 +490,9 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
         row.update(status="ok", diverged=False, fit=fit, rmse=rmse)
         if case.y0 is not None:  # a known system: also against its noise-free output
             row["fit_noise_free"], row["rmse_noise_free"] = scores(case.y0[n_train:], y_hat)
+    true_alpha, interval = case.info.get("true_alpha"), row.get("alpha_ci95")
+    if true_alpha is not None and interval is not None:  # does α̂ ± 1.96 se hold the truth?
+        row["true_alpha_in_ci95"] = bool(interval[0] <= true_alpha <= interval[1])
     return row
 
 
@@ -548,7 +561,7 @@ def markdown(cases: list[dict[str, Any]]) -> str:
             lines.append(
                 f"| {case['name']} | {row['method']} | {_num(row.get('fit'), '.1f')} | "
                 f"{_num(row.get('rmse'), '.4g')} | {_num(row.get('fit_noise_free'), '.1f')} | "
-                f"{div} | {_num(row.get('alpha'), '.3f')} | "
+                f"{div} | {_alpha(row)} | "
                 f"{_num(row.get('rules'), 'd')} | {_num(row.get('fit_seconds'), '.2f')} | "
                 f"{note} |")
     lines += ["", "| case | best peer | its fit % | fuzzy fit % | fuzzy beats it | "
@@ -560,10 +573,18 @@ def markdown(cases: list[dict[str, Any]]) -> str:
                      f"{s['fuzzy_beats_best_peer']} | {_num(s.get('noise_ceiling_fit'), '.1f')} | "
                      f"{_num(s.get('features_time_ratio'), '.2f')} |")
     lines += ["", "fit % vs y0: the test free run scored against the noise-free output of a known "
-              "system. Noise ceiling: the noise-free output's own fit % against the measured "
+              "system. α̂ ± its standard error on the training part (history.alpha_uncertainty; "
+              "a noise figure, blind to a structure that is wrong). Noise ceiling: the "
+              "noise-free output's own fit % against the measured "
               "one (the true system's score). fit s: with --repeat, the median of the runs; "
               "features / none: the fuzzy row's fit time over the fuzzy_plain row's."]
     return "\n".join(lines)
+
+
+def _alpha(row: dict[str, Any]) -> str:
+    """α̂, with its standard error where the fit gave one."""
+    text = _num(row.get("alpha"), ".3f")
+    return text if row.get("alpha_se") is None else f"{text} ± {row['alpha_se']:.3f}"
 
 
 def _choice(row: dict[str, Any]) -> str:

@@ -134,18 +134,21 @@ def _run_bench_accuracy(
 
 def test_bench_accuracy_quick_numpy_and_fuzzy(tmp_path, capsys):
     # No peer packages needed: the ARX search is numpy, the fuzzy rows are torchfuzzy.
-    doc, table = _run_bench_accuracy(tmp_path, ["arx", "fuzzy", "fuzzy_1rule"])
+    doc, table = _run_bench_accuracy(tmp_path, ["arx", "fuzzy", "fuzzy_1rule", "fuzzy_refit"])
     (case,) = doc["cases"]
     assert case["name"] == QUICK_CASE and case["kind"] == "synthetic"
     assert case["true_alpha"] == 0.3 and case["n_train"] == case["n_test"] == 120
     rows = {r["method"]: r for r in case["methods"]}
-    assert list(rows) == ["arx", "fuzzy", "fuzzy_1rule"]
+    assert list(rows) == ["arx", "fuzzy", "fuzzy_1rule", "fuzzy_refit"]
+    # the refit changes no choice of the defaults, only the parameters of what they chose
+    assert rows["fuzzy_refit"]["choice"] == rows["fuzzy"]["choice"]
+    assert rows["fuzzy_refit"]["rules"] == rows["fuzzy"]["rules"]
     arx = rows["arx"]
     # A linear model of a saturating fractional system: good, not perfect.
     assert arx["status"] == "ok" and 0.0 < arx["fit"] < 100.0 and arx["rmse"] > 0.0
     assert arx["candidates"] == 18 and set(arx["choice"]) == {"na", "nb", "constant"}
     assert arx["holdout_rmse"] > 0.0 and arx["fit_seconds"] > 0.0
-    for name in ("fuzzy", "fuzzy_1rule"):
+    for name in ("fuzzy", "fuzzy_1rule", "fuzzy_refit"):
         row = rows[name]
         assert row["status"] in ("ok", "diverged"), row
         assert 0.0 < row["alpha"] < 1.5 and row["fit_seconds"] > 0.0
@@ -154,6 +157,13 @@ def test_bench_accuracy_quick_numpy_and_fuzzy(tmp_path, capsys):
         else:
             assert row["fit"] is None and row["diverged"] is True
     assert rows["fuzzy_1rule"]["rules"] == 1 and rows["fuzzy"]["rules"] >= 1
+    for name in ("fuzzy", "fuzzy_1rule"):  # α̂'s standard error, and whether it holds the truth
+        row = rows[name]
+        if row["alpha_se"] is not None:
+            lo, hi = row["alpha_ci95"]
+            assert lo < row["alpha"] < hi and row["alpha_se"] > 0
+            assert row["true_alpha_in_ci95"] == (lo <= 0.3 <= hi)
+            assert f"| {row['alpha']:.3f} ± {row['alpha_se']:.3f} |" in table
     summary = case["summary"]
     assert summary["best_peer"] == "arx" and summary["best_peer_fit"] == arx["fit"]
     assert summary["fuzzy_beats_best_peer"] in ("yes", "no", "no (diverged)")
@@ -481,6 +491,8 @@ def test_alpha_spread_tiny(tmp_path):
     exact = results["no noise / none"]
     assert exact["n_seeds"] == 2 and exact["within"] == 2
     assert all(abs(a - 0.6) < 1e-4 for a in exact["alpha"].values())
+    noisy = results["paper noise / mean"]  # each fit's standard error, where the noise is
+    assert noisy["n_se"] == 2 and 0 < noisy["mean_se"] < 0.2
     assert json.loads((out / "metrics.json").read_text())["results"] == results
     assert "no noise" in (out / "results.txt").read_text()
 
@@ -493,15 +505,26 @@ def test_alpha_spread_of_the_default_pipeline_passes_identify_nothing(tmp_path, 
 
     def identify(u, y, **settings):
         calls.append(settings)
-        return SimpleNamespace(alpha=torch.tensor(0.6 + 0.001 * len(calls))), None
+        alpha = 0.6 + 0.001 * len(calls)
+        spread = {"se": 0.001, "ci95": [alpha - 0.002, alpha + 0.002]}
+        return SimpleNamespace(alpha=torch.tensor(alpha)), SimpleNamespace(
+            alpha_uncertainty=spread)
 
     monkeypatch.setattr(script.torchfuzzy, "identify", identify)
     out = tmp_path / "spread"
     results = script.main(["--structure", "default", "--seeds", "1-2", "--n", "200",
                            "--out", str(out)])
     assert calls == [{"offset": "auto", "progress": False}] * 4
+    calls.clear()
+    script.main(["--structure", "default", "--refit", "--seeds", "1", "--n", "200",
+                 "--out", str(tmp_path / "refit")])
+    assert calls == [{"offset": "auto", "progress": False, "refit": True}] * 2
     assert set(results) == {"paper noise / auto", "no noise / auto"}
     assert results["paper noise / auto"]["within"] == 2  # 0.601, 0.602 within 0.03
     assert results["no noise / auto"]["within"] == 2  # 0.603, 0.604 within 0.01
+    # the intervals 0.601 ± 0.002 and 0.602 ± 0.002 hold 0.6; 0.603 and 0.604's do not
+    assert results["paper noise / auto"]["covered"] == 2
+    assert results["no noise / auto"]["covered"] == 0
+    assert results["no noise / auto"]["mean_se"] == pytest.approx(0.001)
     meta = json.loads((out / "metrics.json").read_text())["meta"]
     assert meta["structure"] == "identify's defaults"

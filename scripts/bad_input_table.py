@@ -80,6 +80,12 @@ def _simulate_half_warmup(tmp: Path) -> None:
     m.simulate(u, y_init=y[:5])
 
 
+def _uncertainty_too_short(tmp: Path) -> None:
+    m = tf.FractionalTSModel(1, na=2, nb=2, n_rules=1)
+    u, y = _data()
+    tf.alpha_uncertainty(m, u[:2], y[:2])
+
+
 def _zero_width(tmp: Path) -> None:
     scheduler = tf.GaussianScheduler(2, 1)
     scheduler.widths = torch.zeros(2, dtype=F64)
@@ -129,6 +135,7 @@ CASES: list[tuple[str, Callable[[Path], object]]] = [
     ("resume from a model file", _resume_from_model_file),
     ("forward before rules", _forward_before_rules),
     ("only half of the warm-up", _simulate_half_warmup),
+    ("α's standard error on data no longer than the lags", _uncertainty_too_short),
     ("non-positive width", _zero_width),
     ("m <= 1 in FCM", lambda tmp: tf.fcm(_samples(10), _samples(2), m=1.0)),
     ("N < c in K-means", lambda tmp: tf.kmeans(_samples(2), _samples(3))),

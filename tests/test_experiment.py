@@ -180,6 +180,8 @@ def test_tensorboard_records(experiment_dir):
     n_pred = sum(r["stage"] == "prediction" for r in history["records"])
     assert len(scalars["J/prediction"]) == n_pred
     assert scalars["hparam/alpha"][0][1] == pytest.approx(result["alpha"], rel=1e-6)
+    se = result["alpha_uncertainty"]["se"]
+    assert scalars["hparam/alpha_se"][0][1] == pytest.approx(se, rel=1e-6)
 
 
 def test_evaluate_signals_and_alignment(data):

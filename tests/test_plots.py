@@ -173,6 +173,15 @@ def test_plot_alpha_reads_history_json_nulls() -> None:
     assert "iteration 5" in fig.axes[0].get_title()
 
 
+def test_plot_alpha_draws_the_kept_alphas_interval() -> None:
+    fig = plot_alpha(_history_with_holdout(), kept_alpha=0.54, alpha_ci95=(0.5, 0.58))
+    (band,) = [p for p in fig.axes[0].patches if p.get_label().startswith("95 % interval")]
+    ys = band.get_path().transformed(band.get_patch_transform()).vertices[:, 1]
+    assert min(ys) == pytest.approx(0.5) and max(ys) == pytest.approx(0.58)
+    assert "[0.5, 0.58]" in band.get_label()
+    assert not plot_alpha(_history_with_holdout()).axes[0].patches  # none without it
+
+
 def test_plot_alpha_kept_alpha_given_wins() -> None:
     # The returned model is what the title states, even where the guard kept another stage.
     fig = plot_alpha(_history_with_holdout(), kept_alpha=0.54)

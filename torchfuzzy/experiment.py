@@ -405,7 +405,9 @@ def run_recordings(
             from .plots import plot_alpha
 
             figures["alpha"] = plot_alpha(
-                history.records, kept_alpha=float(model.alpha.detach())
+                history.records,
+                kept_alpha=float(model.alpha.detach()),
+                alpha_ci95=(history.alpha_uncertainty or {}).get("ci95"),
             )
         result = _write_run(run_dir.tmp, run_dir.run_id, model, history, result, figures)
         if logger is not None:
@@ -626,6 +628,7 @@ def _figures(
             true_alpha=(extra or {}).get("true_alpha"),
             kept_alpha=float(model.alpha.detach()),
             profile=profile,
+            alpha_ci95=(history.alpha_uncertainty or {}).get("ci95"),
         ),
     }
 
@@ -645,6 +648,8 @@ def _log_summary(logger, model, history, u_tr, y_tr, figures, result, settings) 
         for k, v in settings.items()
     }
     final = {"hparam/alpha": result["alpha"], "hparam/n_rules": float(result["n_rules"])}
+    se = (result.get("alpha_uncertainty") or {}).get("se")
+    final["hparam/alpha_se"] = math.nan if se is None else se
     for part in ("train", "test"):
         for mode in ("prediction", "simulation"):
             fit = result[part][mode]["fit"]

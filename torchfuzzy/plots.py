@@ -402,6 +402,7 @@ def plot_alpha(
     true_alpha: float | None = None,
     kept_alpha: float | None = None,
     profile: Sequence[Mapping[str, Any]] | None = None,
+    alpha_ci95: Sequence[float] | None = None,
 ) -> Figure:
     """α over the iterations, with the cost J on a second, logarithmic axis (paper Figs 5, 8),
     and optionally the α profiles below.
@@ -424,6 +425,8 @@ def plot_alpha(
             ``"holdout"`` one-step J, ``"free_run"`` MSE, ``None`` where it diverged): drawn
             side by side on a third axis, because the one-step minimum is biased by output
             noise and the free-run one is not.
+        alpha_ci95: ``(lower, upper)``, the kept α's 95 % interval
+            (``history.alpha_uncertainty["ci95"]``), drawn as a band behind the trace.
 
     Returns:
         A figure with two axes: ``axes[0]`` α (one line, two with ``true_alpha``) and ``axes[1]``
@@ -448,6 +451,10 @@ def plot_alpha(
             linewidth=1.0,
             label=f"true α = {float(true_alpha):g}",
         )
+    if alpha_ci95 is not None:
+        lo, hi = (float(v) for v in alpha_ci95)
+        ax.axhspan(lo, hi, color="C3", alpha=0.12, linewidth=0,
+                   label=f"95 % interval of the kept α [{lo:.4g}, {hi:.4g}]")
     ax.set_xlabel("iteration")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("α", color="C0")

@@ -448,10 +448,10 @@ class Settings:
         "simulation",
         "after every choice, refine α, the widths and θ on the free-run error of all the "
         "training rows, fitted and held out, until Levenberg–Marquardt converges (the "
-        "output-error estimate: on a known structure α's spread halves, and its standard error "
-        "then describes it); refused where a local model turns unstable or the held-out error "
-        "rises. Nothing held out judges it, so it is off by default: for a known structure and "
-        "an order to estimate",
+        "output-error estimate: on known structures α's spread narrowed by 37–56 %, and its "
+        "standard error then describes it, BENCHMARKS.md); refused where a local model turns "
+        "unstable. Nothing held out judges it, so it is off by default: for a known structure "
+        "and an order to estimate",
     )
     sim_window: int | str | None = _setting(
         AUTO,

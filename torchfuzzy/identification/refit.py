@@ -13,9 +13,9 @@ Nothing is held out from it, so nothing can tell whether it generalises: it is o
 (on the DaISy recordings it cost up to 23 points of test fit, on pH), for a user who knows the
 structure and wants the order. The guard cannot judge it (it fits the guard's rows; it moves α
 off their optimum by design, so the guard would revert it every time: ``Stage.guarded``), so
-it refuses itself where it leaves a local model unstable (the heating system's, refitted
-without that check: a slow unstable mode, 98.8 % on the training rows and −361 % on the test
-part). Where the guard returns the one-rule reference instead of the rule base, that reference
+it refuses itself where it leaves a local model unstable (the heating system's, refitted for
+50 iterations without that check: a slow unstable mode, 98.8 % on the training rows and −361 %
+on the test part). Where the guard returns the one-rule reference instead of the rule base, that reference
 is returned as it is.
 
 On long recordings (``simulation.is_long``) it fits the windows of :mod:`.simulation`, spread

@@ -15,8 +15,8 @@ structure and wants the order. The guard cannot judge it (it fits the guard's ro
 off their optimum by design, so the guard would revert it every time: ``Stage.guarded``), so
 it refuses itself where it leaves a local model unstable (the heating system's, refitted for
 50 iterations without that check: a slow unstable mode, 98.8 % on the training rows and −361 %
-on the test part). Where the guard returns the one-rule reference instead of the rule base, that reference
-is returned as it is.
+on the test part). Where the guard returns the one-rule reference instead of the rule base,
+that reference is returned as it is.
 
 On long recordings (``simulation.is_long``) it fits the windows of :mod:`.simulation`, spread
 over every training row.

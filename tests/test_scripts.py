@@ -92,6 +92,10 @@ def test_cli_demo_quick(tmp_path, capsys):
     assert proc.returncode == 0, proc.stderr[-2000:]
     check_experiment_metrics(out / "metrics.json", "academic_example")
     assert "torchfuzzy demo" in proc.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    se = metrics["alpha_uncertainty"]["se"]
+    shown = f"α̂ = {metrics['alpha']:.4f}" + ("" if se is None else f" ± {se:.4f}")
+    assert shown + (" (true 0.6)" if se is None else " (standard error; true 0.6)") in proc.stdout
 
 
 def test_clustering_study_quick(tmp_path):

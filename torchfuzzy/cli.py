@@ -477,11 +477,15 @@ def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
 
 
 # -- commands --------------------------------------------------------------------------------
-def _alpha_text(result: dict) -> str:
-    """α̂ with its standard error on the training data where the fit gave one."""
+def _alpha_text(result: dict, note: str = "") -> str:
+    """α̂ with its standard error on the training data where the fit gave one, and ``note``
+    in the same parentheses."""
     se = (result.get("alpha_uncertainty") or {}).get("se")
     text = f"α̂ = {result['alpha']:.4f}"
-    return text if se is None else f"{text} ± {se:.4f} (standard error)"
+    notes = ([] if se is None else ["standard error"]) + ([note] if note else [])
+    if se is not None:
+        text += f" ± {se:.4f}"
+    return text + (f" ({'; '.join(notes)})" if notes else "")
 
 
 def _tensorboard_hint(out: Path) -> None:
@@ -505,7 +509,7 @@ def _demo(args: argparse.Namespace) -> int:
     )
     print(format_summary(result))
     print(
-        f"{_alpha_text(result)} (true 0.6), {result['n_rules']} rules, fit in "
+        f"{_alpha_text(result, 'true 0.6')}, {result['n_rules']} rules, fit in "
         f"{result['fit_seconds']:.2f} s ({time.perf_counter() - started:.1f} s in all, with "
         f"the baselines and figures); results in {args.out}/"
     )

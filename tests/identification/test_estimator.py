@@ -25,9 +25,10 @@ def test_regressor_wrapper(data):
             call()
     assert not any(k.endswith("_") for k in vars(reg))
     assert reg.fit(u, y) is reg
-    assert {"model_", "history_", "alpha_", "n_rules_"} <= set(vars(reg))
+    assert {"model_", "history_", "alpha_", "alpha_se_", "n_rules_"} <= set(vars(reg))
     assert reg.n_rules_ == 2 and isinstance(reg.alpha_, float) and 0 < reg.alpha_ < 1.5
     assert reg.alpha_ == float(reg.model_.alpha.detach())
+    assert reg.alpha_se_ == reg.history_.alpha_uncertainty["se"] and reg.alpha_se_ > 0
     k0 = reg.model_.max_lag
     assert reg.predict(u, y).shape == (1, 200 - k0, 1)
     assert reg.simulate(u[k0:], y[:k0], u[:k0]).shape == (1, 200 - k0, 1)

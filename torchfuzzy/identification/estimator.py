@@ -25,7 +25,8 @@ class FractionalTSRegressor:
     ``__init__`` stores the settings only (every :class:`Settings` field, plus ``device``,
     ``dtype`` and ``progress``); ``get_params``/``set_params`` read and change them; ``fit``
     returns ``self``; fitted attributes end in ``_``: ``model_``, ``history_``, ``alpha_``,
-    ``n_rules_``.
+    ``alpha_se_`` (its standard error on the training data, ``None`` where there is none:
+    ``history_.alpha_uncertainty`` says why), ``n_rules_``.
     """
 
     def __init__(self, **params: Any) -> None:
@@ -69,6 +70,7 @@ class FractionalTSRegressor:
         runtime = {k: params.pop(k) for k in ("device", "dtype", "progress")}
         self.model_, self.history_ = identify(u, y, Settings(**params), **runtime)
         self.alpha_ = float(self.model_.alpha.detach())
+        self.alpha_se_ = (self.history_.alpha_uncertainty or {}).get("se")
         self.n_rules_ = int(self.model_.n_rules)
         return self
 

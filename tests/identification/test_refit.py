@@ -111,6 +111,23 @@ def test_a_refit_resumes_bit_identically(tmp_path):
     assert resumed_history.stop_reasons == history.stop_reasons
 
 
+def test_a_resumed_refit_is_refused_to_the_model_it_started_from(tmp_path, monkeypatch):
+    """The parameters a refusal returns to travel in the stage's checkpoints: a refit
+    interrupted mid-way and refused after resuming gives the model an uninterrupted one does,
+    not the iterate it was interrupted at."""
+    u, y = _fir(300, 6)
+    settings = {**FIR, "refit": True, "rel_tol": 0.0, "sim_max_iter": 4, "patience": 100}
+    monkeypatch.setattr(refit, "local_models_stable", lambda model: False)
+    model, history = identify(u, y, **settings)
+    assert history.stop_reasons["refit"] == refit.UNSTABLE
+    ckpt = tmp_path / "ckpt.pt"
+    with pytest.raises(Interrupt):
+        identify(u, y, **settings, checkpoint=ckpt, callback=interrupt_at("refit", 2))
+    resumed, resumed_history = identify(u, y, resume=ckpt, progress=False)
+    assert resumed_history.stop_reasons["refit"] == refit.UNSTABLE
+    assert_same_state(model, resumed)
+
+
 def test_long_recordings_refit_on_windows_over_every_row(monkeypatch):
     from torchfuzzy.identification import simulation
 

@@ -24,13 +24,17 @@ over every training row.
 
 from __future__ import annotations
 
-import copy
-
 import torch
 
 from ..distributed import all_any, all_int
 from .guard import local_models_stable
-from .objective import DIVERGED_AT_START, FreeRunResidual, Objective, nonlinear_names
+from .objective import (
+    DIVERGED_AT_START,
+    FreeRunResidual,
+    Objective,
+    Packer,
+    nonlinear_names,
+)
 from .run import Run, TrainingData
 from .simulation import AUTO_MAX_WINDOWS, WindowedResidual, auto_window, window_starts
 from .solvers import optimise
@@ -50,14 +54,18 @@ def refit_stage(run: Run, data: TrainingData, stage_state: dict | None) -> str:
         start = objective.residual(*objective.fit_args)
     if all_any(not bool(torch.isfinite(start).all()), like=start):
         return DIVERGED_AT_START
-    before = copy.deepcopy(m.state_dict())
     names = [
         f"model.{n}"
         for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")
     ]
-    reason = optimise(run, "refit", s.sim_solver, objective, names, s.sim_max_iter, stage_state)
+    packer = Packer(objective.residual, names)
+    # where a refusal returns to: the parameters the stage started from, kept in its
+    # checkpoints, so that a resumed refit is refused to the same model
+    start_params = packer.flat() if stage_state is None else stage_state["carry"]["start"]
+    reason = optimise(run, "refit", s.sim_solver, objective, names, s.sim_max_iter, stage_state,
+                      carry={"start": start_params.cpu()})
     if not local_models_stable(m):
-        m.load_state_dict(before)
+        packer.load(start_params.to(packer.flat()))
         return UNSTABLE
     return reason
 

@@ -52,11 +52,12 @@ class _Stage:
     damping: float | None = None
     attempt: int = 0
     offset: int = 0
+    carry: dict | None = None  # the stage's own, saved with every state (optimise's carry)
 
     def state(self, **solver_state: object) -> dict:
         """What a checkpoint taken now needs to resume this pass."""
         return {**solver_state, "early_stop": self.stopper.state(), "attempt": self.attempt,
-                "offset": self.offset}
+                "offset": self.offset, "carry": self.carry}
 
     def observe(self, p: Tensor, fitted: Tensor | None = None) -> tuple[float, float, bool]:
         """Costs at ``p`` and whether the held-out stop fires (``fitted``: the objective's
@@ -235,6 +236,7 @@ def optimise(
     refresh: Callable[[], None] | None = None,
     *,
     retry_damping: float | None = None,
+    carry: dict | None = None,
 ) -> str:
     """Minimise the mean square of the objective's fit residuals over the named parameters.
 
@@ -247,6 +249,9 @@ def optimise(
     (they lowered the fitted cost and raised the held-out one), and a damped path takes
     shorter ones. The second pass may take ``max_iter`` iterations too; its records go on
     counting.
+
+    ``carry`` is what the stage itself needs after a resumption (the refit: the parameters it
+    started from): saved with every checkpoint of the stage, ``stage_state["carry"]`` on resume.
 
     Returns:
         Why the stage stopped (a constant of :mod:`.objective`, or the solver's own).
@@ -270,7 +275,7 @@ def optimise(
         if reason is None:
             reason = SOLVERS[solver](
                 _Stage(run, stage, objective, packer, stopper, refresh, dampings[attempt],
-                       attempt, offset),
+                       attempt, offset, carry),
                 max_iter,
                 stage_state,
             )

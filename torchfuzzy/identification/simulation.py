@@ -50,6 +50,7 @@ __all__ = [
     "is_long",
     "long_held_out",
     "simulation_stage",
+    "whole_runs",
     "window_free_run",
     "window_starts",
 ]
@@ -246,8 +247,7 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
     if width is not None and width >= all_int(max(n_fit), "max", like=y):  # alike everywhere
         width = None
     if width is None:
-        steps = tuple(n - k0 for n in data.lengths)  # each run stops at its recording's end
-        full = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0], None if len(set(steps)) == 1 else steps)
+        full = whole_runs(u, y, data.lengths, k0)
         objective = Objective(FreeRunResidual(m), full, data.fit, full, data.held)
     else:
         objective = _windowed_objective(m, s, data, width)
@@ -269,6 +269,13 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
         run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state,
         retry_damping=RETRY_DAMPING,
     )
+
+
+def whole_runs(u: Tensor, y: Tensor, lengths: Sequence[int], k0: int) -> tuple:
+    """The arguments of :class:`FreeRunResidual` for one free run per experiment after its
+    first ``k0`` measured samples, each stopping at its recording's end (``lengths``)."""
+    steps = tuple(n - k0 for n in lengths)
+    return u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0], None if len(set(steps)) == 1 else steps
 
 
 def _windowed_objective(

@@ -14,12 +14,12 @@ it knows nothing of a structure that is wrong (more lags, a basis that only appr
 nonlinearity), whose bias can exceed it several times (BENCHMARKS.md, the known-truth suite),
 and correlated residuals make it optimistic.
 
-Rows: every recording's samples from ``max_lag`` on, run free from its measured warm-up. On
-long recordings (``simulation.is_long``) the sensitivities come from ``AUTO_MAX_WINDOWS``
-windows of ``AUTO_WIDTH`` steps spread over each recording (multiple shooting, as the simulation
-stage fits them), and their information is scaled to the recording's rows, so the cost does not
-grow with the length. Across processes every sum is all-reduced: each process gets the same
-answer.
+Rows: every recording's samples from ``max_lag`` on, run free from its measured warm-up. Where a
+recording has more than ``simulation.AUTO_MIN_ROWS`` of them, the sensitivities come from
+``AUTO_MAX_WINDOWS`` windows of ``AUTO_WIDTH`` steps spread over each recording (multiple
+shooting, as the simulation stage fits them), and their information is scaled to the
+recording's rows, so the cost does not grow with the length. Across processes every sum is
+all-reduced: each process gets the same answer.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from ..optim import residual_jacobian
 from . import simulation
 from .objective import FreeRunResidual, Packer
 from .recordings import stack_recordings
-from .simulation import WindowedResidual, window_starts
+from .simulation import WindowedResidual, whole_runs, window_starts
 
 __all__ = [
     "CONFIDENCE_Z", "RANK_TOL", "AlphaUncertainty", "alpha_uncertainty", "uncertainty_of",
@@ -241,9 +241,7 @@ def _information(
         weight = torch.tensor(weights, dtype=y.dtype, device=y.device).repeat_interleave(width)
     else:
         residual = FreeRunResidual(model)
-        steps = tuple(m - k0 for m in n)
-        args = (u[:, k0:], y[:, k0:], u[:, :k0], y[:, :k0],
-                None if len(set(steps)) == 1 else steps)
+        args = whole_runs(u, y, n, k0)
         weight = None  # padded steps have a zero residual and no sensitivity
     packer = Packer(residual, _names(model))
 

@@ -10,13 +10,14 @@ the training rows, fitted and held out, until Levenberg–Marquardt converges: t
 estimate, whose spread the standard error of :mod:`.uncertainty` describes.
 
 Nothing is held out from it, so nothing can tell whether it generalises: it is off by default
-(on the DaISy recordings it cost up to 23 points of test fit, on pH), for a user who knows the
-structure and wants the order. The guard cannot judge it (it fits the guard's rows; it moves α
-off their optimum by design, so the guard would revert it every time: ``Stage.guarded``), so
-it refuses itself where it leaves a local model unstable (the heating system's, refitted for
-50 iterations without that check: a slow unstable mode, 98.8 % on the training rows and −361 %
-on the test part). Where the guard returns the one-rule reference instead of the rule base,
-that reference is returned as it is.
+(on the DaISy recordings it cost the robot arm 1.0 points of test fit and the heating system
+0.5, and gained pH 3.2: ``runs/bench_rep3_se``, BENCHMARKS.md), for a user who knows the
+structure and wants the order. The guard cannot judge it (it fits the guard's rows and moves α
+off their optimum by design: on the fractional FIR the guard reverted it on every seed tried,
+so it is not guarded, ``Stage.guarded``), and it refuses itself where it leaves a local model
+unstable (the heating system's, refitted for 50 iterations without that check: a slow unstable
+mode, 98.8 % on the training rows and −361 % on the test part). Where the guard returns the
+one-rule reference instead of the rule base, that reference is returned as it is.
 
 On long recordings (``simulation.is_long``) it fits the windows of :mod:`.simulation`, spread
 over every training row.
@@ -36,7 +37,13 @@ from .objective import (
     nonlinear_names,
 )
 from .run import Run, TrainingData
-from .simulation import AUTO_MAX_WINDOWS, WindowedResidual, auto_window, window_starts
+from .simulation import (
+    AUTO_MAX_WINDOWS,
+    WindowedResidual,
+    auto_window,
+    whole_runs,
+    window_starts,
+)
 from .solvers import optimise
 
 __all__ = ["UNSTABLE", "refit_stage"]
@@ -78,9 +85,7 @@ def _objective(run: Run, data: TrainingData) -> Objective:
     width = auto_window(s, data)
     shortest = all_int(min(data.lengths) - k0, "min", like=data.y)  # alike on every process
     if width is None or width >= shortest:
-        steps = tuple(n - k0 for n in data.lengths)
-        args = (data.u[:, k0:], data.y[:, k0:], data.u[:, :k0], data.y[:, :k0],
-                None if len(set(steps)) == 1 else steps)
+        args = whole_runs(data.u, data.y, data.lengths, k0)
         return Objective(FreeRunResidual(m), args, data.real, args, data.real)
     most = AUTO_MAX_WINDOWS if s.sim_window == "auto" else None
     windows = [

@@ -113,3 +113,48 @@ def test_bad_construction_arguments():
         GLDifference(0.5, h=-1.0)
     with pytest.raises(TypeError, match="floating-point"):
         GLDifference(0.5)(torch.arange(10))
+
+
+def test_grouped_channels_share_their_order():
+    """channel c uses α[groups[c]]: each channel equals gl_difference at its group's order."""
+    op = GLDifference(torch.tensor([0.3, 1.1], dtype=torch.float64), groups=(0, 1, 1, 0))
+    assert op.channels == 4 and op.n_orders == 2 and op.alpha.shape == (2,)
+    x = torch.randn(2, 300, 4, dtype=torch.float64)
+    out = op(x)
+    for c, a in enumerate((0.3, 1.1, 1.1, 0.3)):
+        torch.testing.assert_close(out[..., c], gl_difference(x[..., c], a), rtol=0, atol=1e-12)
+    torch.testing.assert_close(op.channel_alpha, torch.tensor([0.3, 1.1, 1.1, 0.3]).double())
+    assert op.weights(6).shape == (4, 6)
+    torch.testing.assert_close(op.weights(6, channel=1), gl_difference(
+        torch.eye(6, dtype=torch.float64)[0], 1.1))  # the impulse response is the weights
+    # a subset of the channels, differenced at their own orders
+    torch.testing.assert_close(op.difference(x[..., 1:], slice(1, None)), out[..., 1:])
+    assert "groups=(0, 1, 1, 0)" in repr(op)
+
+
+def test_grouped_orders_gradcheck():
+    op = GLDifference(torch.tensor([0.4, 0.9], dtype=torch.float64), groups=(0, 1, 1))
+    x = torch.randn(1, 40, 3, dtype=torch.float64)
+
+    def f(raw):
+        a = op.alpha_constraint.transform(raw)[op._group_index]
+        return gl_difference(x, a, dim=1)
+
+    raw = op.raw_alpha.detach().clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(f, (raw,))
+    op(x).square().sum().backward()
+    assert op.raw_alpha.grad.shape == (2,) and bool((op.raw_alpha.grad != 0).all())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"groups": (0, 2)}, "each order used"),
+        ({"groups": ()}, "each order used"),
+        ({"groups": (1, 1)}, "each order used"),
+        ({"groups": (0, 1), "channels": 3}, "groups gives 2 channels"),
+    ],
+)
+def test_bad_groups(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        GLDifference(0.5, **kwargs)

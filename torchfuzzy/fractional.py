@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor, nn
 
@@ -22,6 +24,9 @@ class GLDifference(nn.Module):
         alpha: initial order, strictly inside ``alpha_bounds``; a float, or one value per channel.
         channels: ``None`` (default) shares one commensurate α by all channels (the paper);
             an int gives each of that many channels its own α.
+        groups: the order each channel uses, one index per channel (``channels`` is then
+            ``len(groups)``, or must equal it): channels of one group share an order, such as
+            the features of one input; the indices must be 0 … n_orders - 1, each used.
         alpha_bounds: the open interval α lives in (default ``(0, 1.5)``).
         learn_alpha: ``False`` freezes α (``raw_alpha.requires_grad = False``).
         h: sampling time (the output is scaled by h^(-α)).
@@ -42,6 +47,7 @@ class GLDifference(nn.Module):
         alpha: float | Tensor = 0.5,
         *,
         channels: int | None = None,
+        groups: Sequence[int] | None = None,
         alpha_bounds: tuple[float, float] = (0.0, 1.5),
         learn_alpha: bool = True,
         h: float = 1.0,
@@ -50,15 +56,37 @@ class GLDifference(nn.Module):
     ) -> None:
         super().__init__()
         check_int(channels, "channels", 1, allow_none=True)
+        if groups is not None:
+            groups = tuple(int(g) for g in groups)
+            if channels is not None and channels != len(groups):
+                raise ValueError(
+                    f"groups gives {len(groups)} channels and channels is {channels}: give one "
+                    "of them, or the same count"
+                )
+            if not groups or sorted(set(groups)) != list(range(max(groups) + 1)):
+                raise ValueError(
+                    "groups must give each channel the index of its order, 0 … n_orders - 1, "
+                    f"each order used by some channel, got {groups!r}"
+                )
+            channels = len(groups)
+        elif channels is not None:
+            groups = tuple(range(channels))
         if not h > 0:
             raise ValueError(f"h (the sampling time) must be positive, got {h!r}")
         check_int(memory, "memory", 1, allow_none=True)
         self.channels = channels
+        self.groups = groups
+        # channel -> its order, for the gather (not saved: the constructor rebuilds it)
+        self.register_buffer(
+            "_group_index",
+            None if groups is None else torch.tensor(groups, dtype=torch.long),
+            persistent=False,
+        )
         self.h = float(h)
         self.memory = memory
         self.method = check_option(method, GL_METHODS, "method")
         self.alpha_constraint = Interval(*alpha_bounds)
-        shape = () if channels is None else (channels,)
+        shape = () if groups is None else (max(groups) + 1,)
         self.raw_alpha = nn.Parameter(
             torch.zeros(shape, dtype=torch.float64), requires_grad=learn_alpha
         )
@@ -66,8 +94,19 @@ class GLDifference(nn.Module):
 
     @property
     def alpha(self) -> Tensor:
-        """The order, inside ``alpha_bounds``; shape ``()`` or ``(channels,)``."""
+        """The orders, inside ``alpha_bounds``; shape ``()`` (shared) or ``(n_orders,)``."""
         return self.alpha_constraint.transform(self.raw_alpha)
+
+    @property
+    def n_orders(self) -> int:
+        """How many distinct orders there are (1: the commensurate order)."""
+        return 1 if self.groups is None else max(self.groups) + 1
+
+    @property
+    def channel_alpha(self) -> Tensor:
+        """Each channel's order: ``()`` when shared, else ``(channels,)`` (differentiable)."""
+        alpha = self.alpha
+        return alpha if self._group_index is None else alpha[self._group_index]
 
     @alpha.setter
     def alpha(self, value: float | Tensor) -> None:
@@ -89,12 +128,15 @@ class GLDifference(nn.Module):
     def alpha_bounds(self) -> tuple[float, float]:
         return (self.alpha_constraint.lower, self.alpha_constraint.upper)
 
-    def weights(self, n: int) -> Tensor:
+    def weights(self, n: int, channel: int | None = None) -> Tensor:
         """The first ``n`` GL weights of the current α, h^(-α) included.
 
-        Shape: ``(n,)``, or ``(channels, n)`` with one α per channel.
+        Shape: ``(n,)``, or ``(channels, n)`` with one α per channel; with ``channel``, that
+        channel's ``(n,)`` (the shared order's for a shared one).
         """
-        alpha = self.alpha
+        alpha = self.channel_alpha
+        if channel is not None and alpha.ndim:
+            alpha = alpha[channel]
         w = _weights(alpha, n)
         if self.h != 1.0:
             w = (
@@ -109,15 +151,22 @@ class GLDifference(nn.Module):
         x = as_btc(x, "x", channels=self.channels)
         return self.difference(x)
 
-    def difference(self, x: Tensor) -> Tensor:
-        """:meth:`forward` without the input checks, for inner loops (x already ``(B, T, C)``)."""
+    def difference(self, x: Tensor, channels: slice | None = None) -> Tensor:
+        """:meth:`forward` without the input checks, for inner loops (x already ``(B, T, C)``);
+        ``channels``: x holds only those of the channels (their own orders apply)."""
         return _gl_difference(
-            x, self.alpha, dim=1, h=self.h, memory=self.memory, method=self.method
+            x, self.orders_of(channels), dim=1, h=self.h, memory=self.memory, method=self.method
         )
+
+    def orders_of(self, channels: slice | None = None) -> Tensor:
+        """The order of each of ``channels`` (all: ``None``), ``()`` when shared."""
+        alpha = self.channel_alpha
+        return alpha if channels is None or not alpha.ndim else alpha[channels]
 
     def extra_repr(self) -> str:
         alpha = self.alpha.detach().cpu().tolist()
         return (
             f"alpha={alpha}, alpha_bounds={self.alpha_bounds}, channels={self.channels}, "
+            f"{'' if self.groups is None else f'groups={self.groups}, '}"
             f"h={self.h}, memory={self.memory}, method={self.method!r}"
         )

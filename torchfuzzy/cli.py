@@ -480,11 +480,19 @@ def _add_saved_model_io(p: argparse.ArgumentParser, warmup_help: str) -> None:
 def _alpha_text(result: dict, note: str = "") -> str:
     """α̂ with its standard error on the training data where the fit gave one, and ``note``
     in the same parentheses."""
-    se = (result.get("alpha_uncertainty") or {}).get("se")
-    text = f"α̂ = {result['alpha']:.4f}"
+    spread = result.get("alpha_uncertainty") or {}
+    se = spread.get("se")
+    orders = result.get("orders")  # separate orders: α_y, then one per input
+    if orders:
+        ses = spread.get("orders_se") or [None] * len(orders)
+        names = ["α̂_y"] + [f"α̂_u{j}" if len(orders) > 2 else "α̂_u"
+                            for j in range(1, len(orders))]
+        text = ", ".join(f"{n} = {a:.4f}" + ("" if e is None else f" ± {e:.4f}")
+                         for n, a, e in zip(names, orders, ses))
+        se = next((e for e in ses if e is not None), None)
+    else:
+        text = f"α̂ = {result['alpha']:.4f}" + ("" if se is None else f" ± {se:.4f}")
     notes = ([] if se is None else ["standard error"]) + ([note] if note else [])
-    if se is not None:
-        text += f" ± {se:.4f}"
     return text + (f" ({'; '.join(notes)})" if notes else "")
 
 
@@ -855,7 +863,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         "warmup": warmup,
         "n_evaluated": n - warmup,
         "n_predicted": n - max(warmup, model.max_lag),
-        "alpha": model.alpha.item(),
+        "alpha": model.output_alpha.item(),
+        **({"orders": model.alpha.tolist()} if model.separate_orders else {}),
         "n_rules": int(model.n_rules),
         "max_lag": model.max_lag,
         **_metrics(model, u_t, y_t, warmup),

@@ -166,10 +166,11 @@ def _baselines(
     for name, model in (("arx", arx), ("fractional_arx", farx)):
         metrics, _ = evaluate(model, u, y, n_train)
         out[name] = {
-            "alpha": float(model.alpha.detach()),
+            "alpha": float(model.output_alpha.detach()),
             "n_rules": 1,
-            "n_parameters": int(
-                model.consequent.theta.numel() + (1 if name == "fractional_arx" else 0)
+            "n_parameters": int(  # θ, and the fractional ARX's order(s)
+                model.consequent.theta.numel()
+                + (model.gl.raw_alpha.numel() if name == "fractional_arx" else 0)
             ),
             **metrics,
         }
@@ -406,7 +407,7 @@ def run_recordings(
 
             figures["alpha"] = plot_alpha(
                 history.records,
-                kept_alpha=float(model.alpha.detach()),
+                kept_alpha=float(model.output_alpha.detach()),
                 alpha_ci95=(history.alpha_uncertainty or {}).get("ci95"),
             )
         result = _write_run(run_dir.tmp, run_dir.run_id, model, history, result, figures)
@@ -520,7 +521,9 @@ def _beside(
 
 def _model_summary(model: FractionalTSModel, fit_seconds: float) -> dict[str, Any]:
     return {
-        "alpha": float(model.alpha.detach()),
+        # with separate orders, "alpha" is the output's and "orders" gives (α_y, α_u1, …)
+        "alpha": float(model.output_alpha.detach()),
+        **({"orders": model.alpha.detach().tolist()} if model.separate_orders else {}),
         "n_rules": int(model.n_rules),
         "n_parameters": count_parameters(model),
         "fit_seconds": fit_seconds,
@@ -545,6 +548,7 @@ def _fit_details(model: FractionalTSModel, history: FitHistory, settings: dict) 
             "antecedent_search": history.antecedents,
             "output_products": model.output_products,
             "input_products": model.input_products,
+            "separate_orders": model.separate_orders,
             "operating_point": {
                 "u0": model.u_offset.tolist(),
                 "y0": float(model.y_offset[0]),
@@ -626,7 +630,7 @@ def _figures(
         "alpha": plot_alpha(
             history.records,
             true_alpha=(extra or {}).get("true_alpha"),
-            kept_alpha=float(model.alpha.detach()),
+            kept_alpha=float(model.output_alpha.detach()),
             profile=profile,
             alpha_ci95=(history.alpha_uncertainty or {}).get("ci95"),
         ),

@@ -81,7 +81,8 @@ class OneStepPredictor(nn.Module):
         if m.gl.memory is not None:
             w = w * (torch.arange(T, device=x.device) < m.gl.memory).to(x.dtype)
         n = 2 * T  # >= 2T - 1: a linear, not circular, convolution
-        spectrum = torch.fft.rfft(x, n=n, dim=1) * torch.fft.rfft(w, n=n)[None, :, None]
+        wf = torch.fft.rfft(w, n=n)  # (F,), or (channels, F) with separate orders
+        spectrum = torch.fft.rfft(x, n=n, dim=1) * (wf[None, :, None] if wf.ndim == 1 else wf.T)
         d = torch.fft.irfft(spectrum, n=n, dim=1)[:, :T]
         return m._with_products(
             lag_regressor(d[..., :1], d[..., 1:], m.na, m._channel_nb, m._channel_nk)

@@ -4,7 +4,9 @@
     z(k)    = (φ_A(k) - mean) / std                       (antecedent columns A, training stats)
     ŷ(k)    = Σ_l μ̄_l(z(k)) · y_l(k),   y_l(k) = -Σ_i a_li Δ^α y(k-i) + Σ_j b_lj Δ^α u(k-j) [+ c_l]
 
-One commensurate order α (bounded, learnable) is shared by every channel. The model runs two ways:
+One commensurate order α (bounded, learnable) is shared by every channel, or, with
+``separate_orders``, the output and each input have their own (non-commensurate, as FOMCON
+allows: Δ^{α_y} y, Δ^{α_j} u_j; an input's features share its order). The model runs two ways:
 
 - :meth:`~FractionalTSModel.forward` — one-step-ahead prediction (series-parallel): φ from the
   measured y.
@@ -77,7 +79,8 @@ class RuleBase:
         a: ``(n_rules, na)``; y_l = -Σ_i a_li Δ^α y(k-i) + …
         b: ``(n_rules, Σ nb)``; … + Σ_j b_lj Δ^α u(k-j), inputs one after the other.
         bias: ``(n_rules,)`` or ``None``.
-        alpha: the commensurate fractional order.
+        alpha: the commensurate fractional order (with separate orders, the output's).
+        orders: with separate orders, ``(α_y, α_u1, …)``; else ``()``.
         a_names, b_names: column labels (``a_l1``, …; ``b_l1``, … or ``b1_l1``, … with several
             inputs).
         u0, y0: the operating point: the rules act on u - u0 and y - y0 (all zero: none).
@@ -107,6 +110,7 @@ class RuleBase:
     p_names: tuple[str, ...] = ()
     q: Tensor | None = None
     q_names: tuple[str, ...] = ()
+    orders: tuple[float, ...] = ()
 
     @property
     def n_rules(self) -> int:
@@ -130,6 +134,10 @@ class RuleBase:
         """A markdown table, rows R1…Rn, columns a_l1…, b_l1… (paper Tables 2/3), α in a caption."""
         names, values = self._columns()
         lines = [f"Fractional order α = {self.alpha:.{digits}g}", ""]
+        if self.orders:
+            inputs = ", ".join(f"{v:.{digits}g}" for v in self.orders[1:])
+            lines[0] = (f"Fractional orders: α_y = {self.orders[0]:.{digits}g}, "
+                        f"α_u = ({inputs})")
         if any(self.u0) or self.y0:
             u0 = ", ".join(f"{v:.{digits}g}" for v in self.u0)
             lines[1:1] = [f"Operating point: u0 = ({u0}), y0 = {self.y0:.{digits}g}"]
@@ -159,8 +167,12 @@ class FractionalTSModel(nn.Module):
         nb: number of lags per input (int, or one per input).
         nk: delay per input (default 1; 0 allows direct feed-through).
         n_rules: number of rules, or ``None`` until :meth:`set_rules` decides (SKFCM).
-        alpha: initial commensurate order, strictly inside ``alpha_bounds``.
+        alpha: initial commensurate order, strictly inside ``alpha_bounds`` (with
+            ``separate_orders``, a float for all or ``1 + n_inputs`` values).
         alpha_bounds: the open interval of α (scaled sigmoid).
+        separate_orders: one order for the output and one per input (α_y, α_u1, …; each
+            input's features share its order) instead of the commensurate α; every output
+            lag is Δ^{α_y} y(k-i), every input lag Δ^{α_j} u_j(k-nk_j-i).
         bias: one constant per rule (the paper has none).
         antecedent: indices of the φ columns that form the antecedent z (default: all).
         per_dimension_width: one width per rule and antecedent dimension.
@@ -205,8 +217,9 @@ class FractionalTSModel(nn.Module):
         nk: int | Sequence[int] = 1,
         n_rules: int | None = None,
         *,
-        alpha: float = 0.5,
+        alpha: float | Sequence[float] = 0.5,
         alpha_bounds: tuple[float, float] = (0.0, 1.5),
+        separate_orders: bool = False,
         bias: bool = False,
         antecedent: Sequence[int] | None = None,
         per_dimension_width: bool = False,
@@ -250,8 +263,15 @@ class FractionalTSModel(nn.Module):
         self.bias = bool(bias)
         self.per_dimension_width = bool(per_dimension_width)
         self.learn_centers = bool(learn_centers)
+        # The channels that enter Δ^α are [y, lifted u]; with separate orders y uses order 0 and
+        # every channel of input j (the input, or each of its features) order j + 1.
         self.gl = GLDifference(
-            alpha, channels=None, alpha_bounds=alpha_bounds, learn_alpha=True, h=h, memory=memory
+            torch.as_tensor(alpha, dtype=torch.float64),
+            groups=self._gl_groups() if separate_orders else None,
+            alpha_bounds=alpha_bounds,
+            learn_alpha=True,
+            h=h,
+            memory=memory,
         )
         d = len(self.antecedent)
         self.register_buffer("z_mean", torch.zeros(d, dtype=torch.float64))
@@ -345,8 +365,66 @@ class FractionalTSModel(nn.Module):
 
     @property
     def alpha(self) -> Tensor:
-        """The commensurate order α (0-d tensor, differentiable); settable."""
+        """The commensurate order α (0-d tensor, differentiable), or with separate orders
+        ``(α_y, α_u1, …)`` ``(1 + n_inputs,)``; settable (a float sets every order)."""
         return self.gl.alpha
+
+    @property
+    def separate_orders(self) -> bool:
+        """Whether the output and each input have their own order."""
+        return self.gl.groups is not None
+
+    def split_orders(self) -> FractionalTSModel:
+        """Give the output and each input its own order, each starting at the commensurate α:
+        the same model (every output unchanged), with ``1 + n_inputs`` orders to fit.
+
+        Returns:
+            ``self``.
+
+        Raises:
+            ValueError: the orders are separate already.
+        """
+        if self.separate_orders:
+            raise ValueError("the orders are separate already")
+        return self._set_orders(self._gl_groups())
+
+    def join_orders(self) -> FractionalTSModel:
+        """Back to one commensurate order, α = α_y (the inverse of :meth:`split_orders` where
+        the orders are still equal; else the inputs' orders are lost).
+
+        Returns:
+            ``self``.
+
+        Raises:
+            ValueError: the order is commensurate already.
+        """
+        if not self.separate_orders:
+            raise ValueError("the order is commensurate already")
+        return self._set_orders(None)
+
+    def _gl_groups(self) -> tuple[int, ...]:
+        p = 1 if self.features is None else self.features.per_input
+        return (0, *(j + 1 for j in range(self.n_inputs) for _ in range(p)))
+
+    def _set_orders(self, groups: tuple[int, ...] | None) -> FractionalTSModel:
+        """Rebuild ``gl`` with ``groups`` (``None``: one order), every order from the raw
+        output order, set exactly (the bounded setter could read a saturated α as its bound)."""
+        old = self.gl
+        raw = old.raw_alpha.detach().reshape(-1)[0]
+        self.gl = GLDifference(
+            0.5 * sum(old.alpha_bounds), groups=groups, alpha_bounds=old.alpha_bounds,
+            learn_alpha=old.raw_alpha.requires_grad, h=old.h, memory=old.memory,
+            method=old.method,
+        ).to(dtype=raw.dtype, device=raw.device)
+        with torch.no_grad():
+            self.gl.raw_alpha.copy_(raw.expand_as(self.gl.raw_alpha))
+        return self
+
+    @property
+    def output_alpha(self) -> Tensor:
+        """The order of the output's differences Δ^α y (0-d): α, or α_y."""
+        alpha = self.gl.alpha
+        return alpha[0] if alpha.ndim else alpha
 
     @alpha.setter
     def alpha(self, value: float | Tensor) -> None:
@@ -360,8 +438,9 @@ class FractionalTSModel(nn.Module):
             "nb": self.nb,
             "nk": self.nk,
             "n_rules": self.n_rules,
-            "alpha": float(self.alpha.detach()),
+            "alpha": self.alpha.detach().cpu().tolist(),
             "alpha_bounds": self.gl.alpha_bounds,
+            **({"separate_orders": True} if self.separate_orders else {}),
             "bias": self.bias,
             "antecedent": self.antecedent,
             "per_dimension_width": self.per_dimension_width,
@@ -806,7 +885,8 @@ class FractionalTSModel(nn.Module):
             a=a.clone(),
             b=b.clone(),
             bias=theta[:, -1].clone() if self.bias else None,
-            alpha=float(self.alpha.detach()),
+            alpha=float(self.output_alpha.detach()),
+            orders=tuple(self.alpha.detach().cpu().tolist()) if self.separate_orders else (),
             a_names=tuple(f"a_l{i}" for i in range(1, self.na + 1)),
             b_names=b_names,
             u0=tuple(float(v) for v in self.u_offset),

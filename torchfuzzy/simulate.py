@@ -182,7 +182,7 @@ def _recursion_run(
 def _gl_weights(model: FractionalTSModel, n: int, dtype: torch.dtype) -> Tensor:
     """The first ``n`` GL weights of the output channel, h^(-α) included, ``(n,)``; the
     short-memory window zeroes the tail."""
-    weights = model.gl.weights(n).to(dtype)
+    weights = model.gl.weights(n, channel=0).to(dtype)
     if model.gl.memory is not None:
         weights = weights * (torch.arange(n, device=weights.device) < model.gl.memory).to(dtype)
     return weights
@@ -190,7 +190,7 @@ def _gl_weights(model: FractionalTSModel, n: int, dtype: torch.dtype) -> Tensor:
 
 def _input_regressors(model: FractionalTSModel, u: Tensor, u_init: Tensor) -> Tensor:
     """The input columns of φ(k) for every simulated step, ``(batch, horizon, Σ nb)``."""
-    du = model.gl.difference(model._lift(torch.cat([u_init, u], dim=1)))
+    du = model.gl.difference(model._lift(torch.cat([u_init, u], dim=1)), slice(1, None))
     phi = lag_regressor(
         du.new_zeros(*du.shape[:2], 1), du, model.na, model._channel_nb, model._channel_nk
     )

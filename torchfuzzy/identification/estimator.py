@@ -26,7 +26,8 @@ class FractionalTSRegressor:
     ``dtype`` and ``progress``); ``get_params``/``set_params`` read and change them; ``fit``
     returns ``self``; fitted attributes end in ``_``: ``model_``, ``history_``, ``alpha_``,
     ``alpha_se_`` (its standard error on the training data, ``None`` where there is none:
-    ``history_.alpha_uncertainty`` says why), ``n_rules_``.
+    ``history_.alpha_uncertainty`` says why), ``orders_`` (every order: ``(α,)``, or with
+    ``separate_orders`` ``(α_y, α_u1, …)``, ``alpha_`` then being α_y), ``n_rules_``.
     """
 
     def __init__(self, **params: Any) -> None:
@@ -69,7 +70,8 @@ class FractionalTSRegressor:
         params = self.get_params()
         runtime = {k: params.pop(k) for k in ("device", "dtype", "progress")}
         self.model_, self.history_ = identify(u, y, Settings(**params), **runtime)
-        self.alpha_ = float(self.model_.alpha.detach())
+        self.alpha_ = float(self.model_.output_alpha.detach())  # α, or with separate orders α_y
+        self.orders_ = tuple(self.model_.alpha.detach().reshape(-1).tolist())
         self.alpha_se_ = (self.history_.alpha_uncertainty or {}).get("se")
         self.n_rules_ = int(self.model_.n_rules)
         return self

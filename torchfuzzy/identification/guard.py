@@ -44,7 +44,7 @@ def local_models_stable(model: FractionalTSModel) -> bool:
     if na == 0:
         return True
     n = STABILITY_HORIZON
-    w = model.gl.weights(n).to(torch.float64)
+    w = model.gl.weights(n, channel=0).to(torch.float64)  # the output's order
     theta = model.consequent.theta.detach().to(torch.float64)[:, :na]  # (rules, na)
     g = w.new_zeros(theta.shape[0], n)
     for i in range(1, na + 1):
@@ -158,7 +158,10 @@ class Guard:
             self._snapshot: dict | None = None
             self._cost = math.inf
             return
-        # Resumed: the reference and the pre-stage snapshot are the interrupted fit's own.
+        # Resumed: the reference and the pre-stage snapshot are the interrupted fit's own (the
+        # reference has one order even where the model's were split after it was made).
+        if self.reference.separate_orders and state["reference"]["gl.raw_alpha"].ndim == 0:
+            self.reference.join_orders()
         self.reference.load_state_dict(state["reference"])
         self.reference_cost = float(state["reference_cost"])
         self.costs = {k: float(v) for k, v in state["costs"].items()}

@@ -153,13 +153,15 @@ class Run:
     ) -> None:
         """One iteration of ``stage``: J on the fitted rows (``cost``) and the held-out rows;
         ``stage_state`` builds what a checkpoint needs to resume after this iteration."""
-        alpha = float(self.model.alpha.detach())
+        alpha = float(self.model.output_alpha.detach())  # with separate orders, α_y
         rec = {
             "stage": stage,
             "iteration": iteration,
             "cost": cost,
             "holdout": holdout,
             "alpha": alpha,
+            **({"orders": self.model.alpha.detach().tolist()} if self.model.separate_orders
+               else {}),
             **extra,
         }
         self.history.records.append(rec)

@@ -46,6 +46,7 @@ __all__ = [
     "AUTO_WIDTH",
     "WindowedResidual",
     "auto_window",
+    "free_run_objective",
     "held_out_windows",
     "is_long",
     "long_held_out",
@@ -138,7 +139,7 @@ def window_free_run(
 
     # The input part of φ: Δ^α of every whole experiment, then each window's rows and lags.
     lifted, rows = model._lift(u), t + torch.arange(-k0, W, device=device)
-    du_win = _of_alpha(lambda a: difference(lifted, a)[b, rows], model.alpha)
+    du_win = _of_alpha(lambda a: difference(lifted, a)[b, rows], gl.orders_of(slice(1, None)))
     phi_u = lag_regressor(
         du_win.new_zeros(*du_win.shape[:2], 1), du_win, na, model._channel_nb, model._channel_nk
     )[..., na:]
@@ -153,7 +154,8 @@ def window_free_run(
     measured = y[b, lead]  # (n, na + W, 1)
     # r(k): the whole difference minus the part from t - na on (both of measured samples).
     far = _of_alpha(
-        lambda a: (difference(y, a)[b, lead] - difference(measured, a))[..., 0], model.alpha
+        lambda a: (difference(y, a)[b, lead] - difference(measured, a))[..., 0],
+        model.output_alpha,
     )
     measured = measured[..., 0]
     w = _gl_weights(model, na + W, u.dtype)
@@ -178,12 +180,17 @@ def _of_alpha(fn: Callable[[Tensor], Tensor], alpha: Tensor) -> Tensor:
     Under ``jacfwd`` every parameter's tangent runs through ``fn``; Δ^α of a whole recording
     would then be one FFT, and one buffer of its length, per tangent. Only α moves it, so its
     derivative is one column, broadcast over the tangents (:class:`_OfAlpha`).
+
+    ``alpha`` is 0-d, or one order per channel ``(C,)`` where ``fn``'s last dimension is those
+    C channels and channel c depends on ``alpha[c]`` alone (Δ^α channel by channel): one
+    tangent of ones then gives every channel's own derivative at once.
     """
     return _OfAlpha.apply(alpha, fn)[0]
 
 
 class _OfAlpha(torch.autograd.Function):
-    """``(fn(α), ∂fn/∂α)`` for a 0-d α; its derivatives scale the second output."""
+    """``(fn(α), ∂fn/∂α)`` for a 0-d α, or per channel (:func:`_of_alpha`); its derivatives
+    scale the second output."""
 
     generate_vmap_rule = True
 
@@ -193,6 +200,7 @@ class _OfAlpha(torch.autograd.Function):
 
     @staticmethod
     def setup_context(ctx, inputs, output):  # type: ignore[override]
+        ctx.channels = inputs[0].ndim > 0
         ctx.mark_non_differentiable(output[1])
         ctx.save_for_backward(output[1])
         ctx.save_for_forward(output[1])
@@ -200,7 +208,10 @@ class _OfAlpha(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad, _):  # type: ignore[override]
         (slope,) = ctx.saved_tensors
-        return (grad * slope).sum(), None
+        per_channel = grad * slope
+        if ctx.channels:  # one order per channel: sum over everything but the channels
+            return per_channel.reshape(-1, per_channel.shape[-1]).sum(0), None
+        return per_channel.sum(), None
 
     @staticmethod
     def jvp(ctx, tangent, _):  # type: ignore[override]
@@ -241,16 +252,7 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
     run on the training data (on its windows, where it fits windows).
     """
     m, s = run.model, run.s
-    u, y, n_fit = data.u, data.y, data.n_fit
-    k0 = m.max_lag
-    width = auto_window(s, data)
-    if width is not None and width >= all_int(max(n_fit), "max", like=y):  # alike everywhere
-        width = None
-    if width is None:
-        full = whole_runs(u, y, data.lengths, k0)
-        objective = Objective(FreeRunResidual(m), full, data.fit, full, data.held)
-    else:
-        objective = _windowed_objective(m, s, data, width)
+    objective = free_run_objective(m, s, data)
     with torch.no_grad():
         start = objective.residual(*objective.fit_args)
     if all_any(not bool(torch.isfinite(start).all()), like=start):
@@ -269,6 +271,18 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
         run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state,
         retry_damping=RETRY_DAMPING,
     )
+
+
+def free_run_objective(m: FractionalTSModel, s: Settings, data: TrainingData) -> Objective:
+    """The free-run error on the fitted rows, the held-out rows scoring: one run per
+    experiment, or windows of ``sim_window`` steps (:func:`auto_window`)."""
+    width = auto_window(s, data)
+    if width is not None and width >= all_int(max(data.n_fit), "max", like=data.y):  # alike
+        width = None
+    if width is None:
+        full = whole_runs(data.u, data.y, data.lengths, m.max_lag)
+        return Objective(FreeRunResidual(m), full, data.fit, full, data.held)
+    return _windowed_objective(m, s, data, width)
 
 
 def whole_runs(u: Tensor, y: Tensor, lengths: Sequence[int], k0: int) -> tuple:

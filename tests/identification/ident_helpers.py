@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from torch import nn
 
-from torchfuzzy import academic_example
+from torchfuzzy import academic_example, identify
 
 # Small, fast settings shared by most fits: 200 training samples, φ of 4 columns, and the
 # paper's pipeline (fixed structure and α0, one-step rule count, every φ column in the antecedent,
@@ -56,6 +57,14 @@ def trace(history) -> list[tuple]:
 
 class Interrupt(Exception):
     pass
+
+
+def resumed_after_interrupt(u, y, settings: dict, stage: str, iteration: int, path):
+    """``identify(u, y, **settings)`` interrupted at ``stage``'s ``iteration`` with its
+    checkpoint in ``path``, then resumed from it: ``(model, history)``."""
+    with pytest.raises(Interrupt):
+        identify(u, y, **settings, checkpoint=path, callback=interrupt_at(stage, iteration))
+    return identify(u, y, resume=path, progress=False)
 
 
 def interrupt_at(stage: str, iteration: int):

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchfuzzy import FOCUSES, SOLVERS, identify
-from torchfuzzy.identification import STAGES, objective, refit
+from torchfuzzy.identification import STAGES, objective, refit, separate
 from torchfuzzy.identification.rules import SCORERS
 from torchfuzzy.identification.run import TrainingData
 from torchfuzzy.identification.settings import FOCUSES as DECLARED_FOCUSES
@@ -22,14 +22,15 @@ STOP_REASONS = {
     getattr(objective, name)
     for name in objective.__all__
     if name.isupper() and isinstance(getattr(objective, name), str)
-} | {"lam_max", "nonfinite_jacobian", refit.UNSTABLE}  # LM's own, and a refused refit's
+} | {"lam_max", "nonfinite_jacobian", refit.UNSTABLE,  # LM's own, a refused refit's
+     separate.NOT_BETTER, separate.UNSTABLE}  # and separate orders refused
 
 
 def test_registries_and_declared_choices_agree():
     assert tuple(SOLVERS) == SOLVER_NAMES
     assert all(isinstance(s, Solver) for s in SOLVERS.values())
     assert FOCUSES == DECLARED_FOCUSES
-    assert list(STAGES) == ["prediction", "simulation", "refit"]
+    assert list(STAGES) == ["prediction", "simulation", "separate_orders", "refit"]
 
 
 # Solver settings that make every solver take real steps on the small problem.
@@ -47,7 +48,7 @@ def test_every_solver_runs_every_stage_and_lowers_its_cost(data, solver, stage):
         {key: solver, "max_iter": 4, "focus": "prediction"}
         if stage == "prediction"
         else {key: solver, "max_iter": 4, "sim_max_iter": 3, "focus": "simulation",
-              "refit": stage == "refit"}
+              "refit": stage == "refit", "separate_orders": stage == "separate_orders"}
     )
     model, history = identify(*data, **settings)
     recs = [r for r in history.records if r["stage"] == stage]

@@ -7,6 +7,8 @@ The pipeline reads as its stages, one file each:
 - :mod:`.prediction` — α and widths on the one-step cost (LM with variable projection, or a
   torch optimiser alternating with LS);
 - :mod:`.simulation` — α, widths and θ on the free-run error;
+- :mod:`.separate` — an order for the output and one per input, where the held-out free run
+  says so (``separate_orders=True``);
 - :mod:`.refit` — the same on every training row, to convergence (``refit=True``);
 - :mod:`.solvers` (``SOLVERS``), :mod:`.objective` (residuals, stop reasons), :mod:`.run`
   (records, logging, progress), :mod:`.checkpoint` (save and resume);

@@ -109,6 +109,8 @@ def restore(
                 device=ref.device,
             )
         )
+        if ckpt["model_settings"].get("separate_orders") and not model.separate_orders:
+            model.split_orders()  # interrupted in or after the separate-orders stage
         model.load_state_dict(ckpt["model_state"])
     except (RuntimeError, KeyError) as err:
         raise ValueError(

@@ -32,6 +32,7 @@ from .recordings import sample_mask, stack_recordings
 from .refit import refit_stage
 from .rules import _plain, initialise
 from .run import Run, TrainingData
+from .separate import separate_orders_stage
 from .settings import AUTO, Settings, settings_doc
 from .simulation import simulation_stage
 from .structure import Structure, choose_structure
@@ -60,6 +61,12 @@ STAGES: dict[str, Stage] = {
         simulation_stage,
         lambda s: s.focus == "simulation" and s.sim_max_iter > 0,
         lambda s: s.sim_max_iter,
+    ),
+    "separate_orders": Stage(
+        separate_orders_stage,
+        lambda s: s.separate_orders and s.learn_alpha and s.sim_max_iter > 0,
+        lambda s: s.sim_max_iter,
+        guarded=False,
     ),
     "refit": Stage(
         refit_stage,
@@ -95,7 +102,9 @@ def identify(
         tail of the training rows); θ by weighted global least squares (eq 20); then the stages of
         ``STAGES`` that the settings enable — the prediction stage (α and widths on the one-step
         cost, eqs 21–24), with ``focus="simulation"`` the simulation stage (α, widths and θ on
-        the free-run error) and, with ``refit=True``, the refit (the same on every training row,
+        the free-run error), with ``separate_orders=True`` an order for the output and one per
+        input, kept where the held-out free run says so (:mod:`.separate`), and, with
+        ``refit=True``, the refit (the same on every training row,
         to convergence: :mod:`.refit`). Every stage accepts only finite steps and keeps the
         iterate with the best held-out cost, so the returned model is never NaN.
 
@@ -412,7 +421,9 @@ def _structure_and_offset(
         ms = ckpt["model_settings"]
         u0, y0 = (t.to(u) for t in ckpt["operating_point"])
         return u0, y0, Structure(
-            ms["na"], tuple(ms["nb"]), tuple(ms["nk"]), ms["alpha"],
+            # separate orders (a list) are restored with the state: α_y stands for them here
+            ms["na"], tuple(ms["nb"]), tuple(ms["nk"]),
+            ms["alpha"][0] if isinstance(ms["alpha"], list) else ms["alpha"],
             features=ms.get("input_features"), bias=bool(ms["bias"]),
             feature_sets=ms.get("feature_sets"),
             products=bool(ms.get("output_products", False)),

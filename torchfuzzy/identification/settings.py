@@ -453,6 +453,17 @@ class Settings:
         "unstable. Nothing held out judges it, so it is off by default: for a known structure "
         "and an order to estimate",
     )
+    separate_orders: bool = _setting(
+        False,
+        Flag(),
+        "simulation",
+        "after the simulation stage, give the output and each input its own order (α_y, "
+        "α_u1, …: non-commensurate, as FOMCON allows), each starting at the fitted α, refined "
+        "with the widths and θ on the free-run error; kept only where the held-out free-run "
+        "error falls by 2 % and every local model stays stable, else the commensurate model "
+        "is returned unchanged. Off by default: the commensurate α is the paper's model, and "
+        "an extra stage to run",
+    )
     sim_window: int | str | None = _setting(
         AUTO,
         Int(2, optional=True, auto=True),

@@ -73,6 +73,9 @@ class AlphaUncertainty:
         n_parameters: the directions of the parameters that the data determine (rank of Ψ).
         rms: the free run's residual RMS on those rows (σ̂ before the degrees of freedom).
         reason: why ``se`` is ``None``, else ``None``.
+        orders, orders_se: with separate orders (``alpha`` and ``se`` are then the output's),
+            every order ``(α_y, α_u1, …)`` and its standard error (``None`` where the data do
+            not give one: on a bound, not moving the run, not determined); else ``()``.
     """
 
     alpha: float
@@ -82,10 +85,16 @@ class AlphaUncertainty:
     n_parameters: int
     rms: float | None
     reason: str | None = None
+    orders: tuple[float, ...] = ()
+    orders_se: tuple[float | None, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["ci95"] = None if self.ci95 is None else list(self.ci95)
+        if not self.orders:  # the commensurate order: nothing more to say
+            del out["orders"], out["orders_se"]
+        else:
+            out["orders"], out["orders_se"] = list(self.orders), list(self.orders_se)
         return out
 
 
@@ -154,15 +163,17 @@ def uncertainty_of(
     and device, in its deviations from its operating point (``lengths``: each experiment's real
     samples, padded at the end), as :func:`~torchfuzzy.identify` calls it on every process of a
     distributed fit."""
-    alpha = float(model.alpha.detach())
+    alpha = float(model.output_alpha.detach())
     n_rows = all_int(sum(n - model.max_lag for n in _lengths(y, lengths)), like=y)
     if not learn_alpha:
         return AlphaUncertainty(alpha, None, None, n_rows, 0, None,
                                 "α was fixed (learn_alpha=False), not estimated")
     lo, hi = model.gl.alpha_bounds
-    # dα/d(raw α) of the scaled sigmoid
-    s = torch.sigmoid(model.gl.raw_alpha.detach())
-    slope = float((hi - lo) * s * (1.0 - s))
+    # dα/d(raw α) of the scaled sigmoid, for every order (one, or α_y, α_u1, …: the output's
+    # first, Ψ's first columns)
+    s = torch.sigmoid(model.gl.raw_alpha.detach()).reshape(-1)
+    slopes = (hi - lo) * s * (1.0 - s)
+    slope, k = float(slopes[0]), slopes.numel()
     info, rss = _information(model, u, y, lengths)
     info, rss = all_sum(info), float(all_sum(rss))
     if not math.isfinite(rss):
@@ -173,8 +184,10 @@ def uncertainty_of(
         return AlphaUncertainty(alpha, None, None, n_rows, 0, rms,
                                 f"α sits on a bound of {model.gl.alpha_bounds}")
     to_alpha = torch.ones(info.shape[0], dtype=info.dtype, device=info.device)
-    to_alpha[0] = 1.0 / slope
-    info = info * torch.outer(to_alpha, to_alpha)  # Ψ's α column in α's own units
+    # an order on its bound (a zero slope) is no direction, like a parameter that moves nothing
+    slopes = slopes.to(info)
+    to_alpha[:k] = torch.where(slopes > 0, 1.0 / slopes.clamp(min=1e-300), slopes.new_zeros(()))
+    info = info * torch.outer(to_alpha, to_alpha)  # Ψ's α columns in α's own units
     scale = info.diagonal().sqrt()
     moved = scale > 0  # a parameter that moves no residual (one rule's width) is no direction
     if not bool(moved[0]):
@@ -195,11 +208,24 @@ def uncertainty_of(
         return AlphaUncertainty(alpha, None, None, n_rows, rank, rms,
                                 f"{n_rows} rows do not determine {rank} parameter directions")
     sigma2 = rss / dof
-    var = float((vec[0, determined].square() / lam[determined]).sum()) * sigma2
-    se = math.sqrt(var) / float(scale[0])
+
+    def se_of(i: int) -> float | None:  # order i's standard error: i is row i of the kept
+        if not bool(moved[i]):
+            return None
+        j = int((keep < i).sum())
+        if float(vec[j, ~determined].square().sum()) > UNDETERMINED:
+            return None
+        var = float((vec[j, determined].square() / lam[determined]).sum()) * sigma2
+        return math.sqrt(var) / float(scale[j])
+
+    se = se_of(0)
+    assert se is not None  # order 0 moves the run and is determined (checked above)
     half = CONFIDENCE_Z * se
+    orders = tuple(model.alpha.detach().reshape(-1).tolist()) if k > 1 else ()
     return AlphaUncertainty(alpha, se, (max(lo, alpha - half), min(hi, alpha + half)),
-                            n_rows, rank, rms)
+                            n_rows, rank, rms,
+                            orders=orders, orders_se=tuple(se_of(i) for i in range(k)) if k > 1
+                            else ())
 
 
 def _lengths(y: Tensor, lengths: Sequence[int] | None) -> tuple[int, ...]:

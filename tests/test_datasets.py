@@ -159,6 +159,21 @@ def test_hammerstein_nonlinearities_and_long_recursion():
         torch.testing.assert_close(y0[k], rhs, rtol=0, atol=1e-10)
 
 
+def test_hammerstein_with_its_own_input_order():
+    """alpha_u: Δ^β of f(u), Δ^α of y0, each its own order (checked against gl_difference)."""
+    n, alpha, beta = 2000, 0.3, 0.7
+    u, _, y0 = fractional_hammerstein(n, alpha=alpha, alpha_u=beta, noise=0.0, seed=4)
+    dy, dv = gl_difference(y0, alpha), gl_difference(torch.tanh(2 * u), beta)
+    k = torch.arange(2, n)
+    rhs = 0.35 * dy[k - 1] - 0.1 * dy[k - 2] + dv[k - 1] + 0.5 * dv[k - 2]
+    torch.testing.assert_close(y0[k], rhs, rtol=0, atol=1e-10)
+    same = fractional_hammerstein(300, alpha=alpha, alpha_u=alpha, seed=4)
+    torch.testing.assert_close(same, fractional_hammerstein(300, alpha=alpha, seed=4), rtol=0,
+                               atol=0)
+    with pytest.raises(ValueError, match="alpha_u must lie in"):
+        fractional_hammerstein(300, alpha=alpha, alpha_u=1.5)
+
+
 def test_narx_is_the_specified_system():
     n, alpha = 4500, 0.5
     u, _, y0 = fractional_narx(n, alpha=alpha, excitation="steps", noise=0.0, seed=7)

@@ -155,13 +155,17 @@ def fractional_hammerstein(
     excitation: str = "steps",
     noise: float = 0.01,
     seed: int = 1,
+    alpha_u: float | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """A fractional Hammerstein system with a known order α: a static nonlinearity, then linear
     fractional dynamics in the model's own regressor form (SPEC §2, eq 9):
 
         v(k) = f(u(k)),
-        y0(k) = -a1 Δ^α y0(k-1) - a2 Δ^α y0(k-2) + b1 Δ^α v(k-1) + b2 Δ^α v(k-2),
+        y0(k) = -a1 Δ^α y0(k-1) - a2 Δ^α y0(k-2) + b1 Δ^β v(k-1) + b2 Δ^β v(k-2),
         y(k) = y0(k) + e(k)
+
+    β = α (commensurate), or ``alpha_u``: a non-commensurate system, one order for the output
+    and another for the input (``FractionalTSModel(separate_orders=True)``'s class).
 
     with a = (-0.35, 0.1), b = (1, 0.5) and zero initial history. For 0 < α <= 1 the weights
     satisfy Σ_i |w_i| <= 2, so |Δ^α x(k)| <= 2 max|x| and the recursion is a contraction
@@ -171,6 +175,7 @@ def fractional_hammerstein(
     Args:
         n: number of samples.
         alpha: the true fractional order, 0 < α <= 1.
+        alpha_u: the input's order β, 0 < β <= 1 (``None``: α). The bound holds for it too.
         nonlinearity: f, one of :data:`NONLINEARITIES`: ``"tanh"`` (tanh 2u), ``"saturation"``
             (u clipped to [-0.5, 1]), ``"quadratic"`` (u + u²/2) or ``"identity"``.
         excitation: u, one of :data:`EXCITATIONS`: ``"steps"`` (levels uniform in [-1, 1], each
@@ -187,17 +192,20 @@ def fractional_hammerstein(
         each 1-D float64 of length ``n``.
 
     Raises:
-        ValueError: n < 3, α outside (0, 1], an unknown nonlinearity or excitation (the valid
-            names are listed), or a negative or non-finite noise fraction.
+        ValueError: n < 3, α or β outside (0, 1], an unknown nonlinearity or excitation (the
+            valid names are listed), or a negative or non-finite noise fraction.
     """
     _check_length(n)
     _check_order(alpha)
+    if alpha_u is not None:
+        _check_order(alpha_u, "alpha_u")
     check_option(nonlinearity, NONLINEARITIES, "nonlinearity")
     _check_noise(noise)
     rng = np.random.default_rng(seed)
     u = _excitation(excitation, n, rng)
     a1, a2, b1, b2 = -0.35, 0.1, 1.0, 0.5
-    dv = _gl_difference(torch.from_numpy(NONLINEARITIES[nonlinearity](u)), _alpha(alpha)).numpy()
+    beta = alpha if alpha_u is None else alpha_u
+    dv = _gl_difference(torch.from_numpy(NONLINEARITIES[nonlinearity](u)), _alpha(beta)).numpy()
 
     def step(k: int, dy0: np.ndarray) -> float:
         value = 0.0
@@ -337,10 +345,10 @@ def _check_length(n: object) -> None:
         raise ValueError(f"n must be an int >= 3, got {n!r}")
 
 
-def _check_order(alpha: object) -> None:
+def _check_order(alpha: object, name: str = "alpha") -> None:
     # The boundedness argument of the generators needs Σ|w_i| <= 2, which holds for 0 < α <= 1.
     if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and 0.0 < alpha <= 1.0):
-        raise ValueError(f"alpha must lie in (0, 1], got {alpha!r}")
+        raise ValueError(f"{name} must lie in (0, 1], got {alpha!r}")
 
 
 def _check_noise(noise: object) -> None:

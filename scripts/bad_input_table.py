@@ -137,6 +137,7 @@ CASES: list[tuple[str, Callable[[Path], object]]] = [
     ("only half of the warm-up", _simulate_half_warmup),
     ("α's standard error on data no longer than the lags", _uncertainty_too_short),
     ("non-positive width", _zero_width),
+    ("an order index no channel uses", lambda tmp: tf.GLDifference(0.5, groups=(0, 2))),
     ("m <= 1 in FCM", lambda tmp: tf.fcm(_samples(10), _samples(2), m=1.0)),
     ("N < c in K-means", lambda tmp: tf.kmeans(_samples(2), _samples(3))),
     ("N < c in FCM", lambda tmp: tf.fcm(_samples(3), 5)),

@@ -24,6 +24,9 @@ Methods:
     fuzzy_refit  identify(..., refit=True): the defaults, then α, widths and θ refined on the
                  free-run error of every training row (the output-error estimate, opt-in:
                  nothing held out judges it)
+    fuzzy_separate  identify(..., separate_orders=True): the defaults, then an order for the
+                 output and one per input, kept where the held-out free run falls by 2 %
+                 (a row's ``orders`` where kept; ``alpha`` is then the output's)
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -103,7 +106,7 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
 METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain",
-           "fuzzy_refit")
+           "fuzzy_refit", "fuzzy_separate")
 # fuzzy_plain: the paper's φ (no input features) and linear consequents (no products)
 PLAIN = {"input_features": "none", "output_products": False, "input_products": False}
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
@@ -402,7 +405,7 @@ def run_fuzzy(
     model, history = torchfuzzy.identify(u_tr, y_tr, progress=False, **settings)
     seconds = time.perf_counter() - t0
     spread = history.alpha_uncertainty or {}  # α's standard error on the training part
-    row: dict[str, Any] = {"fit_seconds": seconds, "alpha": float(model.alpha.detach()),
+    row: dict[str, Any] = {"fit_seconds": seconds, "alpha": float(model.output_alpha.detach()),
                            "alpha_se": spread.get("se"), "alpha_ci95": spread.get("ci95"),
                            "rules": model.n_rules, "choice": {"na": model.na, "nb": model.nb,
                                                           "nk": model.nk}}
@@ -410,6 +413,8 @@ def run_fuzzy(
         row["choice"]["features"] = model.features.basis
         if model.features.basis == "partition":  # feature_sets="auto" chose the count
             row["choice"]["sets"] = model.features.sets
+    if model.separate_orders:  # separate_orders=True kept them: α is α_y, here every order
+        row["orders"], row["orders_se"] = model.alpha.detach().tolist(), spread.get("orders_se")
     if model.bias:  # a constant term in every rule (bias="auto" kept one)
         row["choice"]["constant"] = True
     if model.output_products:  # output_products="auto" kept them
@@ -467,6 +472,8 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], **PLAIN})
             elif method == "fuzzy_refit":
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "refit": True})
+            elif method == "fuzzy_separate":
+                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "separate_orders": True})
             else:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "rules": 1})
         except Exception as err:  # one method's failure is its row, never the whole benchmark

@@ -12,7 +12,13 @@ stable; otherwise the model returns, unchanged, to its commensurate order.
 
 It judges itself: the guard's snapshot of the model, taken before a stage, has one order, so
 the stage is not guarded (``Stage.guarded``) and makes the guard's comparison on its own.
-Off by default: the commensurate α is the paper's model, and this is one more stage to run.
+Off by default. On the benchmark (``runs/bench_separate``, BENCHMARKS.md) it was kept only on the
+robot arm (α_u 0.045 beside α_y 0.008), whose test fit fell from 96.9 to 96.0 %; everywhere else
+it was refused and the model is the default's to the last digit. It recovers both orders of a
+plant with a strong output feedback at its own structure (tests/identification/test_separate.py);
+where the feedback is weak the held-out free run barely sees the output's order (ad hoc: a
+Hammerstein with a = (-0.35, 0.1), α_y = 0.3, α_u = 0.7, its held-out RMSE within 0.1 % for
+every α_y from 0.2 to 1), and the commensurate α settles near the input's.
 """
 
 from __future__ import annotations

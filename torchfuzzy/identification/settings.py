@@ -461,8 +461,8 @@ class Settings:
         "α_u1, …: non-commensurate, as FOMCON allows), each starting at the fitted α, refined "
         "with the widths and θ on the free-run error; kept only where the held-out free-run "
         "error falls by 2 % and every local model stays stable, else the commensurate model "
-        "is returned unchanged. Off by default: the commensurate α is the paper's model, and "
-        "an extra stage to run",
+        "is returned unchanged. Off by default: on the DaISy recordings it was kept only on the "
+        "robot arm, whose test fit it lowered from 96.9 to 96.0 % (BENCHMARKS.md)",
     )
     sim_window: int | str | None = _setting(
         AUTO,

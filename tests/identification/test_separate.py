@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchfuzzy import identify
+from torchfuzzy import NullLogger, identify
 from torchfuzzy.identification import separate
 
 from .ident_helpers import assert_same_state, resumed_after_interrupt, trace
@@ -59,6 +59,24 @@ def test_finds_each_order_of_a_non_commensurate_plant(seed):
                                                         spread["orders_se"]))
     recs = [r for r in history.records if r["stage"] == "separate_orders"]
     assert recs[0]["orders"] == [recs[0]["alpha"]] * 2  # it starts at the commensurate α
+
+
+class _Scalars(NullLogger):
+    def __init__(self) -> None:
+        self.seen: list[dict] = []
+
+    def scalars(self, step, values) -> None:
+        self.seen.append(dict(values))
+
+
+def test_each_order_is_logged():
+    u, y = _plant(500, 7)
+    logger = _Scalars()
+    model, _ = identify(u, y, separate_orders=True, logger=logger, **ARX1)
+    assert model.separate_orders
+    last = [v for v in logger.seen if "alpha/y" in v][-1]
+    assert set(last) >= {"alpha", "alpha/y", "alpha/u1"} and last["alpha"] == last["alpha/y"]
+    assert not any("alpha/y" in v for v in logger.seen[:1])  # the commensurate stages: α alone
 
 
 def test_a_commensurate_plant_keeps_the_commensurate_model():

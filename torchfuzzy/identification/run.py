@@ -190,6 +190,10 @@ class Run:
         }
         if "lam" in extra:
             scalars["lambda"] = extra["lam"]
+        if self.model.separate_orders:  # "alpha" is α_y; every order beside it
+            orders = self.model.alpha.detach().tolist()
+            names = ["y"] + [f"u{j}" for j in range(1, len(orders))]
+            scalars.update({f"alpha/{n}": a for n, a in zip(names, orders)})
         if self.validation is not None:
             scalars["J/validation"] = self.validation_cost()
         self.logger.scalars(self.step, scalars)

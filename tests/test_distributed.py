@@ -38,8 +38,9 @@ CONFIGS = {
     "skfcm": {"rule_score": "one_step", "max_rules": 4, "focus": "prediction"},
     # the long-recording paths on short ones (LONG below): the structure search's FFT runs
     # and shared QR factor, windowed free runs in the rules' score, the simulation stage, the
-    # refit and α's standard error
-    "long": {"rules": 2, "refit": True},
+    # separate orders (one α derivative per channel on the windows), the refit and α's
+    # standard error
+    "long": {"rules": 2, "refit": True, "separate_orders": True},
 }
 LONG = {"simulation": {"AUTO_MIN_ROWS": 100, "AUTO_WIDTH": 48, "AUTO_MAX_WINDOWS": 3},
         "structure": {"DENSE_MAX": 1000, "TAIL_MAX": 40}}

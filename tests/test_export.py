@@ -26,6 +26,10 @@ CONFIGS = {
                        "input_features": "partition", "feature_sets": 3},
     # the output products' columns and the traceable loop's window of their products
     "output_products": {"n_inputs": 1, "na": 3, "nb": 2, "bias": True, "output_products": True},
+    # an order for the output and one per input, an input's features at its own
+    "separate_orders": {"n_inputs": 2, "na": 2, "nb": (2, 1), "nk": (1, 0),
+                        "separate_orders": True, "alpha": (0.5, 0.8, 0.3),
+                        "input_features": "poly", "feature_degree": 2},
 }
 
 
@@ -53,7 +57,7 @@ def make_model(config: str | dict, device: torch.device, n_rules: int = 3) -> tu
     u, y, _ = academic_example(200, seed=2)
     u = torch.stack([u, u * u], -1) if settings["n_inputs"] == 2 else u[:, None]
     u, y = u[None].to(device), y[None, :, None].to(device)
-    model = FractionalTSModel(**settings, alpha=0.6).to(device)
+    model = FractionalTSModel(**{"alpha": 0.6, **settings}).to(device)
     model.fit_standardization(u, y)
     gen = torch.Generator().manual_seed(0)
     centers = torch.randn(n_rules, model.n_antecedents, generator=gen, dtype=torch.float64)

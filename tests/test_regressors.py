@@ -8,6 +8,24 @@ import torch
 from torchfuzzy import fractional_regressor, gl_difference, max_lag, regressor_names
 
 
+def test_separate_orders_per_channel():
+    """(α_y, α_u1, α_u2): each channel's lags at its own order, differentiable in each."""
+    torch.manual_seed(1)
+    u = torch.randn(1, 40, 2, dtype=torch.float64)
+    y = torch.randn(1, 40, 1, dtype=torch.float64)
+    orders = torch.tensor([0.3, 0.9, 1.2], dtype=torch.float64, requires_grad=True)
+    phi, _ = fractional_regressor(u, y, orders, 1, [1, 1], [1, 0])
+    k = torch.arange(1, 40)
+    torch.testing.assert_close(phi[0, :, 0], gl_difference(y[0, :, 0], 0.3)[k - 1])
+    torch.testing.assert_close(phi[0, :, 1], gl_difference(u[0, :, 0], 0.9)[k - 1])
+    torch.testing.assert_close(phi[0, :, 2], gl_difference(u[0, :, 1], 1.2)[k])
+    torch.testing.assert_close(fractional_regressor(u, y, [0.3, 0.9, 1.2], 1, [1, 1], [1, 0])[0],
+                               phi)
+    assert torch.autograd.gradcheck(
+        lambda a: fractional_regressor(u, y, a, 1, [1, 1], [1, 0])[0], (orders,)
+    )
+
+
 def test_alignment_against_manual_construction():
     torch.manual_seed(0)
     T = 60
@@ -99,3 +117,7 @@ class TestBadInput:
             fractional_regressor(torch.randn(50), torch.randn(50, 2), 0.5, 2, 2)
         with pytest.raises(ValueError, match="alpha must be >= 0"):
             fractional_regressor(torch.randn(50), torch.randn(50), -0.5, 2, 2)
+        with pytest.raises(ValueError, match="alpha must be >= 0"):
+            fractional_regressor(torch.randn(50), torch.randn(50), (0.5, -0.1), 2, 2)
+        with pytest.raises(ValueError, match="or 2 orders"):
+            fractional_regressor(torch.randn(50), torch.randn(50), (0.5, 0.6, 0.7), 2, 2)

@@ -163,7 +163,9 @@ def fractional_regressor(
     Args:
         u: input(s), ``(batch, time, n_inputs)``, ``(time, n_inputs)`` or ``(time,)``.
         y: measured output, ``(batch, time, 1)``, ``(time, 1)`` or ``(time,)``.
-        alpha: the commensurate order α >= 0 (a float or a 0-d tensor; differentiable).
+        alpha: the commensurate order α >= 0 (a float or a 0-d tensor; differentiable), or
+            separate orders ``(α_y, α_u1, …)``, ``1 + n_inputs`` of them (a sequence or a 1-D
+            tensor): Δ^{α_y} of the output's lags, Δ^{α_j} of input j's.
         na: number of output lags.
         nb: number of lags of each input (int or one per input).
         nk: delay of each input (default 1; int or one per input).
@@ -187,13 +189,17 @@ def fractional_regressor(
             f"the data have {T} samples but the lags (na={na}, nb={nb}, nk={nk}) need more than "
             f"{k0}; supply a longer sequence or smaller orders"
         )
+    if isinstance(alpha, Sequence):
+        alpha = torch.tensor([float(a) for a in alpha], dtype=y.dtype, device=y.device)
     alpha_t = _alpha_tensor(alpha, dtype=y.dtype, device=y.device)
-    if alpha_t.ndim != 0:
+    channels = 1 + u.shape[-1]
+    if alpha_t.ndim != 0 and tuple(alpha_t.shape) != (channels,):
         raise ValueError(
-            f"alpha must be a scalar (the commensurate order), got shape {tuple(alpha_t.shape)}"
+            f"alpha must be a scalar (the commensurate order) or {channels} orders (the output's, "
+            f"then one per input), got shape {tuple(alpha_t.shape)}"
         )
-    if bool(alpha_t < 0):
-        raise ValueError(f"alpha must be >= 0, got {float(alpha_t)}")
+    if bool((alpha_t < 0).any()):
+        raise ValueError(f"alpha must be >= 0, got {alpha_t.tolist()}")
     u = u.to(y.dtype)
     d = _gl_difference(torch.cat([y, u], dim=-1), alpha_t, dim=1, h=h, memory=memory)
     phi = lag_regressor(d[..., :1], d[..., 1:], na_, nb_, nk_)

@@ -98,6 +98,37 @@ def test_fit_prints_the_summary(data_csv: Path, tmp_path: Path,
     assert se is None or f"α̂ = {metrics['alpha']:.4f} ± {se:.4f} (standard error)" in text
 
 
+def test_fit_prints_every_separate_order(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """--separate-orders: the line gives α̂_y and α̂_u with their standard errors, metrics.json
+    every order, and the saved model has them."""
+    def gl_weights(alpha: float, n: int) -> np.ndarray:
+        return np.cumprod([1.0, *((i - 1 - alpha) / i for i in range(1, n))])
+
+    rng = np.random.default_rng(0)
+    n = 600
+    u = rng.standard_normal(n)
+    w, du = gl_weights(0.3, n), np.convolve(u, gl_weights(0.8, n))[:n]
+    y = np.zeros(n)
+    for k in range(1, n):  # y(k) = 0.5 Δ^0.3 y(k-1) + 0.8 Δ^0.8 u(k-1) + e
+        y[k] = 0.5 * (w[:k] @ y[k - 1 :: -1]) + 0.8 * du[k - 1]
+    y += 0.01 * y.std() * rng.standard_normal(n)
+    path = tmp_path / "plant.csv"
+    np.savetxt(path, np.column_stack([u, y]), delimiter=",", header="u,y", comments="")
+    out = tmp_path / "run"
+    argv = ["fit", path, "--out", out, "--separate-orders", "--na", "1", "--nb", "1", "--nk",
+            "1", "--rules", "1", "--input-features", "none", "--no-plots", "--no-baselines"]
+    assert run(argv) == 0
+    text = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    (a_y, a_u), (se_y, se_u) = metrics["orders"], metrics["alpha_uncertainty"]["orders_se"]
+    assert abs(a_y - 0.3) < 0.02 and abs(a_u - 0.8) < 0.02 and metrics["alpha"] == a_y
+    assert (f"α̂_y = {a_y:.4f} ± {se_y:.4f}, α̂_u = {a_u:.4f} ± {se_u:.4f} (standard error)"
+            in text)
+    assert metrics["structure"]["separate_orders"] is True
+    assert FractionalTSModel.load(out / "model.pt").alpha.tolist() == metrics["orders"]
+
+
 def test_fit_refuses_to_overwrite_without_force(
     fitted: Path, data_csv: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

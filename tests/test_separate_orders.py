@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchfuzzy import FractionalTSModel, gl_difference
+from torchfuzzy import FractionalTSModel, fractional_regressor, gl_difference
+from torchfuzzy.identification import alpha_profile
 from torchfuzzy.identification.simulation import window_free_run
 from torchfuzzy.simulate import free_run
 
@@ -146,3 +147,19 @@ def test_saved_and_rebuilt_with_their_orders(tmp_path):
     torch.testing.assert_close(loaded(u, y), model(u, y), rtol=0, atol=0)
     table = model.rules().to_markdown()
     assert table.startswith("Fractional orders: α_y = 0.35, α_u = (0.75)")
+
+
+def test_the_alpha_profile_moves_the_output_order():
+    """With separate orders alpha_profile's grid is α_y, the inputs' orders held: each point's
+    one-step cost on the fitted rows is the least-squares residual of φ at (a, α_u), built by
+    fractional_regressor."""
+    model = _separate(arx_model(1, [0.3], [[0.7]]), (0.4, 0.8))
+    u, y = signals(1, 200, 1, seed=2)
+    got = alpha_profile(model, u, y, [0.2, 0.6])
+    n_fit = round((200 - model.max_lag) * 0.75)
+    for a, row in zip((0.2, 0.6), got):
+        phi, target = fractional_regressor(u, y, (a, 0.8), 1, 1, 1)
+        theta = torch.linalg.lstsq(phi[0, :n_fit], target[0, :n_fit]).solution
+        want = float((target[0, :n_fit] - phi[0, :n_fit] @ theta).square().mean())
+        assert row["alpha"] == a and row["fit"] == pytest.approx(want, rel=1e-6)
+    torch.testing.assert_close(model.alpha, torch.tensor([0.4, 0.8], dtype=F64))  # unchanged

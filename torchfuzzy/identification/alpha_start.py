@@ -41,7 +41,8 @@ def alpha_profile(
     :func:`~.simulation.long_held_out` over them, each after its whole measured past, as the
     fit scores them). Under white output noise the one-step profile's minimum is biased (the
     regressor holds noisy outputs), the free-run one is not. The model itself is left
-    unchanged; grid values outside the model's ``alpha_bounds`` are skipped.
+    unchanged; grid values outside the model's ``alpha_bounds`` are skipped. With separate
+    orders the grid moves the output's order α_y, the inputs' held where they are.
 
     Returns:
         One dict ``{"alpha", "fit", "holdout", "free_run"}`` per grid value.
@@ -55,10 +56,15 @@ def alpha_profile(
     lo, hi = probe.gl.alpha_bounds
     data = TrainingData(u, y, n_fit, probe.max_lag)
     out = []
+    at = probe.alpha.detach().clone()
     for a in alphas:
         if not lo < a < hi:
             continue
-        probe.alpha = a
+        if probe.separate_orders:
+            at[0] = a
+            probe.alpha = at
+        else:
+            probe.alpha = a
         phi, mu, target = probe.design(u, y)
         theta = _solve_consequents(
             phi[:, :n_fit], mu[:, :n_fit], target[:, :n_fit, 0], ridge=ridge, bias=probe.bias

@@ -38,6 +38,7 @@ __all__ = [
     "Objective",
     "OneStepResidual",
     "Packer",
+    "free_run_names",
     "memberships",
     "nonlinear_names",
 ]
@@ -284,6 +285,13 @@ class EarlyStop:
     def state(self) -> dict:
         return {"best": self.best, "misses": self.misses, "best_params": self.best_params.cpu(),
                 "improved": self.improved}
+
+
+def free_run_names(learn_alpha: bool, learn_centers: bool) -> list[str]:
+    """What the free-run stages (simulation, separate orders, refit) move, as names in their
+    residual modules: the nonlinear parameters and θ."""
+    return [f"model.{n}" for n in (*nonlinear_names(learn_alpha, learn_centers),
+                                   "consequent.theta")]
 
 
 def nonlinear_names(learn_alpha: bool, learn_centers: bool) -> list[str]:

@@ -34,7 +34,7 @@ from .objective import (
     FreeRunResidual,
     Objective,
     Packer,
-    nonlinear_names,
+    free_run_names,
 )
 from .run import Run, TrainingData
 from .simulation import (
@@ -61,10 +61,7 @@ def refit_stage(run: Run, data: TrainingData, stage_state: dict | None) -> str:
         start = objective.residual(*objective.fit_args)
     if all_any(not bool(torch.isfinite(start).all()), like=start):
         return DIVERGED_AT_START
-    names = [
-        f"model.{n}"
-        for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")
-    ]
+    names = free_run_names(s.learn_alpha, s.learn_centers)
     packer = Packer(objective.residual, names)
     # where a refusal returns to: the parameters the stage started from, kept in its
     # checkpoints, so that a resumed refit is refused to the same model

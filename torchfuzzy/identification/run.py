@@ -167,7 +167,7 @@ class Run:
         self.history.records.append(rec)
         self.step += 1
         if self.logger is not None:
-            self._log(stage, cost, holdout, alpha, extra)
+            self._log(stage, cost, holdout, alpha, extra, rec.get("orders"))
         if self.progress is not None:
             self.progress.set_postfix_str(f"{stage} J={cost:.4g} α={alpha:.4f}")
             self.progress.update(1)
@@ -178,7 +178,8 @@ class Run:
         if self.callback is not None:
             self.callback(rec)
 
-    def _log(self, stage: str, cost: float, holdout: float, alpha: float, extra: dict) -> None:
+    def _log(self, stage: str, cost: float, holdout: float, alpha: float, extra: dict,
+             orders: list[float] | None) -> None:
         widths = self.model.scheduler.widths.detach()
         scalars = {
             f"J/{stage}": cost,
@@ -190,8 +191,7 @@ class Run:
         }
         if "lam" in extra:
             scalars["lambda"] = extra["lam"]
-        if self.model.separate_orders:  # "alpha" is α_y; every order beside it
-            orders = self.model.alpha.detach().tolist()
+        if orders is not None:  # separate orders: "alpha" is α_y; every order beside it
             names = ["y"] + [f"u{j}" for j in range(1, len(orders))]
             scalars.update({f"alpha/{n}": a for n, a in zip(names, orders)})
         if self.validation is not None:

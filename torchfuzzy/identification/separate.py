@@ -27,7 +27,7 @@ import torch
 
 from ..distributed import all_any
 from .guard import local_models_stable
-from .objective import DIVERGED_AT_START, Packer, nonlinear_names
+from .objective import DIVERGED_AT_START, Packer, free_run_names
 from .rules import GROWTH_MARGIN
 from .run import Run, TrainingData
 from .simulation import RETRY_DAMPING, free_run_objective
@@ -50,10 +50,7 @@ def separate_orders_stage(run: Run, data: TrainingData, stage_state: dict | None
     if stage_state is None:
         m.split_orders()
     objective = free_run_objective(m, s, data)
-    names = [
-        f"model.{n}"
-        for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")
-    ]
+    names = free_run_names(s.learn_alpha, s.learn_centers)
     packer = Packer(objective.residual, names)
     if stage_state is None:
         with torch.no_grad():

@@ -35,7 +35,7 @@ from ..simulate import (
     _recursion_run,
     _step_terms,
 )
-from .objective import DIVERGED_AT_START, FreeRunResidual, Objective, nonlinear_names
+from .objective import DIVERGED_AT_START, FreeRunResidual, Objective, free_run_names
 from .run import Run, TrainingData
 from .settings import AUTO, Settings
 from .solvers import optimise
@@ -263,10 +263,7 @@ def simulation_stage(run: Run, data: TrainingData, stage_state: dict | None) -> 
             stacklevel=3,
         )
         return DIVERGED_AT_START
-    names = [
-        f"model.{n}"
-        for n in (*nonlinear_names(s.learn_alpha, s.learn_centers), "consequent.theta")
-    ]
+    names = free_run_names(s.learn_alpha, s.learn_centers)
     return optimise(
         run, "simulation", s.sim_solver, objective, names, s.sim_max_iter, stage_state,
         retry_damping=RETRY_DAMPING,

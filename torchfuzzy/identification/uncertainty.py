@@ -221,11 +221,12 @@ def uncertainty_of(
     se = se_of(0)
     assert se is not None  # order 0 moves the run and is determined (checked above)
     half = CONFIDENCE_Z * se
-    orders = tuple(model.alpha.detach().reshape(-1).tolist()) if k > 1 else ()
-    return AlphaUncertainty(alpha, se, (max(lo, alpha - half), min(hi, alpha + half)),
-                            n_rows, rank, rms,
-                            orders=orders, orders_se=tuple(se_of(i) for i in range(k)) if k > 1
-                            else ())
+    interval = (max(lo, alpha - half), min(hi, alpha + half))
+    if k == 1:
+        return AlphaUncertainty(alpha, se, interval, n_rows, rank, rms)
+    return AlphaUncertainty(alpha, se, interval, n_rows, rank, rms,
+                            orders=tuple(model.alpha.detach().tolist()),
+                            orders_se=tuple(se_of(i) for i in range(k)))
 
 
 def _lengths(y: Tensor, lengths: Sequence[int] | None) -> tuple[int, ...]:

@@ -295,8 +295,15 @@ class _Profile:
 
     @torch.no_grad()
     def __call__(self, alpha: float) -> float:
-        self.model.alpha = alpha
-        score = _held_out_score(self.model, self.data, self.s, own=True)(*self.rule)
+        # The golden section asks for one α at a time: the grid's batched one-rule runs at that
+        # α alone give the same score as the general scorer without its per-run overhead (the
+        # validated simulate, a scratch solver; 3 % of the median fit, BENCHMARKS.md).
+        scores = held_out_scores(self.model, self.data, self.s, [alpha])
+        if scores is None:
+            self.model.alpha = alpha
+            score = _held_out_score(self.model, self.data, self.s, own=True)(*self.rule)
+        else:
+            score = scores[0]
         self._keep(alpha, score)
         return score
 

@@ -110,6 +110,7 @@ METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "
 # fuzzy_plain: the paper's φ (no input features) and linear consequents (no products)
 PLAIN = {"input_features": "none", "output_products": False, "input_products": False}
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
+SEEDS = (1, 2, 3)  # of the known-truth suite, unless --seeds says otherwise
 PEER_PACKAGES = {"frols_deg1": "sysidentpy", "frols_deg2": "sysidentpy", "n4sid": "nfoursid"}
 DIVERGENCE_FACTOR = 100.0
 HOLDOUT = 0.25
@@ -681,7 +682,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--only", nargs="+", metavar="NAME",
                         help="cases to run, by name or glob (e.g. robot_arm 'narx*')")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
-    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3],
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS),
                         help="seeds of the known-truth suite")
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="run every method N times in rounds: fit_seconds is the median")

@@ -532,3 +532,27 @@ def test_alpha_spread_of_the_default_pipeline_passes_identify_nothing(tmp_path, 
     assert results["no noise / auto"]["mean_se"] == pytest.approx(0.001)
     meta = json.loads((out / "metrics.json").read_text())["meta"]
     assert meta["structure"] == "identify's defaults"
+
+
+def test_bench_fit_time_against_a_baseline_checkout(tmp_path):
+    """This checkout as its own baseline, one quick round: each run imports the tree it was
+    meant for, on the same data, and returns the same model, so the table says ``same``."""
+    out = tmp_path / "ft"
+    root = SCRIPTS.parent
+    doc = load_script("bench_fit_time").main(
+        ["--baseline", str(root), "--only", "narx_a0.5_noise_s1", "--rounds", "1", "--quick",
+         "--out", str(out)]
+    )
+    (row,) = doc["results"]
+    assert row["same"] and row["ratio"] > 0
+    for key in ("baseline", "tree"):
+        (run,) = row["runs"][key]
+        assert Path(run["torchfuzzy"]) == root and run["status"] == "ok" and run["seconds"] > 0
+    assert strict_json.load(out / "metrics.json")["results"][0]["same"]
+    assert "| narx_a0.5_noise_s1 |" in (out / "results.md").read_text()
+
+
+def test_bench_fit_time_refuses_a_baseline_that_is_not_a_checkout(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        load_script("bench_fit_time").main(["--baseline", str(tmp_path), "--out", str(tmp_path)])
+    assert "is not a checkout" in capsys.readouterr().err

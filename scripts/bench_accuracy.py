@@ -156,6 +156,29 @@ def recording_cases(folder: Path) -> list[Case]:
     return cases
 
 
+def selected_recordings(folder: Path, only: Sequence[str] | None, study: str) -> list[Case]:
+    """The recordings of ``folder`` whose names match a glob of ``only`` (all without it), for
+    a study of recordings alone: an empty selection exits, saying why."""
+    cases = recording_cases(folder) if folder.is_dir() else []
+    if not cases:
+        raise SystemExit(f"no recordings in {folder}: {study} needs the DaISy folder")
+    if only:
+        cases = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in only)]
+        if not cases:
+            raise SystemExit(f"--only {' '.join(only)} matches no recording")
+    return cases
+
+
+def recordings_parser(doc: str, out: str) -> argparse.ArgumentParser:
+    """The arguments of a study of the recordings alone: ``--data``, ``--only``, ``--out``."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA,
+                        help=f"folder of DaISy recordings (default {DEFAULT_DATA})")
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="recordings, by name or glob")
+    parser.add_argument("--out", type=Path, default=Path(out))
+    return parser
+
+
 def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
     """The academic example (``ACADEMIC_SEEDS``) and the known-truth suite over ``seeds``."""
     cases = []

@@ -23,7 +23,6 @@ if __name__ == "__main__":  # one BLAS thread, as bench_accuracy (before numpy i
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import fnmatch
 import json
 import sys
 import time
@@ -56,13 +55,7 @@ def in_units(case: ba.Case, units: tuple[float, float, float, float]) -> ba.Case
 
 
 def run(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
-    cases = ba.recording_cases(args.data) if args.data.is_dir() else []
-    if not cases:
-        raise SystemExit(f"no recordings in {args.data}: this benchmark needs the DaISy folder")
-    if args.only:
-        cases = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in args.only)]
-        if not cases:
-            raise SystemExit(f"--only {' '.join(args.only)} matches no recording")
+    cases = ba.selected_recordings(args.data, args.only, "this benchmark")
     meta = ba.environment(argv, "scripts/bench_units.py")
     t_start = time.perf_counter()
     results = []
@@ -108,11 +101,7 @@ def markdown(results: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", type=Path, default=ba.DEFAULT_DATA,
-                        help=f"folder of DaISy recordings (default {ba.DEFAULT_DATA})")
-    parser.add_argument("--only", nargs="+", metavar="NAME", help="recordings, by name or glob")
-    parser.add_argument("--out", type=Path, default=Path("runs/bench_units"))
+    parser = ba.recordings_parser(__doc__, "runs/bench_units")
     parser.add_argument("--quick", action="store_true",
                         help="bench_accuracy's tiny grids and iteration counts (smoke test)")
     argv = sys.argv[1:] if argv is None else list(argv)

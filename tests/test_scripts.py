@@ -534,6 +534,44 @@ def test_alpha_spread_of_the_default_pipeline_passes_identify_nothing(tmp_path, 
     assert meta["structure"] == "identify's defaults"
 
 
+def test_arx_ceiling_reaches_a_noise_free_arx_system_and_reports_excitation(tmp_path):
+    """A noise-free ARX recording (na 2, nb 2, delay 1): the ceiling fits it to rounding at a
+    structure that holds it; the test half's square wave is seen as new excitation (two levels
+    in training, broadband power in the test), the JSON is strict and the table names it."""
+    rng = np.random.default_rng(0)
+    n = 400
+    # training: two levels, each held for 20 samples; test: a square wave at Nyquist
+    held = np.repeat(np.where(rng.random(n // 40) > 0.5, 0.5, -0.5), 20)
+    u = np.concatenate([held, np.where(np.arange(n // 2) % 2 == 0, 1.0, -1.0)])
+    y = np.zeros(n)
+    for k in range(2, n):
+        y[k] = 1.2 * y[k - 1] - 0.5 * y[k - 2] + 0.7 * u[k - 1] + 0.3 * u[k - 2]
+    data = tmp_path / "daisy"
+    data.mkdir()
+    np.savetxt(data / "toy.txt", np.stack([u, y], axis=1))
+    out = tmp_path / "ceiling"
+    doc = load_script("arx_ceiling").main(["--data", str(data), "--max-order", "3",
+                                           "--out", str(out)])
+    assert strict_json.load(out / "metrics.json")["results"] == json.loads(
+        json.dumps(doc["results"])
+    )
+    (row,) = doc["results"]
+    best = row["ceiling"]
+    assert best["fit"] > 100.0 - 1e-6
+    assert best["na"] >= 2 and best["nk"] <= 1 and best["nk"] + best["nb"] >= 2
+    assert best["structures"] == 2 * (3 + 1) * 3 * 3
+    (inp,) = row["excitation"]
+    assert inp["train"]["levels"] == 2 and inp["test"]["levels"] == 2
+    assert inp["test"]["high_frequency_share"] > 0.9 > inp["train"]["high_frequency_share"]
+    assert row["arx_peer"]["fit"] is not None
+    assert "| toy | 100.00 |" in (out / "results.md").read_text()
+
+
+def test_arx_ceiling_refuses_a_folder_without_recordings(tmp_path):
+    with pytest.raises(SystemExit, match="no recordings"):
+        load_script("arx_ceiling").main(["--data", str(tmp_path), "--out", str(tmp_path / "o")])
+
+
 def test_bench_fit_time_against_a_baseline_checkout(tmp_path):
     """This checkout as its own baseline, one quick round: each run imports the tree it was
     meant for, on the same data, and returns the same model, so the table says ``same``."""

@@ -28,6 +28,7 @@ if __name__ == "__main__":  # one BLAS thread, as bench_accuracy (before numpy i
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -45,61 +46,26 @@ MAX_DELAY = 3
 HIGH_FREQUENCY = 0.1
 
 
-def arx_regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int,
-                   constant: bool) -> np.ndarray:
-    """Rows [y(k-1..k-na), u_j(k-nk..k-nk-nb+1) for each input, 1], zero before the first
-    sample."""
-    cols = [_shift(y, i) for i in range(1, na + 1)]
-    cols += [_shift(u[:, j], nk + i) for j in range(u.shape[1]) for i in range(nb)]
-    if constant:
-        cols.append(np.ones(len(y)))
-    return np.stack(cols, axis=1)
-
-
-def _shift(x: np.ndarray, i: int) -> np.ndarray:
-    return x.copy() if i == 0 else np.concatenate([np.zeros(i), x[:-i]])
-
-
-def free_run_on_test(u: np.ndarray, y: np.ndarray, n_train: int, na: int, nb: int, nk: int,
-                  constant: bool) -> np.ndarray:
-    """ARX by least squares on the first ``n_train`` samples, then free-run over the rest from
-    the measured past (NaN from the first non-finite step on)."""
-    m = max(na, nk + nb - 1)
-    rows = arx_regressors(u, y, na, nb, nk, constant)
-    theta = np.linalg.lstsq(rows[m:n_train], y[m:n_train], rcond=None)[0]
-    # the input part of every row is known in advance; only the output lags recur
-    known = rows[:, na:] @ theta[na:]
-    a = theta[:na]
-    yy = y.astype(float).copy()
-    with np.errstate(all="ignore"):
-        for k in range(n_train, len(y)):
-            yy[k] = known[k] + a @ yy[k - na : k][::-1]
-            if not math.isfinite(yy[k]):
-                yy[k:] = np.nan
-                break
-    return yy[n_train:]
-
-
 def ceiling(case: ba.Case, max_order: int) -> dict[str, Any]:
     """The best test fit over the grid, its structure, and how many structures diverged."""
     n_train = ba.split_half(len(case.y))
     best: dict[str, Any] = {"fit": -math.inf}
     tried = n_div = 0
-    for constant in (False, True):
-        for nk in range(MAX_DELAY + 1):
-            for na in range(1, max_order + 1):
-                for nb in range(1, max_order + 1):
-                    if max(na, nk + nb - 1) >= n_train // 2:
-                        continue
-                    tried += 1
-                    y_hat = free_run_on_test(case.u, case.y, n_train, na, nb, nk, constant)
-                    if ba.diverged(y_hat, case.y[:n_train]):
-                        n_div += 1
-                        continue
-                    fit, rmse = ba.scores(case.y[n_train:], y_hat)
-                    if fit > best["fit"]:
-                        best = {"fit": fit, "rmse": rmse, "na": na, "nb": nb, "nk": nk,
-                                "constant": constant}
+    orders = range(1, max_order + 1)
+    for constant, nk, na, nb in itertools.product((False, True), range(MAX_DELAY + 1), orders,
+                                                  orders):
+        if max(na, nk + nb - 1) >= n_train // 2:
+            continue
+        tried += 1
+        cand = {"na": na, "nb": nb, "nk": nk, "constant": constant}
+        y_hat = ba.arx_fit(case.u[:n_train], case.y[:n_train], cand)(
+            case.u[:n_train], case.y[:n_train], case.u[n_train:])
+        if ba.diverged(y_hat, case.y[:n_train]):
+            n_div += 1
+            continue
+        fit, rmse = ba.scores(case.y[n_train:], y_hat)
+        if fit > best["fit"]:
+            best = {"fit": fit, "rmse": rmse, **cand}
     if tried == n_div:
         raise RuntimeError(f"{case.name}: every ARX structure of the grid diverged on the test")
     return {**best, "structures": tried, "diverged": n_div}

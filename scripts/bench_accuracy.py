@@ -271,17 +271,18 @@ def select_and_fit(
 
 
 def arx_fit(u: np.ndarray, y: np.ndarray, cand: dict[str, Any]) -> Simulator:
-    """y(k) = Σ_i a_i y(k-i) + Σ_j Σ_i b_ji u_j(k-i) [+ c], i from 1 (delay 1), by lstsq."""
-    na, nb, const = cand["na"], cand["nb"], cand["constant"]
-    m = max(na, nb)
-    X = _arx_rows(u, y, na, nb, const)[m:]
+    """y(k) = Σ_i a_i y(k-i) + Σ_j Σ_i b_ji u_j(k-nk-i) [+ c], i from 0, by lstsq; the delay
+    nk is ``cand.get("nk", 1)`` (the peer's search keeps 1)."""
+    na, nb, const, nk = cand["na"], cand["nb"], cand["constant"], cand.get("nk", 1)
+    m = max(na, nk + nb - 1)
+    X = _arx_rows(u, y, na, nb, const, nk)[m:]
     theta = np.linalg.lstsq(X, y[m:], rcond=None)[0]
 
     def simulate(u_hist: np.ndarray, y_hist: np.ndarray, u_fut: np.ndarray) -> np.ndarray:
         T0, H = len(y_hist), len(u_fut)
         uu = np.concatenate([u_hist, u_fut])
         # The input part of every row is known in advance; only the output lags are recursive.
-        known = _arx_rows(uu, np.zeros(T0 + H), na, nb, const) @ theta
+        known = _arx_rows(uu, np.zeros(T0 + H), na, nb, const, nk) @ theta
         a = theta[:na]
         yy = np.concatenate([y_hist, np.zeros(H)])
         with np.errstate(all="ignore"):
@@ -295,17 +296,19 @@ def arx_fit(u: np.ndarray, y: np.ndarray, cand: dict[str, Any]) -> Simulator:
     return simulate
 
 
-def _arx_rows(u: np.ndarray, y: np.ndarray, na: int, nb: int, const: bool) -> np.ndarray:
-    """Regressor rows [y(k-1..k-na), u_j(k-1..k-nb)..., 1], zero before the first sample."""
+def _arx_rows(u: np.ndarray, y: np.ndarray, na: int, nb: int, const: bool,
+              nk: int = 1) -> np.ndarray:
+    """Regressor rows [y(k-1..k-na), u_j(k-nk..k-nk-nb+1)..., 1], zero before the first
+    sample."""
     cols = [_lag(y, i) for i in range(1, na + 1)]
-    cols += [_lag(u[:, j], i) for j in range(u.shape[1]) for i in range(1, nb + 1)]
+    cols += [_lag(u[:, j], nk + i) for j in range(u.shape[1]) for i in range(nb)]
     if const:
         cols.append(np.ones(len(y)))
     return np.stack(cols, axis=1)
 
 
 def _lag(x: np.ndarray, i: int) -> np.ndarray:
-    return np.concatenate([np.zeros(i), x[:-i]])
+    return x.copy() if i == 0 else np.concatenate([np.zeros(i), x[:-i]])
 
 
 def arx_candidates(orders: Iterable[int]) -> list[dict[str, Any]]:

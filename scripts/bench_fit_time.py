@@ -29,24 +29,25 @@ import time
 from pathlib import Path
 from typing import Any
 
+import torch
+
+import torchfuzzy  # in a --child run, from PYTHONPATH's tree (bench_accuracy's too)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_accuracy as ba
+
 HERE = Path(__file__).resolve()
-DAISY = HERE.parents[1].parent / "shared" / "data" / "daisy"  # as bench_accuracy's
-FUZZY = ("fuzzy", "fuzzy_1rule", "fuzzy_plain", "fuzzy_refit", "fuzzy_separate")
+
+FUZZY = tuple(m for m in ba.METHODS if m.startswith("fuzzy"))
 
 
 def child(case_name: str, method: str, data: Path, quick: bool) -> dict[str, Any]:
     """One timed fit in this process (run under ``--child``): what the parent reads back."""
-    sys.path.insert(0, str(HERE.parent))
-    import bench_accuracy as ba
-    import torch
-
     torch.set_num_threads(ba.THREADS)
     grid = ba.QUICK if quick else ba.FULL
     case = next(c for c in cases(data, grid) if c.name == case_name)
     ba.warm_up([method])
     out = ba.run_method(method, case, grid)
-    import torchfuzzy
-
     return {"seconds": out.get("fit_seconds"), "fit": out.get("fit"), "alpha": out.get("alpha"),
             "rules": out.get("rules"), "status": out.get("status"),
             "data_sum": float(abs(case.y).sum()),
@@ -56,8 +57,6 @@ def child(case_name: str, method: str, data: Path, quick: bool) -> dict[str, Any
 def cases(data: Path, grid: dict[str, Any]) -> list[Any]:
     """bench_accuracy's cases: the recordings of ``data`` (where it is a folder), then the
     synthetic ones at the grid's length."""
-    import bench_accuracy as ba
-
     found = ba.recording_cases(data) if data.is_dir() else []
     return found + ba.synthetic_cases(ba.SEEDS, grid["synthetic_n"])
 
@@ -128,7 +127,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                    help="bench_accuracy cases, by name or glob (default: all)")
     p.add_argument("--method", choices=FUZZY, default="fuzzy")
     p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--data", type=Path, default=DAISY, help="folder of DaISy recordings")
+    p.add_argument("--data", type=Path, default=ba.DEFAULT_DATA, help="folder of DaISy recordings")
     p.add_argument("--out", type=Path, default=Path("runs/bench_fit_time"))
     p.add_argument("--quick", action="store_true",
                    help="bench_accuracy's tiny grids, short records and iteration counts")
@@ -142,9 +141,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         p.error(f"--rounds must be >= 1, got {args.rounds}")
     if args.baseline is not None and not (args.baseline / "torchfuzzy" / "__init__.py").is_file():
         p.error(f"--baseline {args.baseline} is not a checkout (no torchfuzzy/__init__.py there)")
-    sys.path.insert(0, str(HERE.parent))
-    import bench_accuracy as ba
-
     names = case_names(args.data, args.only, ba.QUICK if args.quick else ba.FULL)
     if not names:
         p.error(f"--only {' '.join(args.only or [])} matches no case")

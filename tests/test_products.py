@@ -8,12 +8,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from types import SimpleNamespace
 
 import pytest
 import torch
 
 import torchfuzzy
 from torchfuzzy import FractionalTSModel, identify
+from torchfuzzy.identification import products
 from torchfuzzy.identification.pipeline import _every_small
 from torchfuzzy.identification.settings import Settings
 from torchfuzzy.identification.structure import Structure
@@ -152,6 +154,43 @@ def test_the_products_profile_every_small_structure():
     assert {(a, (b,)) for a in (1, 2, 3) for b in (1, 2, 3)} <= profiled
     assert (model.na, model.nb) == (2, (2,)) and model.output_products
     assert abs(float(model.alpha.detach()) - 0.6) <= 0.03
+
+
+def test_a_rival_at_other_orders_keeps_what_the_search_compared(monkeypatch):
+    """Where the products win at orders other than the kept ones, the rival's rule base comes
+    from a structure with no search report: the fit's report still says what the search
+    compared (a known-truth saturation Hammerstein of 2000 samples lost its bases and offset
+    this way), with the rival's own comparisons and the products' added."""
+
+    class Profile:  # the one-rule profile, by structure: products pay at (2, 2) most
+        def __init__(self, structure, prepare, s):
+            self.structure = structure
+            at_22 = (structure.na, structure.nb) == (2, (2,))
+            self.best = ((0.1 if at_22 else 0.5) if structure.products else 1.0, 0.6)
+
+        def refine(self):
+            pass
+
+    def fitted(score):
+        return SimpleNamespace(n_rules=1, score=score), None, None, None
+
+    monkeypatch.setattr(products, "_Profile", Profile)
+    monkeypatch.setattr(products, "applies", lambda *args, **kwargs: True)
+    monkeypatch.setattr(products, "rule_score", lambda model, history: model.score)
+    searched = {"bases": [{"features": "none", "rmse": 1.0}], "offset": "mean"}
+    kept = Structure(3, (3,), (1,), 0.5, searched)
+
+    def rule_base(st):  # as the pipeline's: the structure's report, then what it compared
+        return st, fitted(0.1), {**(st.report or {}), "constant_with_rules": {"kept": False}}
+
+    small = [Structure(a, (b,), (1,), 0.5) for a in (1, 2) for b in (1, 2)]
+    structure, _, report = products.compare_products(
+        Settings(), (kept, fitted(1.0), searched), lambda st: small, None, rule_base
+    )
+    assert (structure.na, structure.nb, structure.products) == (2, (2,), True)
+    assert report["bases"] == searched["bases"] and report["offset"] == "mean"
+    assert report["constant_with_rules"] == {"kept": False}
+    assert report["output_products"]["kept"] is True
 
 
 def test_every_small_structure_comes_after_the_ranking_without_repeats():

@@ -216,7 +216,10 @@ def compare_products(
         "tried": tried,
         "kept": getattr(kept[0], kind.field),
     }
-    return kept[0], kept[1], {**(kept[2] or report or {}), kind.setting: compared}
+    # A rival at other orders comes from a structure with no search report of its own: the
+    # fit's report keeps what the search compared (bases, offset, options), the rival's own
+    # comparisons over it.
+    return kept[0], kept[1], {**(report or {}), **(kept[2] or {}), kind.setting: compared}
 
 
 def start_alpha(

@@ -46,7 +46,7 @@ known system (``warm_up``; its seconds in ``meta``), so that no case's fit time 
 process pays once.
 
     python scripts/bench_accuracy.py [--data DIR] [--out runs/bench_accuracy] [--only NAME ...]
-        [--methods NAME ...] [--seeds 1 2 3] [--repeat N] [--quick]
+        [--methods NAME ...] [--seeds 1 2 3] [--repeat N] [--n N] [--quick]
 
 Fit times: one run's time on a shared machine drifts by 2x between runs minutes apart. With
 ``--repeat N`` every method of a case is run N times, in rounds (each round runs every method
@@ -55,6 +55,10 @@ runs (all in ``fit_seconds_runs``), its scores are the first run's, and ``repeat
 whether every run gave the same test output. Each case's summary gives
 ``features_time_ratio``: the default's median fit time (input features compared) over
 fuzzy_plain's (issue 11's "fit time <= 2x").
+
+``--n N`` sets the length of every synthetic case (1000 by default, half for training): the
+known-truth α is recovered only as precisely as the record allows, and a consistent estimator's
+α̂ closes on it as N grows.
 
 Writes OUT/results.json (strict JSON) and OUT/results.md (the table printed on stdout).
 """
@@ -119,6 +123,8 @@ N4SID_WINDOW = 50
 # Search grids of the protocol; --quick shrinks them for the smoke test.
 FULL = {"arx_orders": range(1, 11), "frols_lags": range(1, 5), "n4sid_orders": range(1, 11),
         "n4sid_block_rows": (10, 20), "synthetic_n": 1000, "fuzzy": {}}
+# --n below this leaves a training half too short for the quick grid's orders and a tail.
+MIN_SYNTHETIC_N = 100
 QUICK = {"arx_orders": range(1, 4), "frols_lags": range(1, 3), "n4sid_orders": range(1, 4),
          "n4sid_block_rows": (5,), "synthetic_n": 240, "fuzzy": QUICK_SETTINGS}
 
@@ -714,10 +720,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                         help="run every method N times in rounds: fit_seconds is the median")
     parser.add_argument("--quick", action="store_true",
                         help="tiny grids, short synthetic records, tiny fuzzy iteration counts")
+    parser.add_argument("--n", type=int, metavar="N",
+                        help=f"samples of each synthetic case, half of them for training "
+                        f"(default {FULL['synthetic_n']}, {QUICK['synthetic_n']} with --quick): "
+                        "how α̂ and the fit move with the length of the record")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error(f"--repeat must be >= 1, got {args.repeat}")
+    if args.n is not None and args.n < MIN_SYNTHETIC_N:
+        parser.error(f"--n must be >= {MIN_SYNTHETIC_N} (each half must hold the orders' "
+                     f"lags and a held-out tail), got {args.n}")
     previous = torch.get_num_threads()
     torch.set_num_threads(THREADS)
     try:
@@ -738,7 +751,7 @@ def run(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentPars
         cases += recording_cases(args.data)
     else:
         print(f"no recordings: {args.data} is not a folder", file=sys.stderr)
-    cases += synthetic_cases(args.seeds, grid["synthetic_n"])
+    cases += synthetic_cases(args.seeds, args.n or grid["synthetic_n"])
     if args.only:
         cases = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in args.only)]
         if not cases:

@@ -232,6 +232,19 @@ def test_bench_accuracy_repeat_times_every_method_in_rounds(tmp_path):
         bench.main(["--repeat", "0"])
 
 
+def test_bench_accuracy_sets_the_synthetic_length(tmp_path):
+    """--n: every synthetic case has that many samples, half of them for training; a length
+    too short for a training half with a held-out tail is refused."""
+    bench = load_script("bench_accuracy")
+    doc = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--n", "300",
+                      "--methods", "arx", "--data", str(tmp_path / "no_recordings"),
+                      "--out", str(tmp_path / "accuracy")])
+    (case,) = doc["cases"]
+    assert (case["n"], case["n_train"], case["n_test"]) == (300, 150, 150)
+    with pytest.raises(SystemExit):
+        bench.main(["--n", str(bench.MIN_SYNTHETIC_N - 1)])
+
+
 def test_bench_accuracy_merge_repeats():
     bench = load_script("bench_accuracy")
     runs = [{"method": "fuzzy", "status": "ok", "fit": 80.0, "rmse": 0.1, "fit_seconds": s}

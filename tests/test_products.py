@@ -156,36 +156,61 @@ def test_the_products_profile_every_small_structure():
     assert abs(float(model.alpha.detach()) - 0.6) <= 0.03
 
 
+def _fake_comparison(monkeypatch, pays_at: tuple[int, tuple[int, ...]]):
+    """compare_products' pieces replaced by a profile that pays with the products only at the
+    orders ``pays_at``, and rule bases that score as their one rule does."""
+
+    class Profile:
+        def __init__(self, structure, prepare, s):
+            self.structure = structure
+            at = (structure.na, structure.nb) == pays_at
+            self.best = ((0.1 if at else 0.5) if structure.products else 1.0, 0.6)
+
+        def refine(self):
+            pass
+
+    monkeypatch.setattr(products, "_Profile", Profile)
+    monkeypatch.setattr(products, "applies", lambda *args, **kwargs: True)
+    monkeypatch.setattr(products, "rule_score", lambda model, history: model.score)
+
+
+def _fitted(score):
+    return SimpleNamespace(n_rules=1, score=score), None, None, None
+
+
+def test_the_output_products_screen_has_two_output_lags_to_multiply(monkeypatch):
+    """With one output lag the only output product is Δy(k-1)²: a system whose product is
+    Δy(k-1)Δy(k-2) (the academic example) shows nothing there, so the screen runs at na = 2
+    (the academic example of 4000 noise-free samples kept na = 1 and lost its products)."""
+    _fake_comparison(monkeypatch, (2, (2,)))
+
+    def rule_base(st):
+        return st, _fitted(0.1), dict(st.report or {})
+
+    kept = Structure(1, (2,), (1,), 0.5, {"offset": "mean"})
+    structure, _, report = products.compare_products(
+        Settings(), (kept, _fitted(1.0), kept.report), lambda st: [], None, rule_base
+    )
+    screen = report["output_products"]["at_kept_orders"]
+    assert screen["orders"] == {"na": 2, "nb": [2], "nk": [1]} and screen["with"] == 0.1
+    assert (structure.na, structure.nb, structure.products) == (2, (2,), True)
+
+
 def test_a_rival_at_other_orders_keeps_what_the_search_compared(monkeypatch):
     """Where the products win at orders other than the kept ones, the rival's rule base comes
     from a structure with no search report: the fit's report still says what the search
     compared (a known-truth saturation Hammerstein of 2000 samples lost its bases and offset
     this way), with the rival's own comparisons and the products' added."""
-
-    class Profile:  # the one-rule profile, by structure: products pay at (2, 2) most
-        def __init__(self, structure, prepare, s):
-            self.structure = structure
-            at_22 = (structure.na, structure.nb) == (2, (2,))
-            self.best = ((0.1 if at_22 else 0.5) if structure.products else 1.0, 0.6)
-
-        def refine(self):
-            pass
-
-    def fitted(score):
-        return SimpleNamespace(n_rules=1, score=score), None, None, None
-
-    monkeypatch.setattr(products, "_Profile", Profile)
-    monkeypatch.setattr(products, "applies", lambda *args, **kwargs: True)
-    monkeypatch.setattr(products, "rule_score", lambda model, history: model.score)
+    _fake_comparison(monkeypatch, (2, (2,)))
     searched = {"bases": [{"features": "none", "rmse": 1.0}], "offset": "mean"}
     kept = Structure(3, (3,), (1,), 0.5, searched)
 
     def rule_base(st):  # as the pipeline's: the structure's report, then what it compared
-        return st, fitted(0.1), {**(st.report or {}), "constant_with_rules": {"kept": False}}
+        return st, _fitted(0.1), {**(st.report or {}), "constant_with_rules": {"kept": False}}
 
     small = [Structure(a, (b,), (1,), 0.5) for a in (1, 2) for b in (1, 2)]
     structure, _, report = products.compare_products(
-        Settings(), (kept, fitted(1.0), searched), lambda st: small, None, rule_base
+        Settings(), (kept, _fitted(1.0), searched), lambda st: small, None, rule_base
     )
     assert (structure.na, structure.nb, structure.products) == (2, (2,), True)
     assert report["bases"] == searched["bases"] and report["offset"] == "mean"

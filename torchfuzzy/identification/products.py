@@ -70,9 +70,19 @@ class Kind:
     has_lags: Callable[[Structure], bool]
     refined_screen: bool = True
     beat_rules: bool = False
+    screened_at: Callable[[Structure], Structure] = lambda st: st
 
 
-OUTPUT = Kind("products", "output_products", lambda st: st.na > 0)
+def _two_output_lags(structure: Structure) -> Structure:
+    """The orders the output products' screen runs at: the kept ones with at least two output
+    lags. With one, the only product is Δ^α y(k-1)², and a system whose product is
+    Δ^α y(k-1) Δ^α y(k-2) has nothing to show there: the academic example (4000 samples, no
+    noise) kept na = 1, the screen refused the products and the fit reached 82.1 % with α̂
+    0.680 instead of the 99.8 % and 0.599 it reaches on 1000."""
+    return structure if structure.na >= 2 else dataclasses.replace(structure, na=2, report=None)
+
+
+OUTPUT = Kind("products", "output_products", lambda st: st.na > 0, screened_at=_two_output_lags)
 # The input lags' products never feed back, so they cost a richer forcing, not a bilinear
 # feedback; the same comparison decides them, after the output products'. Their screen is
 # cheaper, for the comparison's cost (BENCHMARKS.md): the grid's profiles (on the DaISy
@@ -155,14 +165,18 @@ def compare_products(
 
     kept_score = rule_score(fitted[0], fitted[3])
     tried = [entry(structure, fitted, kept_score)]
-    # First at the kept orders, with and without them: where they do not pay there, the other
-    # structures are not profiled (on the DaISy recordings they paid nowhere, and this costs a
-    # quarter of profiling every small structure).
-    at_kept = (profile(structure, True, kind.refined_screen),
-               profile(structure, False, kind.refined_screen))
+    # First at the kept orders (for the output products, with two output lags at least), with
+    # and without them: where they do not pay there, the other structures are not profiled (on
+    # the DaISy recordings they paid nowhere, and this costs a quarter of profiling every small
+    # structure).
+    screened = kind.screened_at(structure)
+    at_kept = (profile(screened, True, kind.refined_screen),
+               profile(screened, False, kind.refined_screen))
     if at_kept[0] is None or at_kept[1] is None:
         return result
     screen = {"with": _plain(at_kept[0].best[0]), "without": _plain(at_kept[1].best[0])}
+    if screened is not structure:  # not at the kept orders themselves
+        screen["orders"] = _key(screened)
     profiles, linear = [at_kept[0]], at_kept[1]
     pays = _pays(at_kept[0], at_kept[1])
     if kind.beat_rules:
@@ -176,7 +190,7 @@ def compare_products(
             small = candidates(structure)
         except ValueError:  # every small structure diverges on the held-out tail
             small = []
-        keys = {(structure.na, structure.nb, structure.nk)}
+        keys = {(screened.na, screened.nb, screened.nk)}
         others = []
         for c in small:
             if kind.has_lags(c) and (c.na, c.nb, c.nk) not in keys:

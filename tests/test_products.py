@@ -174,7 +174,8 @@ def _fake_comparison(monkeypatch, pays_at: tuple[int, tuple[int, ...]]):
     monkeypatch.setattr(products, "rule_score", lambda model, history: model.score)
 
 
-def _fitted(score):
+def _scored(score):
+    """A rule base's (model, data, resolved, history) as compare_products reads it: its score."""
     return SimpleNamespace(n_rules=1, score=score), None, None, None
 
 
@@ -185,11 +186,11 @@ def test_the_output_products_screen_has_two_output_lags_to_multiply(monkeypatch)
     _fake_comparison(monkeypatch, (2, (2,)))
 
     def rule_base(st):
-        return st, _fitted(0.1), dict(st.report or {})
+        return st, _scored(0.1), dict(st.report or {})
 
     kept = Structure(1, (2,), (1,), 0.5, {"offset": "mean"})
     structure, _, report = products.compare_products(
-        Settings(), (kept, _fitted(1.0), kept.report), lambda st: [], None, rule_base
+        Settings(), (kept, _scored(1.0), kept.report), lambda st: [], None, rule_base
     )
     screen = report["output_products"]["at_kept_orders"]
     assert screen["orders"] == {"na": 2, "nb": [2], "nk": [1]} and screen["with"] == 0.1
@@ -206,11 +207,11 @@ def test_a_rival_at_other_orders_keeps_what_the_search_compared(monkeypatch):
     kept = Structure(3, (3,), (1,), 0.5, searched)
 
     def rule_base(st):  # as the pipeline's: the structure's report, then what it compared
-        return st, _fitted(0.1), {**(st.report or {}), "constant_with_rules": {"kept": False}}
+        return st, _scored(0.1), {**(st.report or {}), "constant_with_rules": {"kept": False}}
 
     small = [Structure(a, (b,), (1,), 0.5) for a in (1, 2) for b in (1, 2)]
     structure, _, report = products.compare_products(
-        Settings(), (kept, _fitted(1.0), searched), lambda st: small, None, rule_base
+        Settings(), (kept, _scored(1.0), searched), lambda st: small, None, rule_base
     )
     assert (structure.na, structure.nb, structure.products) == (2, (2,), True)
     assert report["bases"] == searched["bases"] and report["offset"] == "mean"

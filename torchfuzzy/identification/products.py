@@ -62,8 +62,9 @@ class Kind:
     """Which products are compared: the :class:`Structure` field that gives them to a
     structure, the setting (and report key) that asks for them, whether a structure has the
     lags they multiply, and how the screen at the kept orders decides: on refined profiles
-    (else the grid's, each refined only once the screen passes), and whether the one-rule
-    model with them must also score below the kept rule base."""
+    (else the grid's, each refined only once the screen passes), whether the one-rule model
+    with them must also score below the kept rule base, and at which orders it runs (the kept
+    ones, or more lags where those leave the products nothing to multiply)."""
 
     field: str
     setting: str

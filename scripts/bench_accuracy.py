@@ -123,7 +123,9 @@ N4SID_WINDOW = 50
 # Search grids of the protocol; --quick shrinks them for the smoke test.
 FULL = {"arx_orders": range(1, 11), "frols_lags": range(1, 5), "n4sid_orders": range(1, 11),
         "n4sid_block_rows": (10, 20), "synthetic_n": 1000, "fuzzy": {}}
-# --n below this leaves a training half too short for the quick grid's orders and a tail.
+# --n below this is refused: records that short say nothing of how α̂ converges (at 40 samples
+# the steps input of the tanh Hammerstein is constant on its 20 training samples; shorter
+# records fail case by case, each failure a row that says why).
 MIN_SYNTHETIC_N = 100
 QUICK = {"arx_orders": range(1, 4), "frols_lags": range(1, 3), "n4sid_orders": range(1, 4),
          "n4sid_block_rows": (5,), "synthetic_n": 240, "fuzzy": QUICK_SETTINGS}
@@ -169,10 +171,21 @@ def selected_recordings(folder: Path, only: Sequence[str] | None, study: str) ->
     if not cases:
         raise SystemExit(f"no recordings in {folder}: {study} needs the DaISy folder")
     if only:
-        cases = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in only)]
+        cases = matching(cases, only)
         if not cases:
             raise SystemExit(f"--only {' '.join(only)} matches no recording")
     return cases
+
+
+def matching(cases: list[Case], only: Sequence[str]) -> list[Case]:
+    """The cases whose names match a glob of ``only``, in their order."""
+    return [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in only)]
+
+
+def benchmark_cases(folder: Path, seeds: Sequence[int], n: int) -> list[Case]:
+    """Every case of the benchmark: the recordings of ``folder`` (where it is a folder), then
+    the synthetic ones (:func:`synthetic_cases`) of ``n`` samples."""
+    return (recording_cases(folder) if folder.is_dir() else []) + synthetic_cases(seeds, n)
 
 
 def recordings_parser(doc: str, out: str) -> argparse.ArgumentParser:
@@ -729,8 +742,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.repeat < 1:
         parser.error(f"--repeat must be >= 1, got {args.repeat}")
     if args.n is not None and args.n < MIN_SYNTHETIC_N:
-        parser.error(f"--n must be >= {MIN_SYNTHETIC_N} (each half must hold the orders' "
-                     f"lags and a held-out tail), got {args.n}")
+        parser.error(f"--n must be >= {MIN_SYNTHETIC_N} (shorter records say nothing of how "
+                     f"α̂ converges), got {args.n}")
     previous = torch.get_num_threads()
     torch.set_num_threads(THREADS)
     try:
@@ -746,14 +759,11 @@ def run(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentPars
     meta = environment(argv)
     t_start = time.perf_counter()
 
-    cases = []
-    if args.data.is_dir():
-        cases += recording_cases(args.data)
-    else:
+    if not args.data.is_dir():
         print(f"no recordings: {args.data} is not a folder", file=sys.stderr)
-    cases += synthetic_cases(args.seeds, args.n or grid["synthetic_n"])
+    cases = benchmark_cases(args.data, args.seeds, args.n or grid["synthetic_n"])
     if args.only:
-        cases = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in args.only)]
+        cases = matching(cases, args.only)
         if not cases:
             parser.error(f"--only {' '.join(args.only)} matches no case")
 

@@ -18,7 +18,6 @@ Writes OUT/metrics.json (strict JSON: every run) and OUT/results.md (the printed
 from __future__ import annotations
 
 import argparse
-import fnmatch
 import json
 import os
 import statistics
@@ -45,20 +44,14 @@ def child(case_name: str, method: str, data: Path, quick: bool) -> dict[str, Any
     """One timed fit in this process (run under ``--child``): what the parent reads back."""
     torch.set_num_threads(ba.THREADS)
     grid = ba.QUICK if quick else ba.FULL
-    case = next(c for c in cases(data, grid) if c.name == case_name)
+    case = next(c for c in ba.benchmark_cases(data, ba.SEEDS, grid["synthetic_n"])
+                if c.name == case_name)
     ba.warm_up([method])
     out = ba.run_method(method, case, grid)
     return {"seconds": out.get("fit_seconds"), "fit": out.get("fit"), "alpha": out.get("alpha"),
             "rules": out.get("rules"), "status": out.get("status"),
             "data_sum": float(abs(case.y).sum()),
             "torchfuzzy": str(Path(torchfuzzy.__file__).resolve().parents[1])}
-
-
-def cases(data: Path, grid: dict[str, Any]) -> list[Any]:
-    """bench_accuracy's cases: the recordings of ``data`` (where it is a folder), then the
-    synthetic ones at the grid's length."""
-    found = ba.recording_cases(data) if data.is_dir() else []
-    return found + ba.synthetic_cases(ba.SEEDS, grid["synthetic_n"])
 
 
 def timed_run(tree: Path, case: str, method: str, data: Path, quick: bool) -> dict[str, Any]:
@@ -81,10 +74,8 @@ def timed_run(tree: Path, case: str, method: str, data: Path, quick: bool) -> di
 
 
 def case_names(data: Path, patterns: list[str] | None, grid: dict[str, Any]) -> list[str]:
-    names = [c.name for c in cases(data, grid)]
-    if patterns:
-        names = [n for n in names if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
-    return names
+    found = ba.benchmark_cases(data, ba.SEEDS, grid["synthetic_n"])
+    return [c.name for c in (ba.matching(found, patterns) if patterns else found)]
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:

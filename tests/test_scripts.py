@@ -234,7 +234,7 @@ def test_bench_accuracy_repeat_times_every_method_in_rounds(tmp_path):
 
 def test_bench_accuracy_sets_the_synthetic_length(tmp_path):
     """--n: every synthetic case has that many samples, half of them for training; a length
-    too short for a training half with a held-out tail is refused."""
+    below MIN_SYNTHETIC_N is refused."""
     bench = load_script("bench_accuracy")
     doc = bench.main(["--quick", "--only", QUICK_CASE, "--seeds", "1", "--n", "300",
                       "--methods", "arx", "--data", str(tmp_path / "no_recordings"),

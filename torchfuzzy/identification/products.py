@@ -304,6 +304,7 @@ class _Profile:
         self.best = (math.inf, structure.alpha0)
         # the grid's runs in one batch where they can be, else α by α
         scores = held_out_scores(self.model, self.data, s, self.grid)
+        self.batched = scores is not None  # a property of the model and data, not of α
         if scores is None:
             for a in self.grid:
                 self(a)
@@ -316,12 +317,11 @@ class _Profile:
         # The golden section asks for one α at a time: the grid's batched one-rule runs at that
         # α alone give the same score as the general scorer without its per-run overhead (the
         # validated simulate, a scratch solver; 3 % of the median fit, BENCHMARKS.md).
-        scores = held_out_scores(self.model, self.data, self.s, [alpha])
-        if scores is None:
+        if self.batched:
+            (score,) = held_out_scores(self.model, self.data, self.s, [alpha])
+        else:
             self.model.alpha = alpha
             score = _held_out_score(self.model, self.data, self.s, own=True)(*self.rule)
-        else:
-            score = scores[0]
         self._keep(alpha, score)
         return score
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+import torchfuzzy
 from torchfuzzy.cli import main
 
 from . import strict_json
@@ -607,3 +608,23 @@ def test_bench_fit_time_refuses_a_baseline_that_is_not_a_checkout(tmp_path, caps
     with pytest.raises(SystemExit):
         load_script("bench_fit_time").main(["--baseline", str(tmp_path), "--out", str(tmp_path)])
     assert "is not a checkout" in capsys.readouterr().err
+
+
+def test_academic_sensitivity_scores_the_true_system_and_its_alpha_band(tmp_path):
+    """At δ = 0 the score is the true system's own (the noise ceiling, computed here from the
+    generator); seed 1's input drives the system with α = 0.63 out of its basin within 1000
+    samples (a None, not a number); the band is the run of grid points around 0 that hold."""
+    script = load_script("academic_sensitivity")
+    out = tmp_path / "sens"
+    results = script.main(["--seeds", "1", "--deltas=-0.01,0.03", "--out", str(out)])
+    fits = results["1"]["fit"]
+    _, y, y0 = torchfuzzy.academic_example(1000, 1)
+    assert fits["0"] == pytest.approx(float(torchfuzzy.fit_percent(y[500:], y0[500:])))
+    assert results["1"]["ceiling"] == fits["0"]
+    assert fits["0.03"] is None and fits["-0.01"] < fits["0"]
+    assert strict_json.load(out / "metrics.json")["results"] == results
+    assert "diverged" in (out / "results.md").read_text()
+    assert script.band({"-0.01": 80.0, "0": 85.0, "0.01": 86.0, "0.02": None}, 85.0) == [0.0, 0.01]
+    assert script.band({"-0.01": 90.0, "0": 84.0}, 85.0) == []
+    with pytest.raises(SystemExit):
+        script.main(["--deltas=0.7", "--out", str(out)])

@@ -27,6 +27,10 @@ Methods:
     fuzzy_separate  identify(..., separate_orders=True): the defaults, then an order for the
                  output and one per input, kept where the held-out free run falls by 2 %
                  (a row's ``orders`` where kept; ``alpha`` is then the output's)
+    fuzzy_orders identify(..., na=2, nb=2, nk=1): the defaults given a known system's own
+                 orders and delay (``TRUE_ORDERS``; basis, products, constant and rules still
+                 chosen), skipped on the recordings: what α̂ and the fit are once the order
+                 search is not to blame, beside the default's
 
 Protocol (the same for every method): the first half trains, the second half tests (the middle
 row goes to the test half); a peer's choices are made on the training part alone (fit on its
@@ -110,7 +114,11 @@ DAISY_COLUMNS: dict[str, tuple[tuple[int, ...], int]] = {
     "pH": ((0, 1), 2),  # acid, base flow -> pH
 }
 METHODS = ("arx", "frols_deg1", "frols_deg2", "n4sid", "fuzzy", "fuzzy_1rule", "fuzzy_plain",
-           "fuzzy_refit", "fuzzy_separate")
+           "fuzzy_refit", "fuzzy_separate", "fuzzy_orders")
+# The orders and delay of every known system of the benchmark: the academic example (both
+# readings), the Hammerstein and the NARX generators all use Δ^α y(k-1), Δ^α y(k-2) and the
+# input's lags 1 and 2 (their docstrings' equations).
+TRUE_ORDERS = {"na": 2, "nb": 2, "nk": 1}
 # fuzzy_plain: the paper's φ (no input features) and linear consequents (no products)
 PLAIN = {"input_features": "none", "output_products": False, "input_products": False}
 ACADEMIC_SEEDS = (1, 2, 3, 4, 5)
@@ -206,8 +214,8 @@ def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
             u, y, y0 = torchfuzzy.academic_example(1000, seed=seed, square=square)
             name = f"academic_s{seed}" if square == "inside" else f"academic_outside_s{seed}"
             cases.append(Case(name, "academic", u.numpy()[:, None], y.numpy(),
-                              {"true_alpha": 0.6, "seed": seed, "n": 1000, "square": square},
-                              y0.numpy()))
+                              {"true_alpha": 0.6, "seed": seed, "n": 1000, "square": square,
+                               "true_orders": TRUE_ORDERS}, y0.numpy()))
     suite = [
         ("hammerstein_tanh_a0.3_steps", torchfuzzy.fractional_hammerstein,
          {"alpha": 0.3, "nonlinearity": "tanh", "excitation": "steps"}),
@@ -220,7 +228,7 @@ def synthetic_cases(seeds: Sequence[int], n: int) -> list[Case]:
         for name, make, kwargs in suite:
             u, y, y0 = make(n, **kwargs, noise=0.01, seed=seed)
             info = {"generator": make.__name__, **kwargs, "noise": 0.01, "seed": seed, "n": n,
-                    "true_alpha": kwargs["alpha"]}
+                    "true_alpha": kwargs["alpha"], "true_orders": TRUE_ORDERS}
             cases.append(Case(f"{name}_s{seed}", "synthetic", u.numpy()[:, None], y.numpy(), info,
                               y0.numpy()))
     return cases
@@ -500,6 +508,9 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
     if package is not None and not _installed(package):
         return {**row, "status": "skipped", "reason": f"{package} is not installed "
                 "(pip install 'torchfuzzy-fractional[bench]')"}
+    orders = case.info.get("true_orders")
+    if method == "fuzzy_orders" and orders is None:
+        return {**row, "status": "skipped", "reason": "no known orders (a recording)"}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -520,6 +531,8 @@ def run_method(method: str, case: Case, grid: dict[str, Any]) -> dict[str, Any]:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "refit": True})
             elif method == "fuzzy_separate":
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "separate_orders": True})
+            elif method == "fuzzy_orders":
+                out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], **orders})
             else:
                 out = run_fuzzy(u_tr, y_tr, u_te, **{**grid["fuzzy"], "rules": 1})
         except Exception as err:  # one method's failure is its row, never the whole benchmark

@@ -308,6 +308,22 @@ def test_bench_accuracy_names_the_antecedent_it_kept():
     assert "antecedent" not in row["choice"]
 
 
+def test_bench_accuracy_fuzzy_orders_gives_a_known_system_its_own_orders():
+    """fuzzy_orders fixes the orders and delay at the known system's own (every synthetic case
+    holds them) and chooses the rest as the defaults do; a recording has none: a skipped row."""
+    bench = load_script("bench_accuracy")
+    cases = bench.synthetic_cases([1], 240)
+    assert all(c.info["true_orders"] == {"na": 2, "nb": 2, "nk": 1} for c in cases)
+    case = next(c for c in cases if c.name == QUICK_CASE)
+    grid = bench.QUICK
+    row = bench.run_method("fuzzy_orders", case, grid)
+    assert row["status"] in ("ok", "diverged"), row
+    assert (row["choice"]["na"], row["choice"]["nb"], row["choice"]["nk"]) == (2, (2,), (1,))
+    recording = bench.Case("rec", "recording", case.u, case.y, {})
+    assert bench.run_method("fuzzy_orders", recording, grid) == {
+        "method": "fuzzy_orders", "status": "skipped", "reason": "no known orders (a recording)"}
+
+
 def test_bench_accuracy_protocol_pieces():
     bench = load_script("bench_accuracy")
     assert bench.split_half(801) == 400 and bench.split_half(1024) == 512  # middle row to test

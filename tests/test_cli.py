@@ -896,6 +896,28 @@ def test_the_program_exits_with_mains_code_and_a_frozen_heap(
         gc.unfreeze()
 
 
+def test_fit_says_when_the_orders_were_searched_again_at_the_partition_kept(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Where the orders searched again at a finer partition replace those found with three
+    sets, the fit names both with their held-out RMSEs; fixed orders say nothing."""
+    from torchfuzzy import fractional_hammerstein
+
+    u, y, _ = fractional_hammerstein(1000, alpha=0.8, nonlinearity="saturation",
+                                     excitation="filtered_noise", seed=2)
+    data = write_csv(tmp_path / "sat.csv", ["u", "y"], [u.tolist(), y.tolist()])
+    text, search = _fit_notes(data, tmp_path / "auto", capsys, "--input-features", "partition",
+                              "--rules", "1")
+    again = search["orders_at_sets"]
+    assert again["kept"] and (again["searched"]["na"], again["searched"]["nb"]) == (2, [2])
+    assert (f"note: the orders were searched again with the {again['sets']}-set partition: "
+            f"na=2 nb=[2] (held-out free-run RMSE {again['searched']['rmse']:.4g} against "
+            f"{again['found']['rmse']:.4g} at na=10 nb=[1]") in text
+    text, _ = _fit_notes(data, tmp_path / "fixed", capsys, "--input-features", "partition",
+                         "--rules", "1", "--na", "10", "--nb", "1", "--nk", "1")
+    assert "searched again" not in text
+
+
 def test_fit_says_when_the_partition_took_more_sets(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -210,6 +210,27 @@ def test_auto_sets_bend_the_gain_where_a_saturation_has_its_kinks():
     assert auto.settings()["feature_sets"] == auto.features.sets  # saved with the model
 
 
+def test_the_orders_are_searched_again_at_the_partition_kept():
+    """Searched with three sets, the saturation Hammerstein's seed 2 makes up for the coarse
+    gain curve with na = 10, nb = 1 (α̂ 0.67 against the true 0.8). Once feature_sets="auto"
+    keeps a finer partition, the orders are searched again at its set count, and the system's
+    own na = nb = 2 lowers the held-out RMSE by more than FEATURE_MARGIN there."""
+    u, y, _ = fractional_hammerstein(1000, alpha=0.8, nonlinearity="saturation",
+                                     excitation="filtered_noise", noise=0.01, seed=2)
+    model, history = identify(u[:500, None], y[:500], input_features="partition", rules=1,
+                              progress=False)
+    again = history.structure["orders_at_sets"]
+    assert again["sets"] == model.features.sets > 3
+    assert (again["found"]["na"], again["found"]["nb"]) == (10, [1]) and again["kept"] is True
+    assert again["searched"]["rmse"] < 0.98 * again["found"]["rmse"]
+    assert (model.na, model.nb, model.nk) == (2, (2,), (1,))
+    assert abs(float(model.alpha) - 0.8) < 0.05
+    # orders given: nothing is searched again
+    _, fixed = identify(u[:500, None], y[:500], input_features="partition", rules=1, na=10,
+                        nb=1, nk=1, progress=False)
+    assert "orders_at_sets" not in (fixed.structure or {})
+
+
 def test_auto_sets_skip_a_count_the_data_cannot_support():
     u, y, _ = _saturating_hammerstein()
     short = {"na": 1, "nb": 1, "nk": 1, "rules": 1, "input_features": "partition",

@@ -652,6 +652,17 @@ def _fit(args: argparse.Namespace) -> int:
                 f"free-run RMSE {kept['rmse']:.4g} against {first['rmse']:.4g} with "
                 f"{first['sets']}); --feature-sets N fixes the count"
             )
+    again = search.get("orders_at_sets")
+    if again and again["kept"] and (st["na"], list(st["nb"])) == (
+        again["searched"]["na"], again["searched"]["nb"]
+    ):
+        found, new = again["found"], again["searched"]
+        print(
+            f"note: the orders were searched again with the {again['sets']}-set partition: "
+            f"na={new['na']} nb={new['nb']} (held-out free-run RMSE {new['rmse']:.4g} against "
+            f"{found['rmse']:.4g} at na={found['na']} nb={found['nb']}, the orders found with "
+            "fewer sets)"
+        )
     constant = search.get("constant_with_rules")
     if constant and constant["kept"] != constant["tried"][0]["bias"]:
         first, kept = constant["tried"][0], constant["tried"][-1]

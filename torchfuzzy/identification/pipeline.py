@@ -638,7 +638,14 @@ def _finer_partitions(
     partition of the fewest sets; α profiled again), each kept only if it lowers the held-out
     RMSE of the best so far by ``FEATURE_MARGIN``: ``(the best, the partitions it replaced,
     nearest first, each set count's RMSE)``. Searching the orders anew for each cost as much
-    again and, on the known-truth tanh Hammerstein, chose worse ones (BENCHMARKS.md)."""
+    again and, on the known-truth tanh Hammerstein, chose worse ones (BENCHMARKS.md).
+
+    Where a finer partition was kept and the settings search the orders, they are searched
+    once more at its set count, and the result kept if it lowers the held-out RMSE by
+    ``FEATURE_MARGIN`` again (the report's ``orders_at_sets``): the orders found with the
+    fewest sets also make up for that partition's coarse gain curve (the saturation Hammerstein
+    s2 kept na = 10, nb = 1 with three sets, and α̂ 0.674 where the truth is 0.8; searched
+    again with seven sets, the system's own na = nb = 2 lowers the tail's RMSE by 8 %)."""
     at = dataclasses.replace(s, na=structure.na, nb=structure.nb, nk=structure.nk)
     tried = [{"sets": structure.feature_sets, "rmse": _plain(_rmse(structure))}]
     coarser: list[Structure] = []
@@ -652,6 +659,20 @@ def _finer_partitions(
         tried.append({"sets": sets, "rmse": _plain(_rmse(candidate))})
         if _rmse(candidate) < (1.0 - FEATURE_MARGIN) * _rmse(structure):
             structure, coarser = candidate, [structure, *coarser]
+    if coarser and s.na == AUTO and s.nb == AUTO:  # the orders searched again at its count
+        again = _search(s, u, y, t0, lengths, "partition", tick, sets=structure.feature_sets)
+        found, structure = structure, (
+            again if _rmse(again) < (1.0 - FEATURE_MARGIN) * _rmse(structure) else structure
+        )
+        if structure.report is not None:  # what was compared, either way
+            structure.report["orders_at_sets"] = {
+                "sets": found.feature_sets,
+                "found": {"na": found.na, "nb": list(found.nb), "nk": list(found.nk),
+                          "rmse": _plain(_rmse(found))},
+                "searched": {"na": again.na, "nb": list(again.nb), "nk": list(again.nk),
+                             "rmse": _plain(_rmse(again))},
+                "kept": structure is again,
+            }
     return structure, coarser, tried
 
 

@@ -224,7 +224,7 @@ def test_the_orders_are_searched_again_at_the_partition_kept():
     assert (again["found"]["na"], again["found"]["nb"]) == (10, [1]) and again["kept"] is True
     assert again["searched"]["rmse"] < 0.98 * again["found"]["rmse"]
     assert (model.na, model.nb, model.nk) == (2, (2,), (1,))
-    assert abs(float(model.alpha) - 0.8) < 0.05
+    assert abs(float(model.alpha.detach()) - 0.8) < 0.05
     # orders given: nothing is searched again
     _, fixed = identify(u[:500, None], y[:500], input_features="partition", rules=1, na=10,
                         nb=1, nk=1, progress=False)

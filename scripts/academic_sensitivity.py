@@ -49,19 +49,22 @@ def floats_arg(text: str) -> list[float]:
     return values
 
 
-def test_fits(seed: int, n: int, noise_var: float, deltas: list[float]) -> dict[str, float | None]:
+def half_fits(seed: int, n: int, noise_var: float, deltas: list[float]) -> dict[str, float | None]:
     """The test-half fit % of the true system at α = 0.6 + δ for each δ (``None``: it left the
     basin). ``academic_example`` draws the input, then the noise, from the seed, so every run
     shares both and only α differs."""
-    _, y, _ = torchfuzzy.academic_example(n, seed, noise_var)
+    _, y, true_y0 = torchfuzzy.academic_example(n, seed, noise_var)
     half = n // 2
     out: dict[str, float | None] = {}
     for delta in deltas:
-        try:
-            _, _, y0 = torchfuzzy.academic_example(n, seed, noise_var, alpha=TRUE_ALPHA + delta)
-        except ValueError:  # out of the basin within n samples
-            out[f"{delta:g}"] = None
-            continue
+        y0 = true_y0
+        if delta:
+            try:
+                _, _, y0 = torchfuzzy.academic_example(n, seed, noise_var,
+                                                       alpha=TRUE_ALPHA + delta)
+            except ValueError:  # out of the basin within n samples
+                out[f"{delta:g}"] = None
+                continue
         out[f"{delta:g}"] = float(torchfuzzy.fit_percent(y[half:], y0[half:]))
     return out
 
@@ -118,7 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
     results: dict[str, dict] = {}
     for seed in args.seeds:
         try:
-            fits = test_fits(seed, args.n, args.noise_var, args.deltas)
+            fits = half_fits(seed, args.n, args.noise_var, args.deltas)
         except ValueError as err:  # the true system itself leaves the basin
             print(f"seed {seed}: skipped ({err})", flush=True)
             continue

@@ -315,12 +315,11 @@ def test_bench_accuracy_fuzzy_orders_gives_a_known_system_its_own_orders():
     cases = bench.synthetic_cases([1], 240)
     assert all(c.info["true_orders"] == {"na": 2, "nb": 2, "nk": 1} for c in cases)
     case = next(c for c in cases if c.name == QUICK_CASE)
-    grid = bench.QUICK
-    row = bench.run_method("fuzzy_orders", case, grid)
+    row = bench.run_method("fuzzy_orders", case, bench.QUICK)
     assert row["status"] in ("ok", "diverged"), row
     assert (row["choice"]["na"], row["choice"]["nb"], row["choice"]["nk"]) == (2, (2,), (1,))
     recording = bench.Case("rec", "recording", case.u, case.y, {})
-    assert bench.run_method("fuzzy_orders", recording, grid) == {
+    assert bench.run_method("fuzzy_orders", recording, bench.QUICK) == {
         "method": "fuzzy_orders", "status": "skipped", "reason": "no known orders (a recording)"}
 
 

@@ -661,9 +661,9 @@ def _finer_partitions(
             structure, coarser = candidate, [structure, *coarser]
     if coarser and s.na == AUTO and s.nb == AUTO:  # the orders searched again at its count
         again = _search(s, u, y, t0, lengths, "partition", tick, sets=structure.feature_sets)
-        found, structure = structure, (
-            again if _rmse(again) < (1.0 - FEATURE_MARGIN) * _rmse(structure) else structure
-        )
+        found = structure
+        if _rmse(again) < (1.0 - FEATURE_MARGIN) * _rmse(found):
+            structure = again
         if structure.report is not None:  # what was compared, either way
             structure.report["orders_at_sets"] = {
                 "sets": found.feature_sets,
